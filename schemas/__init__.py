@@ -1,0 +1,1 @@
+"""The twingrasp message vocabulary: pydantic models, the topic registry and the wire codec."""

@@ -1,0 +1,149 @@
+"""Packed point arrays in Foxglove's PointCloud layout, carried as standard-alphabet base64.
+
+A record of ``point_stride`` bytes per point; each field names its byte offset and numeric type
+(the numbering of ``foxglove.NumericType``). All values are little-endian. pydantic's own base64 type uses the
+URL-safe alphabet, so the data here is a plain string encoded and decoded with :mod:`base64`'s standard one.
+"""
+
+from __future__ import annotations
+
+import base64
+import binascii
+from enum import IntEnum
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+
+class NumericType(IntEnum):
+    """foxglove.NumericType."""
+
+    UINT8 = 1
+    INT8 = 2
+    UINT16 = 3
+    INT16 = 4
+    UINT32 = 5
+    INT32 = 6
+    FLOAT32 = 7
+    FLOAT64 = 8
+
+
+_DTYPES: dict[NumericType, str] = {
+    NumericType.UINT8: "<u1",
+    NumericType.INT8: "<i1",
+    NumericType.UINT16: "<u2",
+    NumericType.INT16: "<i2",
+    NumericType.UINT32: "<u4",
+    NumericType.INT32: "<i4",
+    NumericType.FLOAT32: "<f4",
+    NumericType.FLOAT64: "<f8",
+}
+
+
+class PackedField(BaseModel):
+    """One field of a packed point record (foxglove.PackedElementField)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    name: str = Field(description="field name, e.g. 'x', 'red'")
+    offset: int = Field(ge=0, description="byte offset of the field inside a record [bytes]")
+    type: NumericType = Field(description="numeric type (foxglove.NumericType numbering)")
+
+
+class PackedPoints(BaseModel):
+    """Points as little-endian packed records, base64 (standard alphabet) in ``data``."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    point_stride: int = Field(gt=0, description="bytes per point record [bytes]")
+    fields: tuple[PackedField, ...] = Field(description="layout of one record")
+    data: str = Field(description="standard base64 of count * point_stride bytes")
+
+    @model_validator(mode="after")
+    def _check_layout(self) -> PackedPoints:
+        for f in self.fields:
+            end = f.offset + np.dtype(_DTYPES[f.type]).itemsize
+            if end > self.point_stride:
+                raise ValueError(f"field {f.name!r} ends at byte {end}, past point_stride {self.point_stride}")
+        n_b64 = len(self.data)
+        if n_b64 % 4:
+            raise ValueError(f"array data is not base64: length {n_b64} is not a multiple of 4")
+        nbytes = n_b64 // 4 * 3 - self.data[-2:].count("=") if n_b64 else 0
+        if nbytes % self.point_stride:
+            raise ValueError(
+                f"array data holds {nbytes} bytes, not a multiple of point_stride {self.point_stride}"
+            )
+        return self
+
+    @property
+    def count(self) -> int:
+        n = len(self.data)
+        nbytes = n // 4 * 3 - self.data[-2:].count("=") if n else 0
+        return nbytes // self.point_stride
+
+    def field_names(self) -> tuple[str, ...]:
+        return tuple(f.name for f in self.fields)
+
+    def to_records(self) -> np.ndarray:
+        """A structured numpy array, one record per point (a read-only view of the decoded bytes)."""
+        try:
+            raw = base64.b64decode(self.data, validate=True)
+        except (binascii.Error, ValueError) as exc:
+            raise ValueError(f"array data is not standard base64: {exc}") from exc
+        dtype = np.dtype(
+            {
+                "names": [f.name for f in self.fields],
+                "formats": [_DTYPES[f.type] for f in self.fields],
+                "offsets": [f.offset for f in self.fields],
+                "itemsize": self.point_stride,
+            }
+        )
+        return np.frombuffer(raw, dtype=dtype)
+
+    def column(self, *names: str, dtype: type = np.float64) -> np.ndarray:
+        """(N, len(names)) array of the named fields, cast to ``dtype``."""
+        rec = self.to_records()
+        missing = [n for n in names if n not in rec.dtype.names]
+        if missing:
+            raise KeyError(f"packed points have no field(s) {missing}; fields are {list(rec.dtype.names)}")
+        return np.stack([rec[n].astype(dtype) for n in names], axis=-1)
+
+    def xyz(self) -> np.ndarray:
+        """(N, 3) float64 positions."""
+        return self.column("x", "y", "z")
+
+    def rgb(self) -> np.ndarray | None:
+        """(N, 3) uint8 colours, or None when the cloud has none."""
+        if not {"red", "green", "blue"} <= set(self.field_names()):
+            return None
+        return self.column("red", "green", "blue", dtype=np.uint8)
+
+    @classmethod
+    def from_xyz_rgb(cls, xyz: np.ndarray, rgb: np.ndarray | None = None) -> PackedPoints:
+        """Pack (N, 3) positions (stored float32) and optional (N, 3) uint8 colours."""
+        xyz = np.asarray(xyz, dtype="<f4").reshape(-1, 3)
+        fields = [
+            PackedField(name="x", offset=0, type=NumericType.FLOAT32),
+            PackedField(name="y", offset=4, type=NumericType.FLOAT32),
+            PackedField(name="z", offset=8, type=NumericType.FLOAT32),
+        ]
+        if rgb is None:
+            buf = np.ascontiguousarray(xyz).tobytes()
+            stride = 12
+        else:
+            rgb = np.asarray(rgb).reshape(-1, 3)
+            if rgb.shape[0] != xyz.shape[0]:
+                raise ValueError(f"{xyz.shape[0]} positions but {rgb.shape[0]} colours")
+            stride = 16
+            rec = np.zeros(xyz.shape[0], dtype=[("xyz", "<f4", 3), ("rgba", "u1", 4)])
+            rec["xyz"] = xyz
+            rec["rgba"][:, :3] = rgb.astype(np.uint8)
+            rec["rgba"][:, 3] = 255
+            buf = rec.tobytes()
+            fields += [
+                PackedField(name="red", offset=12, type=NumericType.UINT8),
+                PackedField(name="green", offset=13, type=NumericType.UINT8),
+                PackedField(name="blue", offset=14, type=NumericType.UINT8),
+                PackedField(name="alpha", offset=15, type=NumericType.UINT8),
+            ]
+        return cls(point_stride=stride, fields=tuple(fields), data=base64.b64encode(buf).decode("ascii"))

@@ -1,0 +1,140 @@
+"""Geometric value types shared by every message: vectors, quaternions, poses, capsules.
+
+Conventions: poses are named ``T_parent_child`` (the pose of *child* expressed in *parent*); quaternions are
+stored ``x, y, z, w``; lengths are metres. The world frame ``world`` is NED, vehicle body frames are FRD.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+_VALUE = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+
+class Vector3(BaseModel):
+    """A 3-vector; its unit and frame are given by the field that holds it."""
+
+    model_config = _VALUE
+
+    x: float = Field(description="x component")
+    y: float = Field(description="y component")
+    z: float = Field(description="z component")
+
+    @classmethod
+    def of(cls, v: np.ndarray | list[float] | tuple[float, ...]) -> Vector3:
+        a = np.asarray(v, dtype=float).reshape(3)
+        return cls(x=float(a[0]), y=float(a[1]), z=float(a[2]))
+
+    def to_numpy(self) -> np.ndarray:
+        """(3,) float64."""
+        return np.array([self.x, self.y, self.z])
+
+
+class Quaternion(BaseModel):
+    """A unit rotation quaternion stored x, y, z, w (Hamilton convention)."""
+
+    model_config = _VALUE
+
+    x: float = Field(description="vector part, x")
+    y: float = Field(description="vector part, y")
+    z: float = Field(description="vector part, z")
+    w: float = Field(description="scalar part")
+
+    @model_validator(mode="after")
+    def _unit(self) -> Quaternion:
+        n = (self.x**2 + self.y**2 + self.z**2 + self.w**2) ** 0.5
+        if abs(n - 1.0) > 1e-3:
+            raise ValueError(f"quaternion must have unit norm, got norm {n:.6f}")
+        return self
+
+    @classmethod
+    def identity(cls) -> Quaternion:
+        return cls(x=0.0, y=0.0, z=0.0, w=1.0)
+
+    @classmethod
+    def of_xyzw(cls, q_xyzw: np.ndarray | list[float]) -> Quaternion:
+        q = np.asarray(q_xyzw, dtype=float).reshape(4)
+        q = q / np.linalg.norm(q)
+        return cls(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3]))
+
+    @classmethod
+    def of_matrix(cls, R: np.ndarray) -> Quaternion:
+        return cls.of_xyzw(matrix_to_xyzw(R))
+
+    def to_xyzw(self) -> np.ndarray:
+        """(4,) float64, x y z w."""
+        return np.array([self.x, self.y, self.z, self.w])
+
+    def to_matrix(self) -> np.ndarray:
+        """(3, 3) rotation matrix."""
+        return xyzw_to_matrix(self.to_xyzw())
+
+
+class Pose(BaseModel):
+    """A rigid transform T_parent_child: the child frame's origin and orientation in the parent frame."""
+
+    model_config = _VALUE
+
+    position: Vector3 = Field(description="origin of the child frame in the parent frame [m]")
+    orientation: Quaternion = Field(description="orientation of the child frame in the parent frame (xyzw)")
+
+    @classmethod
+    def identity(cls) -> Pose:
+        return cls(position=Vector3(x=0.0, y=0.0, z=0.0), orientation=Quaternion.identity())
+
+    @classmethod
+    def of_matrix(cls, T: np.ndarray) -> Pose:
+        """From a (4, 4) homogeneous transform."""
+        T = np.asarray(T, dtype=float)
+        return cls(position=Vector3.of(T[:3, 3]), orientation=Quaternion.of_matrix(T[:3, :3]))
+
+    def to_matrix(self) -> np.ndarray:
+        """(4, 4) homogeneous transform."""
+        T = np.eye(4)
+        T[:3, :3] = self.orientation.to_matrix()
+        T[:3, 3] = self.position.to_numpy()
+        return T
+
+
+class Capsule(BaseModel):
+    """A collision capsule: the set of points within ``radius`` of the segment a-b (world frame)."""
+
+    model_config = _VALUE
+
+    name: str = Field(description="which body part this capsule covers, e.g. 'hull_bottom' or 'link_3'")
+    a: Vector3 = Field(description="first end of the core segment, world frame [m]")
+    b: Vector3 = Field(description="second end of the core segment, world frame [m]")
+    radius: float = Field(ge=0.0, description="capsule radius [m]")
+
+
+def xyzw_to_matrix(q_xyzw: np.ndarray) -> np.ndarray:
+    """(4,) quaternion x y z w -> (3, 3) rotation matrix."""
+    x, y, z, w = np.asarray(q_xyzw, dtype=float) / np.linalg.norm(q_xyzw)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def matrix_to_xyzw(R: np.ndarray) -> np.ndarray:
+    """(3, 3) rotation matrix -> (4,) quaternion x y z w with w >= 0."""
+    R = np.asarray(R, dtype=float)
+    tr = np.trace(R)
+    if tr > 0:
+        s = 2.0 * np.sqrt(tr + 1.0)
+        q = np.array([(R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s, 0.25 * s])
+    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
+        q = np.array([0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s, (R[2, 1] - R[1, 2]) / s])
+    elif R[1, 1] > R[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2])
+        q = np.array([(R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s, (R[0, 2] - R[2, 0]) / s])
+    else:
+        s = 2.0 * np.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1])
+        q = np.array([(R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s, (R[1, 0] - R[0, 1]) / s])
+    q = q / np.linalg.norm(q)
+    return q if q[3] >= 0 else -q

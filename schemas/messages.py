@@ -1,0 +1,405 @@
+"""Every message that crosses the bus or lands in a recording.
+
+Each model is frozen and forbids extra fields; each carries ``schema_version``, ``stamp`` (integer ns since the
+Unix epoch), ``seq`` and, where it holds geometry, ``frame_id``. Lengths are metres, angles radians, times
+seconds unless a name says otherwise. Floats must be finite, except inside packed point data where a missing
+point of an organised cloud is NaN.
+"""
+
+from __future__ import annotations
+
+from enum import StrEnum
+from typing import Annotated, ClassVar, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from schemas.arrays import PackedPoints
+from schemas.geometry import Capsule, Pose, Vector3
+
+SCHEMA_VERSION = 1
+
+Stamp = Annotated[int, Field(ge=0, description="time of the data, integer nanoseconds since the Unix epoch")]
+Seq = Annotated[int, Field(ge=0, description="per-publisher message counter, starting at 0")]
+
+
+class Message(BaseModel):
+    """Base of every bus message."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+    SCHEMA: ClassVar[str]
+    VERSION: ClassVar[int] = SCHEMA_VERSION
+
+    schema_version: int = Field(default=SCHEMA_VERSION, description="version of this message's schema")
+    stamp: Stamp = 0
+    seq: Seq = 0
+
+    def __init_subclass__(cls, **kwargs: object) -> None:
+        super().__init_subclass__(**kwargs)
+        cls.SCHEMA = cls.__name__
+
+    @model_validator(mode="after")
+    def _version(self) -> Message:
+        if self.schema_version != self.VERSION:
+            raise ValueError(
+                f"{type(self).__name__} schema_version {self.schema_version} is not supported "
+                f"(this build speaks version {self.VERSION})"
+            )
+        return self
+
+
+# ---------------------------------------------------------------------------------------------------- agents
+
+
+class CameraIntrinsics(BaseModel):
+    """Pinhole intrinsics of the (rectified, left) camera, camera frame z forward, x right, y down."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+    width: int = Field(gt=0, description="image width [px]")
+    height: int = Field(gt=0, description="image height [px]")
+    fx: float = Field(gt=0, description="focal length along x [px]")
+    fy: float = Field(gt=0, description="focal length along y [px]")
+    cx: float = Field(description="principal point x [px]")
+    cy: float = Field(description="principal point y [px]")
+
+
+class CameraCloud(Message):
+    """An organised xyz+rgb cloud from a vehicle's stereo camera, row-major, missing points NaN."""
+
+    vehicle: str = Field(description="name of the vehicle that carries the camera")
+    frame_id: str = Field(description="frame of the points, the camera's optical frame, e.g. 'alpha/camera'")
+    intrinsics: CameraIntrinsics = Field(description="camera model of the organised cloud")
+    T_world_camera: Pose = Field(description="pose of the camera optical frame in 'world' (NED) [m]")
+    points: PackedPoints = Field(
+        description="width*height records x,y,z float32 [m, camera frame] and red,green,blue uint8; NaN = no point"
+    )
+
+    @model_validator(mode="after")
+    def _organised(self) -> CameraCloud:
+        n = self.intrinsics.width * self.intrinsics.height
+        if self.points.count != n:
+            raise ValueError(
+                f"organised cloud of {self.intrinsics.width}x{self.intrinsics.height} needs {n} points, "
+                f"got {self.points.count}"
+            )
+        return self
+
+
+class Health(StrEnum):
+    OK = "ok"
+    DEGRADED = "degraded"
+    FAULT = "fault"
+
+
+class TaskPhase(StrEnum):
+    """What a vehicle is doing with the current plan."""
+
+    IDLE = "idle"
+    APPROACHING = "approaching"
+    GRASPING = "grasping"
+    GRASPED = "grasped"
+    FAILED = "failed"
+    ABORTED = "aborted"
+
+
+class ArmState(BaseModel):
+    """One arm's configuration."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+    arm: str = Field(description="arm name, unique within the vehicle, e.g. 'bravo'")
+    joint_names: tuple[str, ...] = Field(description="revolute joints base to tip")
+    joints: tuple[float, ...] = Field(description="joint angles in the arm's reported convention [rad]")
+    T_vehicle_armbase: Pose = Field(description="arm mount: pose of the arm base in the vehicle body frame (FRD)")
+
+
+class AgentState(Message):
+    """A vehicle's state, published at 10 Hz."""
+
+    vehicle: str = Field(description="vehicle name")
+    frame_id: Literal["world"] = Field(default="world", description="frame of T_world_vehicle")
+    T_world_vehicle: Pose = Field(description="pose of the vehicle body frame (FRD) in 'world' (NED) [m]")
+    arms: tuple[ArmState, ...] = Field(description="the vehicle's arms")
+    health: Health = Field(default=Health.OK, description="overall health")
+    phase: TaskPhase = Field(default=TaskPhase.IDLE, description="progress on the current plan")
+    plan_seq: int | None = Field(default=None, description="seq of the GraspAssignment being carried out")
+    detail: str = Field(default="", description="human-readable note on health or phase")
+
+
+# ----------------------------------------------------------------------------------------------- perception
+
+
+class StageReport(BaseModel):
+    """What one pipeline stage did."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+    name: str = Field(description="stage name, e.g. 'voxel', 'colour', 'planes'")
+    points_in: int = Field(ge=0, description="points entering the stage")
+    points_out: int = Field(ge=0, description="points leaving the stage")
+    seconds: float = Field(ge=0, description="wall time spent in the stage [s]")
+    note: str = Field(default="", description="what the stage found, with numbers")
+
+
+class PipeCloud(Message):
+    """The segmented pipe points, fused over the vehicles whose clouds were fresh."""
+
+    frame_id: str = Field(default="world", description="frame of the points")
+    sources: tuple[str, ...] = Field(description="vehicles whose clouds were fused")
+    source_stamps: tuple[int, ...] = Field(description="stamps of the fused camera clouds [ns], same order")
+    found: bool = Field(description="whether a pipe-like cluster was found")
+    reason: str = Field(default="", description="when not found: why, with numbers")
+    points: PackedPoints = Field(description="pipe points x,y,z float32 [m, frame_id], colours when known")
+    stages: tuple[StageReport, ...] = Field(description="per-stage counts and timings")
+    warnings: tuple[str, ...] = Field(
+        default=(), description="input problems that did not stop the run (subsampled, refused clouds), with numbers"
+    )
+
+
+# ------------------------------------------------------------------------------------------------- planner
+
+
+class ShapeKind(StrEnum):
+    CYLINDER = "cylinder"
+    PLANE = "plane"
+    SPHERE = "sphere"
+    BOX = "box"
+    UNKNOWN = "unknown"
+
+
+class PipeModel(BaseModel):
+    """The fitted pipe: a finite straight cylinder."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+    shape: ShapeKind = Field(description="what the points look like; planning only happens on 'cylinder'")
+    method: Literal["fit", "pca"] = Field(description="'fit': RANSAC + least squares; 'pca': thesis baseline")
+    axis_point: Vector3 = Field(description="a point on the axis, the middle of the visible extent [m, frame]")
+    axis_direction: Vector3 = Field(description="unit axis direction, from ends[0] to ends[1]")
+    radius: float = Field(ge=0, description="outer radius [m]")
+    length: float = Field(ge=0, description="visible extent along the axis [m]")
+    ends: tuple[Vector3, Vector3] = Field(description="the two ends of the extent on the axis [m, frame]")
+    center_of_mass: Vector3 = Field(description="centre of mass on the axis [m, frame]")
+    visible_arc: float = Field(ge=0, description="angle of the circumference covered by points [rad]")
+    residual: float = Field(ge=0, description="RMS distance of inliers to the fitted surface [m]")
+    inlier_ratio: float = Field(ge=0, le=1, description="share of points within the inlier threshold")
+    point_count: int = Field(ge=0, description="points the fit used")
+    note: str = Field(default="", description="why the shape is not a cylinder, with numbers")
+
+
+class GraspScores(BaseModel):
+    """Per-candidate scores, each in [0, 1], larger is better."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+    support: float = Field(ge=0, le=1, description="share of the jaw's footprint with surface points under it")
+    fit: float = Field(ge=0, le=1, description="1 - local fit residual / tolerance")
+    com: float = Field(ge=0, le=1, description="1 - |axial distance to the centre of mass| / half length")
+    normal: float = Field(ge=0, le=1, description="agreement of the approach with the local surface normals")
+    total: float = Field(ge=0, le=1, description="weighted combination used by the assignment")
+
+
+class GraspCandidate(BaseModel):
+    """One 6-DoF grasp of the Bravo 7 jaw on the pipe.
+
+    Grasp frame (the tool point frame of the jaw at the grasp): origin on the pipe axis, z along the approach
+    (towards the pipe), y along the jaw's closing direction, x = y x z, parallel to the pipe axis.
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+    id: int = Field(ge=0, description="stable id: axial index * angular bins + angular index")
+    T_frame_grasp: Pose = Field(description="grasp pose (tool point frame) in the candidates' frame [m]")
+    approach: Vector3 = Field(description="unit approach direction, towards the pipe, candidates' frame")
+    closing: Vector3 = Field(description="unit jaw closing direction, perpendicular to the pipe axis")
+    T_frame_pregrasp: Pose = Field(description="pre-grasp pose, backed off along -approach by the standoff")
+    axial: float = Field(description="position along the axis from ends[0] [m]")
+    angle: float = Field(description="approach angle about the axis [rad]")
+    width: float = Field(ge=0, description="jaw opening needed: pipe diameter plus clearance [m]")
+    scores: GraspScores = Field(description="quality scores")
+
+
+class GraspCandidates(Message):
+    """A fitted pipe and its grasp candidates."""
+
+    frame_id: str = Field(default="world", description="frame of the pipe model and every pose")
+    pipe: PipeModel = Field(description="the fitted pipe")
+    candidates: tuple[GraspCandidate, ...] = Field(description="grasp candidates, possibly empty")
+    pipe_stamp: int = Field(default=0, ge=0, description="stamp of the PipeCloud planned on [ns]")
+    seconds: float = Field(default=0.0, ge=0, description="planning time [s]")
+    note: str = Field(default="", description="why there are no candidates, with numbers")
+
+
+class PlanRequest(Message):
+    """Request for the planner's queryable: plan on these pipe points."""
+
+    frame_id: str = Field(default="world", description="frame of the points")
+    points: PackedPoints = Field(description="pipe points x,y,z [m, frame_id]")
+    method: Literal["fit", "pca"] = Field(default="fit", description="fitting method")
+
+
+# ------------------------------------------------------------------------------------------------- reach
+
+
+class CandidateReach(BaseModel):
+    """Whether one arm reaches one candidate, and the arm's body there."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+    candidate_id: int = Field(ge=0, description="GraspCandidate.id")
+    reachable: bool = Field(description="grasp and pre-grasp both solved within joint limits")
+    grasp_joints: tuple[float, ...] = Field(default=(), description="joint solution at the grasp [rad]")
+    pregrasp_joints: tuple[float, ...] = Field(default=(), description="joint solution at the pre-grasp [rad]")
+    manipulability: float = Field(default=0.0, ge=0, description="Yoshikawa measure at the grasp solution")
+    position_error: float = Field(default=0.0, ge=0, description="IK residual at the grasp [m]")
+    capsules: tuple[Capsule, ...] = Field(default=(), description="arm link capsules at the grasp, world")
+    pregrasp_capsules: tuple[Capsule, ...] = Field(default=(), description="arm link capsules at the pre-grasp")
+    reason: str = Field(default="", description="when not reachable: why, with numbers")
+
+
+class ArmReach(BaseModel):
+    """One arm's answers for a candidate set."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+    arm: str = Field(description="arm name, unique within the vehicle")
+    shoulder: Vector3 = Field(description="shoulder joint centre, world [m]")
+    reach: float = Field(ge=0, description="largest shoulder-to-tool-point distance [m]")
+    results: tuple[CandidateReach, ...] = Field(description="one per candidate asked about")
+
+
+class ReachReport(Message):
+    """A vehicle's answer on its reach queryable."""
+
+    vehicle: str = Field(description="vehicle name")
+    frame_id: Literal["world"] = Field(default="world", description="frame of every geometric field")
+    candidates_seq: int = Field(ge=0, description="seq of the GraspCandidates answered")
+    T_world_vehicle: Pose = Field(description="vehicle pose the answer assumes [m]")
+    hull: tuple[Capsule, ...] = Field(description="hull capsules at that pose, world [m]")
+    arms: tuple[ArmReach, ...] = Field(description="per-arm answers")
+    seconds: float = Field(default=0.0, ge=0, description="time to compute the answer [s]")
+
+
+# -------------------------------------------------------------------------------------------- assignment
+
+
+class AssignmentStatus(StrEnum):
+    OPTIMAL = "optimal"
+    INFEASIBLE = "infeasible"
+    WITHDRAWN = "withdrawn"
+    ERROR = "error"
+
+
+class Margin(BaseModel):
+    """Slack of one constraint at the chosen plan: value - limit (>= 0 means satisfied)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+    constraint: str = Field(description="e.g. 'separation alpha/bravo-beta/bravo' or 'clearance alpha-beta'")
+    value: float = Field(description="measured value [m]")
+    limit: float = Field(description="required minimum [m]")
+
+    @property
+    def slack(self) -> float:
+        return self.value - self.limit
+
+
+class ArmAssignment(BaseModel):
+    """The grasp given to one arm."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+    vehicle: str = Field(description="vehicle name")
+    arm: str = Field(description="arm name")
+    candidate_id: int = Field(ge=0, description="GraspCandidate.id")
+    T_world_grasp: Pose = Field(description="grasp pose, world [m]")
+    T_world_pregrasp: Pose = Field(description="pre-grasp pose, world [m]")
+    grasp_joints: tuple[float, ...] = Field(description="joint solution at the grasp [rad]")
+    pregrasp_joints: tuple[float, ...] = Field(description="joint solution at the pre-grasp [rad]")
+    axial: float = Field(description="grasp position along the pipe axis from ends[0] [m]")
+    load_share: float = Field(ge=0, le=1, description="share of the pipe's weight this arm carries")
+    manipulability: float = Field(ge=0, description="Yoshikawa measure at the grasp")
+    score: float = Field(ge=0, le=1, description="candidate quality score")
+
+
+class ObjectiveTerms(BaseModel):
+    """The objective at the chosen plan (to be maximised), term by term, already weighted."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+    quality: float = Field(description="weighted sum of candidate scores")
+    load_sharing: float = Field(description="-weight * imbalance of load shares")
+    bending: float = Field(description="-weight * normalised peak bending moment")
+    manipulability: float = Field(description="weighted sum of normalised manipulability")
+    total: float = Field(description="sum of the terms")
+
+
+class GraspAssignment(Message):
+    """The cooperative plan: one grasp per arm, or why there is none."""
+
+    frame_id: Literal["world"] = Field(default="world", description="frame of every pose")
+    status: AssignmentStatus = Field(description="outcome")
+    reasons: tuple[str, ...] = Field(default=(), description="when not optimal: why, per constraint, with numbers")
+    arms: tuple[ArmAssignment, ...] = Field(default=(), description="one per arm when optimal")
+    margins: tuple[Margin, ...] = Field(default=(), description="slack of every constraint at the plan")
+    objective: ObjectiveTerms | None = Field(default=None, description="objective terms when optimal")
+    candidates_seq: int = Field(default=0, ge=0, description="seq of the GraspCandidates solved")
+    candidates_stamp: int = Field(default=0, ge=0, description="stamp of the GraspCandidates solved [ns]")
+    vehicles: tuple[str, ...] = Field(default=(), description="vehicles taken into account")
+    missing: tuple[str, ...] = Field(default=(), description="expected vehicles that are not alive")
+    solver: str = Field(default="", description="solver used")
+    solve_seconds: float = Field(default=0.0, ge=0, description="solver wall time [s]")
+    total_seconds: float = Field(default=0.0, ge=0, description="time from request to answer [s]")
+
+
+class SolveRequest(Message):
+    """Request for the assignment's queryable: solve for these candidates and reach reports."""
+
+    candidates: GraspCandidates = Field(description="candidates to assign")
+    reports: tuple[ReachReport, ...] | None = Field(
+        default=None, description="reach reports to use; None asks the live vehicles"
+    )
+
+
+# ---------------------------------------------------------------------------------------------- services
+
+
+class ServiceState(StrEnum):
+    UP = "up"
+    DEGRADED = "degraded"
+    STOPPING = "stopping"
+
+
+class ServiceStatus(Message):
+    """A service's health, published at 1 Hz on ``<service>/status``."""
+
+    service: str = Field(description="service name")
+    state: ServiceState = Field(description="up, degraded (recent errors or missing inputs) or stopping")
+    uptime: float = Field(ge=0, description="time since start [s]")
+    counters: dict[str, int] = Field(default_factory=dict, description="monotonic counters, e.g. 'received'")
+    last_error: str = Field(default="", description="most recent error, human readable")
+    detail: str = Field(default="", description="current situation, e.g. 'vehicle beta missing'")
+
+
+class ErrorReport(Message):
+    """A clear error about an input a service could not use, published on ``<service>/error``."""
+
+    service: str = Field(description="service that rejected the input")
+    key: str = Field(description="key expression the input arrived on")
+    kind: str = Field(description="error class, e.g. 'NotJson', 'ValidationFailed', 'NoPipe'")
+    detail: str = Field(description="what was wrong, with numbers")
+
+
+MESSAGE_TYPES: tuple[type[Message], ...] = (
+    CameraCloud,
+    AgentState,
+    PipeCloud,
+    GraspCandidates,
+    PlanRequest,
+    ReachReport,
+    GraspAssignment,
+    SolveRequest,
+    ServiceStatus,
+    ErrorReport,
+)

@@ -1,0 +1,1 @@
+"""twingrasp services: the bus, the service runtime, perception, planner, assignment, recorder."""

@@ -1,0 +1,329 @@
+"""Typed publish / subscribe / request-reply over Zenoh.
+
+Samples are taken off Zenoh's threads by a cheap callback into a bounded inbox and decoded in a worker thread,
+so a slow consumer never stalls the network; an inbox can keep only the newest sample per key. Every entity here
+is closed explicitly (``close()`` or a ``with`` block), never from inside its own callback.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import OrderedDict, deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Generic, TypeVar
+
+import zenoh
+
+from schemas import codec
+from schemas.messages import Message
+from services.errors import RequestFailed, RequestTimeout
+from services.settings import BusSettings
+
+log = logging.getLogger(__name__)
+M = TypeVar("M", bound=Message)
+T = TypeVar("T")
+
+
+
+def open_session(settings: BusSettings) -> zenoh.Session:
+    """A Zenoh session for these settings; the caller closes it."""
+    return zenoh.open(settings.zenoh_config())
+
+
+@dataclass(frozen=True)
+class RawSample:
+    """A sample as received: bytes, encoding, key and local receive time."""
+
+    key: str
+    payload: bytes
+    encoding: str
+    recv_ns: int  # time.time_ns() when the sample reached our callback
+    stamp_ns: int | None  # the sample's Zenoh timestamp, when it has one
+
+
+def raw_sample(sample: zenoh.Sample) -> RawSample:
+    ts = sample.timestamp
+    stamp = None
+    if ts is not None:
+        try:
+            stamp = int(ts.get_time().timestamp() * 1e9)
+        except (AttributeError, ValueError, OverflowError):
+            stamp = None
+    return RawSample(
+        key=str(sample.key_expr),
+        payload=sample.payload.to_bytes(),
+        encoding=str(sample.encoding),
+        recv_ns=time.time_ns(),
+        stamp_ns=stamp,
+    )
+
+
+class Inbox(Generic[T]):
+    """A thread-safe queue between a Zenoh callback and a worker.
+
+    ``maxlen=None`` keeps everything (a recorder must not drop); ``maxlen=n`` keeps the newest n;
+    ``per_key=True`` keeps only the newest item of each key (a camera stream per vehicle).
+    """
+
+    def __init__(self, maxlen: int | None = None, per_key: bool = False) -> None:
+        self._cond = threading.Condition()
+        self._per_key = per_key
+        self._items: deque[tuple[str, T]] = deque(maxlen=maxlen)
+        self._latest: OrderedDict[str, T] = OrderedDict()
+        self._closed = False
+        self.dropped = 0
+
+    def put(self, key: str, item: T) -> None:
+        with self._cond:
+            if self._per_key:
+                if key in self._latest:
+                    self.dropped += 1
+                    del self._latest[key]
+                self._latest[key] = item
+            else:
+                if self._items.maxlen is not None and len(self._items) == self._items.maxlen:
+                    self.dropped += 1
+                self._items.append((key, item))
+            self._cond.notify()
+
+    def get(self, timeout: float | None = None) -> tuple[str, T] | None:
+        """The oldest waiting item, or None on timeout or once closed and empty."""
+        with self._cond:
+            if not self._cond.wait_for(lambda: self._closed or len(self) > 0, timeout):
+                return None
+            if self._per_key and self._latest:
+                return self._latest.popitem(last=False)
+            if self._items:
+                return self._items.popleft()
+            return None
+
+    def close(self) -> None:
+        with self._cond:
+            self._closed = True
+            self._cond.notify_all()
+
+    def __len__(self) -> int:
+        return len(self._latest) if self._per_key else len(self._items)
+
+
+class _Worker:
+    """A daemon thread draining an inbox into a handler until closed."""
+
+    def __init__(self, name: str, inbox: Inbox[Any], handle: Callable[[str, Any], None]) -> None:
+        self._inbox = inbox
+        self._handle = handle
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while True:
+            got = self._inbox.get()
+            if got is None:
+                return
+            try:
+                self._handle(*got)
+            except Exception:  # a handler bug must not kill the worker; it is logged with its traceback
+                log.exception("handler of %s failed", self._thread.name)
+
+    def join(self, timeout: float = 5.0) -> None:
+        self._thread.join(timeout)
+
+
+class Publisher(Generic[M]):
+    """Publishes one model on one key with its typed encoding."""
+
+    def __init__(self, session: zenoh.Session, key: str, model: type[M], *, droppable: bool = False) -> None:
+        self.key = key
+        self.model = model
+        self.encoding = codec.encoding_of(model)
+        # BLOCK by default: a message that cannot be sent now waits instead of being silently dropped
+        # (measured through a router, DROP lost up to 23% of 4 MB messages). Only views may opt out.
+        cc = zenoh.CongestionControl.DROP if droppable else zenoh.CongestionControl.BLOCK
+        self._pub = session.declare_publisher(key, encoding=self.encoding, congestion_control=cc)
+        self.sent = 0
+
+    def put(self, message: M) -> None:
+        if not isinstance(message, self.model):
+            raise TypeError(f"{self.key} carries {self.model.SCHEMA}, not {type(message).__name__}")
+        self._pub.put(codec.encode(message))
+        self.sent += 1
+
+    def put_raw(self, payload: bytes, encoding: str | None = None) -> None:
+        """Publish bytes as they are (replay, fault injection)."""
+        self._pub.put(payload, encoding=encoding or self.encoding)
+        self.sent += 1
+
+    def close(self) -> None:
+        self._pub.undeclare()
+
+
+class Subscription:
+    """A subscriber whose samples are handled in a worker thread, raw or decoded.
+
+    ``handler(key, message)`` gets decoded messages of ``model`` (or of the model the encoding names when
+    ``model`` is None); a sample that does not decode goes to ``on_error(sample, error)`` instead.
+    With ``raw=True`` the handler gets the RawSample itself.
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        key_expr: str,
+        handler: Callable[[str, Any], None],
+        *,
+        model: type[Message] | None = None,
+        raw: bool = False,
+        on_error: Callable[[RawSample, codec.DecodeError], None] | None = None,
+        maxlen: int | None = None,
+        per_key: bool = False,
+    ) -> None:
+        self.key_expr = key_expr
+        self._handler = handler
+        self._model = model
+        self._raw = raw
+        self._on_error = on_error
+        self.inbox: Inbox[RawSample] = Inbox(maxlen, per_key)
+        self.received = 0
+        self._worker = _Worker(f"sub:{key_expr}", self.inbox, self._handle)
+        self._sub = session.declare_subscriber(key_expr, self._on_sample)
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        if sample.kind != zenoh.SampleKind.PUT:
+            return
+        self.received += 1
+        s = raw_sample(sample)
+        self.inbox.put(s.key, s)
+
+    def _handle(self, key: str, sample: RawSample) -> None:
+        if self._raw:
+            self._handler(key, sample)
+            return
+        try:
+            message = codec.decode(sample.payload, self._model or sample.encoding)
+        except codec.DecodeError as exc:
+            if self._on_error is not None:
+                self._on_error(sample, exc)
+            else:
+                log.warning("dropped a sample on %s: %s", key, exc)
+            return
+        self._handler(key, message)
+
+    def close(self) -> None:
+        self._sub.undeclare()
+        self.inbox.close()
+        self._worker.join()
+
+
+class Queryable(Generic[M]):
+    """Answers requests of ``request_model`` on ``key`` with ``handler(request) -> Message``.
+
+    Queries are queued and answered by a worker thread; a request that does not decode, or a handler that
+    raises, gets an error reply naming the problem.
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        key: str,
+        request_model: type[M],
+        handler: Callable[[M], Message],
+        *,
+        on_error: Callable[[str, Exception], None] | None = None,
+    ) -> None:
+        self.key = key
+        self._request_model = request_model
+        self._handler = handler
+        self._on_error = on_error
+        self._inbox: Inbox[zenoh.Query] = Inbox()
+        self.answered = 0
+        self._worker = _Worker(f"qbl:{key}", self._inbox, self._handle)
+        self._qbl = session.declare_queryable(key, lambda q: self._inbox.put(key, q))
+
+    def _handle(self, _key: str, query: zenoh.Query) -> None:
+        with query:
+            try:
+                payload = query.payload
+                if payload is None:
+                    raise codec.ValidationFailed(f"{self.key}: the request has no payload")
+                request = codec.decode(payload.to_bytes(), self._request_model)
+                reply = self._handler(request)
+            except Exception as exc:  # every failure becomes an error reply; the queryable keeps serving
+                if self._on_error is not None:
+                    self._on_error(self.key, exc)
+                query.reply_err(f"{type(exc).__name__}: {exc}".encode(), encoding="text/plain")
+                return
+            query.reply(self.key, codec.encode(reply), encoding=codec.encoding_of(reply))
+            self.answered += 1
+
+    def close(self) -> None:
+        self._qbl.undeclare()
+        self._inbox.close()
+        self._worker.join()
+
+
+def request(
+    session: zenoh.Session, key: str, message: Message, reply_model: type[M], *, timeout: float = 5.0
+) -> M:
+    """Ask the queryable on ``key``; the first good reply, or RequestTimeout / RequestFailed."""
+    replies = session.get(
+        key,
+        payload=codec.encode(message),
+        encoding=codec.encoding_of(message),
+        timeout=timeout,
+        congestion_control=zenoh.CongestionControl.BLOCK,
+    )
+    errors: list[str] = []
+    for reply in replies:
+        if reply.ok is not None:
+            try:
+                return codec.decode(reply.ok.payload.to_bytes(), reply_model)
+            except codec.DecodeError as exc:
+                errors.append(str(exc))
+        elif reply.err is not None:
+            errors.append(reply.err.payload.to_bytes().decode("utf-8", "replace"))
+    if errors:
+        raise RequestFailed(f"{key}: {'; '.join(errors)}")
+    raise RequestTimeout(f"{key}: no reply within {timeout:.1f} s (is the service running?)")
+
+
+class Liveliness:
+    """Tracks which names hold a liveliness token under ``<prefix>/*/alive``."""
+
+    def __init__(self, session: zenoh.Session, prefix: str, on_change: Callable[[str, bool], None] | None = None):
+        self._prefix = prefix
+        self._alive: set[str] = set()
+        self._lock = threading.Lock()
+        self._cond = threading.Condition(self._lock)
+        self._on_change = on_change
+        self._sub = session.liveliness().declare_subscriber(f"{prefix}/*/alive", self._on_sample, history=True)
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        name = key[len(self._prefix) + 1 : -len("/alive")]
+        up = sample.kind == zenoh.SampleKind.PUT
+        with self._cond:
+            if up:
+                self._alive.add(name)
+            else:
+                self._alive.discard(name)
+            self._cond.notify_all()
+        if self._on_change is not None:
+            self._on_change(name, up)
+
+    @property
+    def alive(self) -> frozenset[str]:
+        with self._lock:
+            return frozenset(self._alive)
+
+    def wait_for(self, names: set[str] | frozenset[str], timeout: float, *, present: bool = True) -> bool:
+        """Wait until all ``names`` are alive (or all gone, with present=False)."""
+        with self._cond:
+            return self._cond.wait_for(
+                lambda: (names <= self._alive) if present else not (names & self._alive), timeout
+            )
+
+    def close(self) -> None:
+        self._sub.undeclare()

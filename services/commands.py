@@ -1,0 +1,184 @@
+"""The foundation's subcommands: router, record, info, replay, recover, schemas."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from schemas import codec, topics
+from schemas.messages import MESSAGE_TYPES
+from services import mcapfile
+from services.recorder import COMPRESSIONS, DEFAULT_COMPRESSION, RecordOptions, Recorder
+from services.replay import ReplayOptions, replay
+from services.runtime import Service, install_stop_signals
+from services.settings import BusSettings, add_bus_arguments, settings_from_args
+
+
+def _size(text: str) -> int:
+    units = {"k": 1e3, "m": 1e6, "g": 1e9}
+    t = text.strip().lower().rstrip("b")
+    if t and t[-1] in units:
+        return int(float(t[:-1]) * units[t[-1]])
+    return int(t)
+
+
+# ---------------------------------------------------------------------------------------------- router
+
+
+def add_router_arguments(p: argparse.ArgumentParser) -> None:
+    add_bus_arguments(p)
+    p.set_defaults(mode="router")
+
+
+def run_router(args: argparse.Namespace) -> int:
+    s = settings_from_args(args)
+    listen = s.listen or (() if s.config_file else ("tcp/127.0.0.1:7447",))
+    settings = BusSettings("router", s.connect, listen, s.config_file, s.prefix)
+    with Service("router", settings) as svc:
+        print(f"twingrasp router listening on {', '.join(listen) or 'the endpoints of its config'}", flush=True)
+        svc.run_until_stopped()
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------- record
+
+
+def add_record_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("out", type=Path, help="output MCAP file")
+    p.add_argument("--topics", nargs="+", default=[], metavar="KEYEXPR", help="key expressions (default: prefix/**)")
+    p.add_argument("--compression", choices=sorted(COMPRESSIONS), default=DEFAULT_COMPRESSION)
+    p.add_argument("--chunk-size", type=_size, default=4_000_000, help="chunk size in bytes (default 4M)")
+    p.add_argument("--split-size", type=_size, help="start a new file after this many bytes (e.g. 500M)")
+    p.add_argument("--split-duration", type=float, help="start a new file after this many seconds")
+    p.add_argument("--duration", type=float, help="stop after this many seconds")
+    add_bus_arguments(p)
+
+
+def run_record(args: argparse.Namespace) -> int:
+    settings = settings_from_args(args)
+    options = RecordOptions(
+        out=args.out, key_exprs=tuple(args.topics), compression=args.compression, chunk_size=args.chunk_size,
+        split_size=args.split_size, split_duration=args.split_duration,
+    )
+    with Service("recorder", settings) as svc:
+        recorder = Recorder(svc.session, settings, options)
+        svc.own(recorder)
+        svc.announce()
+        install_stop_signals(svc.stop_event)
+        print(f"recording {', '.join(options.key_exprs or (settings.prefix + '/**',))} to {args.out}", flush=True)
+        deadline = None if args.duration is None else time.monotonic() + args.duration
+        while not svc.stop_event.wait(0.5):
+            own = {topics.STATUS.key(settings.prefix, service="recorder"), topics.ERROR.key(settings.prefix, service="recorder")}
+            svc.counters["recorded"] = sum(n for k, n in recorder.sink.counts.items() if k not in own)
+            svc.counters["rejected_recorded"] = sum(recorder.sink.rejected.values())
+            if deadline is not None and time.monotonic() >= deadline:
+                break
+    total = sum(recorder.sink.counts.values())
+    files = ", ".join(str(f) for f in recorder.sink.files)
+    print(f"recorded {total} messages on {len(recorder.sink.counts)} keys to {files}", flush=True)
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------- info
+
+
+def add_info_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("file", type=Path)
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+
+
+def run_info(args: argparse.Namespace) -> int:
+    try:
+        d = mcapfile.info(args.file)
+    except (mcapfile.RecordingError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    print(json.dumps(d, indent=2) if args.json else mcapfile.format_info(d))
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------- replay
+
+
+def _remap(text: str) -> tuple[str, str]:
+    src, sep, dst = text.partition(":")
+    if not sep or not src or not dst:
+        raise argparse.ArgumentTypeError(f"--remap wants FROM:TO, got {text!r}")
+    return src, dst
+
+
+def add_replay_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("file", type=Path)
+    p.add_argument("--rate", type=float, default=1.0, help="time scale (2 = twice as fast)")
+    p.add_argument("--loop", action="store_true")
+    p.add_argument("--start-offset", type=float, default=0.0, metavar="S", help="skip the first S seconds")
+    p.add_argument("--topics", nargs="+", default=[], metavar="KEYEXPR")
+    p.add_argument("--remap", action="append", type=_remap, default=[], metavar="FROM:TO")
+    p.add_argument("--through-services", action="store_true", help="re-run the camera clouds through the services")
+    p.add_argument("--wait-for", action="append", default=[], metavar="NAME",
+                   help="wait for NAME's liveliness token before publishing (repeatable)")
+    add_bus_arguments(p)
+
+
+def run_replay(args: argparse.Namespace) -> int:
+    if args.through_services:
+        from services.regression import run_regression
+
+        return run_regression(args)
+    settings = settings_from_args(args)
+    options = ReplayOptions(
+        path=args.file, rate=args.rate, loop=args.loop, start_offset=args.start_offset,
+        key_exprs=tuple(args.topics), remap=tuple(args.remap),
+    )
+    with Service("replay", settings) as svc:
+        if args.wait_for:
+            alive = svc.liveliness()
+            if not alive.wait_for(set(args.wait_for), timeout=30.0):
+                print(f"error: {sorted(set(args.wait_for) - alive.alive)} not alive after 30 s", file=sys.stderr)
+                return 1
+        svc.announce()
+        install_stop_signals(svc.stop_event)
+        try:
+            sent = replay(svc.session, options, stop=svc.stop_event)
+        except mcapfile.RecordingError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 1
+    print(f"replayed {sent} messages from {args.file}", flush=True)
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------- recover
+
+
+def add_recover_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("broken", type=Path)
+    p.add_argument("fixed", type=Path)
+    p.add_argument("--json", action="store_true")
+
+
+def run_recover(args: argparse.Namespace) -> int:
+    report = mcapfile.recover(args.broken, args.fixed)
+    if args.json:
+        print(json.dumps({**report.__dict__, "bytes_lost": report.bytes_lost}))
+    else:
+        print(report.summary())
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------- schemas
+
+
+def add_schemas_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", type=Path, required=True, help="directory to write <Schema>.json into")
+
+
+def run_schemas(args: argparse.Namespace) -> int:
+    args.out.mkdir(parents=True, exist_ok=True)
+    for model in MESSAGE_TYPES:
+        path = args.out / f"{model.SCHEMA}.json"
+        path.write_text(json.dumps(codec.json_schema(model), indent=2) + "\n")
+    print(f"wrote {len(MESSAGE_TYPES)} schemas to {args.out}")
+    return 0

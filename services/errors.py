@@ -1,0 +1,19 @@
+"""The root of every error raised by twingrasp's services, and the bus's own errors."""
+
+from __future__ import annotations
+
+
+class TwingraspError(Exception):
+    """Root of the services' exceptions."""
+
+
+class BusError(TwingraspError):
+    """Something went wrong talking over Zenoh."""
+
+
+class RequestTimeout(BusError):
+    """No reply came before the deadline."""
+
+
+class RequestFailed(BusError):
+    """The queryable replied with an error, or with a payload that does not decode."""

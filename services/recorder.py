@@ -1,0 +1,229 @@
+"""The mission recorder: every message under the prefix into MCAP, one channel per key expression.
+
+Log time is the receive time, publish time the message's own stamp. A message that does not decode is still
+written, on a channel of its key flagged ``twingrasp.rejected=true``: nothing received is lost. The writer
+flushes at least once a second, so a recorder killed with -9 loses at most the last second (and ``recover``
+salvages the rest).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import platform
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO
+
+from mcap.writer import CompressionType, Writer
+
+from schemas import codec, topics
+from schemas.messages import Message
+from services import bus
+from services.settings import BusSettings
+
+log = logging.getLogger(__name__)
+
+COMPRESSIONS = {"none": CompressionType.NONE, "lz4": CompressionType.LZ4, "zstd": CompressionType.ZSTD}
+DEFAULT_COMPRESSION = "lz4"
+PROFILE = "twingrasp"
+REJECTED = "twingrasp.rejected"
+
+
+@dataclass(frozen=True)
+class RecordOptions:
+    out: Path
+    key_exprs: tuple[str, ...] = ()  # default: everything under the prefix
+    compression: str = DEFAULT_COMPRESSION
+    chunk_size: int = 4 * 1024 * 1024
+    flush_period: float = 1.0  # seconds between forced flushes
+    split_size: int | None = None  # bytes
+    split_duration: float | None = None  # seconds
+
+
+@dataclass
+class _Channels:
+    schemas: dict[str, int] = field(default_factory=dict)  # schema name -> id
+    channels: dict[tuple[str, bool], int] = field(default_factory=dict)  # (key, rejected) -> id
+
+
+class McapSink:
+    """Writes raw samples into MCAP file(s), splitting by size or duration."""
+
+    def __init__(self, options: RecordOptions, prefix: str) -> None:
+        if options.compression not in COMPRESSIONS:
+            raise ValueError(f"compression must be one of {sorted(COMPRESSIONS)}, got {options.compression!r}")
+        self.options = options
+        self.prefix = prefix
+        self.files: list[Path] = []
+        self.counts: dict[str, int] = {}
+        self.rejected: dict[str, int] = {}
+        self.last_rejection: dict[str, str] = {}
+        self._lock = threading.Lock()
+        self._stream: IO[bytes] | None = None
+        self._writer: Writer | None = None
+        self._dirty = False
+        self._file_start = 0.0
+        self._open_next()
+
+    def _path(self, index: int) -> Path:
+        out = self.options.out
+        if self.options.split_size is None and self.options.split_duration is None:
+            return out
+        return out.with_name(f"{out.stem}_{index:04d}{out.suffix or '.mcap'}")
+
+    def _open_next(self) -> None:
+        path = self._path(len(self.files))
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self._stream = open(path, "wb")  # noqa: SIM115 - closed in _finish_file
+        self._writer = Writer(
+            self._stream, chunk_size=self.options.chunk_size, compression=COMPRESSIONS[self.options.compression]
+        )
+        self._writer.start(profile=PROFILE, library=f"twingrasp {_version('twingrasp')}")
+        self._writer.add_metadata("twingrasp.mission", self._metadata(len(self.files)))
+        self._ch = _Channels()
+        self._file_start = time.monotonic()
+        self._bytes = 0
+        self.files.append(path)
+
+    def _metadata(self, index: int) -> dict[str, str]:
+        return {
+            "prefix": self.prefix,
+            "start_time_ns": str(time.time_ns()),
+            "split_index": str(index),
+            "key_exprs": json.dumps(list(self.options.key_exprs)),
+            "twingrasp_version": _version("twingrasp"),
+            "zenoh_version": _version("eclipse-zenoh"),
+            "mcap_version": _version("mcap"),
+            "python_version": platform.python_version(),
+            "host": platform.node(),
+        }
+
+    def write(self, sample: bus.RawSample) -> None:
+        model, message, error = self._classify(sample)
+        with self._lock:
+            assert self._writer is not None
+            self._maybe_split()
+            channel_id = self._channel(sample, model, rejected=error is not None)
+            publish = message.stamp if message is not None else sample.recv_ns
+            seq = message.seq if message is not None else 0
+            self._writer.add_message(
+                channel_id=channel_id, log_time=sample.recv_ns, data=sample.payload,
+                publish_time=publish, sequence=seq % 2**32,
+            )
+            self._dirty = True
+            self._bytes += len(sample.payload)
+            self.counts[sample.key] = self.counts.get(sample.key, 0) + 1
+            if error is not None:
+                self.rejected[sample.key] = self.rejected.get(sample.key, 0) + 1
+                self.last_rejection[sample.key] = f"{error.kind}: {error}"[:500]
+
+    def _classify(self, sample: bus.RawSample) -> tuple[type[Message] | None, Message | None, codec.DecodeError | None]:
+        topic = topics.topic_for_key(sample.key, self.prefix)
+        model: type[Message] | None = topic.model if topic is not None else None
+        try:
+            if model is None:
+                model = codec.model_for(sample.encoding)
+            return model, codec.decode(sample.payload, model), None
+        except codec.DecodeError as exc:
+            return model, None, exc
+
+    def _channel(self, sample: bus.RawSample, model: type[Message] | None, *, rejected: bool) -> int:
+        assert self._writer is not None
+        ident = (sample.key, rejected)
+        if ident in self._ch.channels:
+            return self._ch.channels[ident]
+        schema_id = 0
+        if model is not None and not rejected:
+            schema_id = self._ch.schemas.get(model.SCHEMA, 0)
+            if not schema_id:
+                data = json.dumps(codec.json_schema(model)).encode()
+                schema_id = self._writer.register_schema(name=model.SCHEMA, encoding="jsonschema", data=data)
+                self._ch.schemas[model.SCHEMA] = schema_id
+        metadata = {"zenoh_encoding": sample.encoding}
+        if rejected:
+            metadata[REJECTED] = "true"
+        channel_id = self._writer.register_channel(
+            topic=sample.key, message_encoding="json" if not rejected else "", schema_id=schema_id,
+            metadata=metadata,
+        )
+        self._ch.channels[ident] = channel_id
+        return channel_id
+
+    def _maybe_split(self) -> None:
+        o = self.options
+        too_big = o.split_size is not None and self._bytes >= o.split_size
+        too_long = o.split_duration is not None and time.monotonic() - self._file_start >= o.split_duration
+        if too_big or too_long:
+            self._finish_file()
+            self._open_next()
+
+    def flush_if_due(self) -> None:
+        with self._lock:
+            if self._dirty and self._writer is not None:
+                self._writer.flush()
+                assert self._stream is not None
+                self._stream.flush()
+                self._dirty = False
+
+    def _finish_file(self) -> None:
+        assert self._writer is not None and self._stream is not None
+        if self.rejected:
+            self._writer.add_metadata(
+                REJECTED, {key: f"{n} rejected; last: {self.last_rejection[key]}" for key, n in self.rejected.items()}
+            )
+        self._writer.finish()
+        self._stream.close()
+        self._writer = None
+        self._stream = None
+
+    def close(self) -> None:
+        with self._lock:
+            if self._writer is not None:
+                self._finish_file()
+
+
+class Recorder:
+    """Subscribes to the mission and writes it to MCAP until closed."""
+
+    def __init__(self, session: object, settings: BusSettings, options: RecordOptions) -> None:
+        self.sink = McapSink(options, settings.prefix)
+        exprs = options.key_exprs or (f"{settings.prefix}/**",)
+        self._stop = threading.Event()
+        self._flusher = threading.Thread(target=self._flush_loop, name="recorder:flush", daemon=True)
+        self._flusher.start()
+        self._subs = [bus.Subscription(session, e, self._on_sample, raw=True) for e in exprs]  # type: ignore[arg-type]
+
+    def _on_sample(self, _key: str, sample: bus.RawSample) -> None:
+        self.sink.write(sample)
+
+    def _flush_loop(self) -> None:
+        period = self.sink.options.flush_period
+        while not self._stop.wait(period):
+            try:
+                self.sink.flush_if_due()
+            except OSError:
+                log.exception("recorder flush failed")
+
+    @property
+    def received(self) -> int:
+        return sum(s.received for s in self._subs)
+
+    def close(self) -> None:
+        """Stop listening, write what is queued, finish the file with its summary and index."""
+        for sub in self._subs:
+            sub.close()
+        self._stop.set()
+        self._flusher.join(5.0)
+        self.sink.close()
+
+
+def _version(dist: str) -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version(dist)
+    except PackageNotFoundError:
+        return "unknown"

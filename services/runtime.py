@@ -1,0 +1,220 @@
+"""The service runtime: a session, a liveliness token, a 1 Hz status, error reports and a clean shutdown.
+
+    with Service("planner", settings) as svc:
+        svc.subscribe(topics.PIPE.key(settings.prefix), PipeCloud, on_pipe)
+        svc.run_until_stopped()   # declares <prefix>/planner/alive, then waits for SIGINT/SIGTERM
+
+The liveliness token is declared only once the service's subscribers and queryables exist, so a peer that
+waits for it can publish at once.
+
+Every entity the service declares is closed, newest first, when the ``with`` block ends; SIGINT and SIGTERM end
+``run_until_stopped``.
+"""
+
+from __future__ import annotations
+
+import logging
+import signal
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable
+from typing import Any, Protocol, TypeVar
+
+import zenoh
+
+from schemas import codec, topics
+from schemas.messages import ErrorReport, Message, ServiceState, ServiceStatus
+from services import bus
+from services.settings import BusSettings
+
+log = logging.getLogger(__name__)
+M = TypeVar("M", bound=Message)
+
+
+class _Closable(Protocol):
+    def close(self) -> None: ...
+
+
+class Service:
+    """One twingrasp process on the bus."""
+
+    def __init__(self, name: str, settings: BusSettings, *, status_period: float = 1.0) -> None:
+        self.name = name
+        self.settings = settings
+        self.prefix = settings.prefix
+        self.counters: Counter[str] = Counter()
+        self.last_error = ""
+        self.detail = ""
+        self.degraded_reasons: set[str] = set()
+        self.stop_event = threading.Event()
+        self._status_period = status_period
+        self._started = time.monotonic()
+        self._entities: list[_Closable] = []
+        self._lock = threading.Lock()
+        self._status_seq = 0
+        self._error_seq = 0
+        self._session: zenoh.Session | None = None
+
+    # ------------------------------------------------------------------------------------------ lifetime
+
+    def __enter__(self) -> Service:
+        self._session = bus.open_session(self.settings)
+        try:
+            self._token: zenoh.LivelinessToken | None = None
+            self._status_pub = bus.Publisher(
+                self._session, topics.STATUS.key(self.prefix, service=self.name), ServiceStatus
+            )
+            self._error_pub = bus.Publisher(
+                self._session, topics.ERROR.key(self.prefix, service=self.name), ErrorReport
+            )
+            self._status_thread = threading.Thread(target=self._status_loop, name=f"{self.name}:status", daemon=True)
+            self._status_thread.start()
+        except BaseException:
+            self._session.close()
+            raise
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop_event.set()
+        self._status_thread.join(5.0)
+        self.publish_status(ServiceState.STOPPING)
+        for entity in reversed(self._entities):
+            try:
+                entity.close()
+            except Exception:  # keep closing the rest; the failure is logged
+                log.exception("%s: closing %r failed", self.name, entity)
+        self._error_pub.close()
+        self._status_pub.close()
+        if self._token is not None:
+            self._token.undeclare()
+        assert self._session is not None
+        self._session.close()
+
+    @property
+    def session(self) -> zenoh.Session:
+        if self._session is None:
+            raise RuntimeError(f"service {self.name} is not started: use it in a with block")
+        return self._session
+
+    def announce(self) -> None:
+        """Declare the liveliness token: call it once every subscriber and queryable is declared."""
+        if self._token is None:
+            self._token = self.session.liveliness().declare_token(topics.alive_key(self.prefix, self.name))
+
+    def run_until_stopped(self, *, install_signals: bool = True) -> None:
+        """Announce the service, then block until SIGINT/SIGTERM (or ``stop()``)."""
+        self.announce()
+        if install_signals:
+            install_stop_signals(self.stop_event)
+        self.stop_event.wait()
+
+    def stop(self) -> None:
+        self.stop_event.set()
+
+    # ------------------------------------------------------------------------------------------ entities
+
+    def own(self, entity: _Closable) -> Any:
+        """Take an entity whose lifetime is the service's."""
+        with self._lock:
+            self._entities.append(entity)
+        return entity
+
+    def publisher(self, key: str, model: type[M], *, droppable: bool = False) -> bus.Publisher[M]:
+        return self.own(bus.Publisher(self.session, key, model, droppable=droppable))
+
+    def subscribe(
+        self,
+        key_expr: str,
+        model: type[M] | None,
+        handler: Callable[[str, Any], None],
+        *,
+        maxlen: int | None = None,
+        per_key: bool = False,
+    ) -> bus.Subscription:
+        """Decoded subscription; inputs that do not decode are counted and reported, never passed on."""
+
+        def guarded(key: str, message: Any) -> None:
+            self.counters["received"] += 1
+            try:
+                handler(key, message)
+            except Exception as exc:  # the service keeps serving; the failure is in its status
+                log.exception("%s: handling %s failed", self.name, key)
+                self.report_error(key, exc)
+
+        return self.own(
+            bus.Subscription(
+                self.session, key_expr, guarded, model=model, on_error=self._on_decode_error,
+                maxlen=maxlen, per_key=per_key,
+            )
+        )
+
+    def serve(self, key: str, request_model: type[M], handler: Callable[[M], Message]) -> bus.Queryable[M]:
+        return self.own(bus.Queryable(self.session, key, request_model, handler, on_error=self.report_error))
+
+    def liveliness(self, on_change: Callable[[str, bool], None] | None = None) -> bus.Liveliness:
+        return self.own(bus.Liveliness(self.session, self.prefix, on_change))
+
+    # ------------------------------------------------------------------------------------------ health
+
+    def _on_decode_error(self, sample: bus.RawSample, exc: codec.DecodeError) -> None:
+        self.counters["received"] += 1
+        self.counters["rejected"] += 1
+        self.report_error(sample.key, exc, count=False)
+
+    def report_error(self, key: str, exc: Exception | str, *, kind: str | None = None, count: bool = True) -> None:
+        """Count an error, remember it for the status, and publish an ErrorReport."""
+        if count:
+            self.counters["errors"] += 1
+        kind = kind or (exc.kind if isinstance(exc, codec.DecodeError) else type(exc).__name__)
+        detail = str(exc)
+        self.last_error = f"{kind} on {key}: {detail}"[:2000]
+        log.warning("%s: %s", self.name, self.last_error)
+        with self._lock:
+            seq = self._error_seq
+            self._error_seq += 1
+        try:
+            self._error_pub.put(
+                ErrorReport(stamp=time.time_ns(), seq=seq, service=self.name, key=key, kind=kind, detail=detail)
+            )
+        except zenoh.ZError:
+            log.exception("%s: could not publish an error report", self.name)
+
+    def publish_status(self, state: ServiceState | None = None) -> ServiceStatus:
+        if state is None:
+            state = ServiceState.DEGRADED if self.degraded_reasons else ServiceState.UP
+        with self._lock:
+            seq = self._status_seq
+            self._status_seq += 1
+        status = ServiceStatus(
+            stamp=time.time_ns(),
+            seq=seq,
+            service=self.name,
+            state=state,
+            uptime=time.monotonic() - self._started,
+            counters=dict(self.counters),
+            last_error=self.last_error,
+            detail="; ".join(sorted(self.degraded_reasons)) or self.detail,
+        )
+        self._status_pub.put(status)
+        return status
+
+    def _status_loop(self) -> None:
+        while not self.stop_event.is_set():
+            try:
+                self.publish_status()
+            except zenoh.ZError:
+                log.exception("%s: status publish failed", self.name)
+            self.stop_event.wait(self._status_period)
+
+
+def install_stop_signals(event: threading.Event) -> None:
+    """SIGINT and SIGTERM set ``event`` (main thread only)."""
+    if threading.current_thread() is not threading.main_thread():
+        return
+
+    def _stop(_signum: int, _frame: object) -> None:
+        event.set()
+
+    signal.signal(signal.SIGINT, _stop)
+    signal.signal(signal.SIGTERM, _stop)
