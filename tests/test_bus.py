@@ -1,0 +1,189 @@
+"""The bus and the service runtime, on real Zenoh sessions over 127.0.0.1 (multicast scouting off)."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+from factories import agent_state, camera_cloud, service_status
+
+from schemas import codec, topics
+from schemas.messages import AgentState, ErrorReport, ServiceState, ServiceStatus
+from services import bus
+from services.errors import RequestFailed, RequestTimeout
+from services.runtime import Service
+from services.settings import BusSettings
+
+pytestmark = [pytest.mark.service]
+
+
+def test_inbox_keeps_the_newest_per_key():
+    box: bus.Inbox[int] = bus.Inbox(per_key=True)
+    for i in range(5):
+        box.put("a", i)
+        box.put("b", 10 + i)
+    assert len(box) == 2 and box.dropped == 8
+    assert box.get(0) == ("a", 4)
+    assert box.get(0) == ("b", 14)
+    assert box.get(0.01) is None
+
+
+def test_inbox_bounded_and_unbounded():
+    ring: bus.Inbox[int] = bus.Inbox(maxlen=2)
+    for i in range(5):
+        ring.put("k", i)
+    assert [ring.get(0), ring.get(0)] == [("k", 3), ("k", 4)] and ring.dropped == 3
+    fifo: bus.Inbox[int] = bus.Inbox()
+    for i in range(1000):
+        fifo.put("k", i)
+    fifo.close()
+    drained = []
+    while (got := fifo.get(0)) is not None:
+        drained.append(got[1])
+    assert drained == list(range(1000))  # closing drains, never drops
+
+
+def test_settings_default_to_loopback_without_multicast():
+    conf = BusSettings().zenoh_config()
+    assert '"tcp/127.0.0.1:0"' in conf.get_json("listen/endpoints")
+    assert conf.get_json("scouting/multicast/enabled") == "false"
+    with pytest.raises(ValueError, match="mode must be"):
+        BusSettings(mode="satellite").zenoh_config()
+
+
+@pytest.fixture
+def pair(router, prefix):
+    a = bus.open_session(BusSettings(connect=(router,), prefix=prefix))
+    b = bus.open_session(BusSettings(connect=(router,), prefix=prefix))
+    yield a, b
+    a.close()
+    b.close()
+
+
+def _ready(session, prefix: str, name: str) -> object:
+    """Declare a liveliness token for a test-side peer, so the other side can wait for it."""
+    return session.liveliness().declare_token(topics.alive_key(prefix, name))
+
+
+def test_typed_publish_subscribe_decodes_and_reports_bad_samples(pair, prefix):
+    a, b = pair
+    got: list[AgentState] = []
+    errors: list[codec.DecodeError] = []
+    done = threading.Event()
+    key = topics.STATE.key(prefix, vehicle="alpha")
+
+    def on_state(_k, m):
+        got.append(m)
+        if len(got) == 3:
+            done.set()
+
+    sub = bus.Subscription(b, key, on_state, model=AgentState, on_error=lambda s, e: errors.append(e))
+    token = _ready(b, prefix, "listener")
+    alive = bus.Liveliness(a, prefix)
+    assert alive.wait_for({"listener"}, 10)
+    pub = bus.Publisher(a, key, AgentState)
+    pub.put(agent_state(0))
+    pub.put_raw(b"not json at all")
+    pub.put(agent_state(1))
+    pub.put(agent_state(2))
+    assert done.wait(10)
+    assert [m.seq for m in got] == [0, 1, 2]
+    assert len(errors) == 1 and isinstance(errors[0], codec.NotJson)
+    with pytest.raises(TypeError, match="carries AgentState"):
+        pub.put(service_status(0))  # type: ignore[arg-type]
+    for e in (pub, sub, alive):
+        e.close()
+    token.undeclare()
+
+
+def test_keep_newest_subscriber_bounds_latency_for_a_slow_consumer(pair, prefix):
+    """A consumer 10x slower than the stream sees recent frames, not a growing backlog."""
+    a, b = pair
+    key = topics.CAMERA.key(prefix, vehicle="alpha")
+    lags: list[float] = []
+    seqs: list[int] = []
+
+    def slow(_k, m):
+        lags.append(time.time() - m.stamp / 1e9)
+        seqs.append(m.seq)
+        time.sleep(0.1)  # a slow consumer (the work), not synchronisation
+
+    sub = bus.Subscription(b, key, slow, model=type(camera_cloud(0, 2, 2)), per_key=True)
+    token = _ready(b, prefix, "slow")
+    alive = bus.Liveliness(a, prefix)
+    assert alive.wait_for({"slow"}, 10)
+    pub = bus.Publisher(a, key, type(camera_cloud(0, 2, 2)))
+    base = camera_cloud(0, 64, 48)
+    for i in range(60):
+        pub.put(base.model_copy(update={"seq": i, "stamp": time.time_ns()}))
+        time.sleep(0.01)  # a 100 Hz stream
+    deadline = time.monotonic() + 5
+    while (not seqs or seqs[-1] != 59) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert seqs[-1] == 59  # the newest frame always arrives
+    assert len(seqs) < 30  # frames in between were dropped, not queued
+    assert max(lags) < 0.5  # no backlog: the 60 frames at 0.1 s each would take 6 s
+    for e in (pub, sub, alive):
+        e.close()
+    token.undeclare()
+
+
+def test_request_reply_with_errors_and_deadline(pair, prefix):
+    a, b = pair
+    key = topics.PLAN_QUERY.key(prefix)
+
+    def handler(req: ErrorReport) -> ServiceStatus:
+        if req.kind == "boom":
+            raise ValueError("the handler refused")
+        return service_status(7, service=req.service)
+
+    qbl = bus.Queryable(b, key, ErrorReport, handler)
+    token = _ready(b, prefix, "answerer")
+    alive = bus.Liveliness(a, prefix)
+    assert alive.wait_for({"answerer"}, 10)
+    ok = bus.request(a, key, ErrorReport(service="x", key="k", kind="fine", detail=""), ServiceStatus, timeout=5)
+    assert ok.service == "x" and ok.seq == 7
+    with pytest.raises(RequestFailed, match="the handler refused"):
+        bus.request(a, key, ErrorReport(service="x", key="k", kind="boom", detail=""), ServiceStatus, timeout=5)
+    with pytest.raises(RequestFailed, match="ValidationFailed"):
+        bus.request(a, key, service_status(1), ServiceStatus, timeout=5)  # wrong request model
+    with pytest.raises(RequestTimeout, match="no reply"):
+        bus.request(a, topics.SOLVE_QUERY.key(prefix), service_status(1), ServiceStatus, timeout=0.5)
+    for e in (qbl, alive):
+        e.close()
+    token.undeclare()
+
+
+def test_service_status_errors_and_liveliness(router, prefix, pair):
+    a, _ = pair
+    statuses: list[ServiceStatus] = []
+    reports: list[ErrorReport] = []
+    sub_s = bus.Subscription(a, topics.STATUS.key(prefix, service="echo"), lambda k, m: statuses.append(m),
+                             model=ServiceStatus)
+    sub_e = bus.Subscription(a, topics.ERROR.key(prefix, service="echo"), lambda k, m: reports.append(m),
+                             model=ErrorReport)
+    alive = bus.Liveliness(a, prefix)
+    key = topics.STATE.key(prefix, vehicle="alpha")
+    handled = threading.Event()
+    settings = BusSettings(connect=(router,), prefix=prefix)
+    with Service("echo", settings, status_period=0.2) as svc:
+        svc.subscribe(key, AgentState, lambda k, m: handled.set())
+        svc.announce()
+        assert alive.wait_for({"echo"}, 10)
+        pub = bus.Publisher(a, key, AgentState)
+        pub.put_raw(b'{"schema_version": 1, "vehicle": 3}')
+        pub.put(agent_state(0))
+        assert handled.wait(10)  # a bad message does not stop the service from serving the next
+        deadline = time.monotonic() + 5
+        while not (reports and statuses and statuses[-1].counters.get("rejected")) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        pub.close()
+    assert alive.wait_for({"echo"}, 10, present=False)
+    assert reports[0].kind == "ValidationFailed" and "vehicle" in reports[0].detail
+    assert statuses[-1].state == ServiceState.STOPPING
+    up = [s for s in statuses if s.state != ServiceState.STOPPING]
+    assert up[-1].counters["rejected"] == 1 and up[-1].counters["received"] == 2
+    assert "ValidationFailed" in up[-1].last_error
+    for e in (sub_s, sub_e, alive):
+        e.close()

@@ -1,0 +1,287 @@
+"""The codec: round trips of every model (hypothesis) and one typed error for every way bytes can be bad."""
+
+from __future__ import annotations
+
+import base64
+import json
+
+import numpy as np
+import pytest
+from factories import agent_state, camera_cloud, service_status
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from schemas import codec
+from schemas.arrays import PackedPoints
+from schemas.geometry import Capsule, Pose, Quaternion, Vector3, matrix_to_xyzw, xyzw_to_matrix
+from schemas.messages import (
+    MESSAGE_TYPES,
+    ArmAssignment,
+    ArmReach,
+    AssignmentStatus,
+    CandidateReach,
+    ErrorReport,
+    GraspAssignment,
+    GraspCandidate,
+    GraspCandidates,
+    GraspScores,
+    Margin,
+    ObjectiveTerms,
+    PipeCloud,
+    PipeModel,
+    PlanRequest,
+    ReachReport,
+    ShapeKind,
+    SolveRequest,
+    StageReport,
+)
+
+finite = st.floats(-1e6, 1e6, allow_nan=False, allow_infinity=False)
+unit = st.floats(0.0, 1.0)
+stamps = st.integers(0, 2**63 - 1)
+names = st.text("abcdefghijklmnopqrstuvwxyz_", min_size=1, max_size=12)
+
+
+@st.composite
+def vectors(draw: st.DrawFn) -> Vector3:
+    return Vector3(x=draw(finite), y=draw(finite), z=draw(finite))
+
+
+@st.composite
+def quaternions(draw: st.DrawFn) -> Quaternion:
+    q = np.array([draw(st.floats(-1, 1)) for _ in range(4)])
+    if np.linalg.norm(q) < 1e-3:
+        q = np.array([0.0, 0.0, 0.0, 1.0])
+    return Quaternion.of_xyzw(q)
+
+
+@st.composite
+def poses(draw: st.DrawFn) -> Pose:
+    return Pose(position=draw(vectors()), orientation=draw(quaternions()))
+
+
+@st.composite
+def capsules(draw: st.DrawFn) -> Capsule:
+    return Capsule(name=draw(names), a=draw(vectors()), b=draw(vectors()), radius=draw(st.floats(0, 1)))
+
+
+@st.composite
+def packed(draw: st.DrawFn, with_rgb: bool | None = None) -> PackedPoints:
+    n = draw(st.integers(0, 50))
+    xyz = np.array(draw(st.lists(st.floats(-100, 100, width=32), min_size=3 * n, max_size=3 * n))).reshape(n, 3)
+    rgb = None
+    if with_rgb if with_rgb is not None else draw(st.booleans()):
+        rgb = np.array(draw(st.lists(st.integers(0, 255), min_size=3 * n, max_size=3 * n)), np.uint8).reshape(n, 3)
+    return PackedPoints.from_xyz_rgb(xyz, rgb)
+
+
+@st.composite
+def pipe_models(draw: st.DrawFn) -> PipeModel:
+    return PipeModel(
+        shape=draw(st.sampled_from(list(ShapeKind))), method=draw(st.sampled_from(["fit", "pca"])),
+        axis_point=draw(vectors()), axis_direction=draw(vectors()), radius=draw(st.floats(0, 1)),
+        length=draw(st.floats(0, 10)), ends=(draw(vectors()), draw(vectors())), center_of_mass=draw(vectors()),
+        visible_arc=draw(st.floats(0, 6.3)), residual=draw(st.floats(0, 1)), inlier_ratio=draw(unit),
+        point_count=draw(st.integers(0, 10**6)), note=draw(st.text(max_size=20)),
+    )
+
+
+@st.composite
+def grasp_candidates(draw: st.DrawFn) -> GraspCandidates:
+    cands = tuple(
+        GraspCandidate(
+            id=i, T_frame_grasp=draw(poses()), approach=draw(vectors()), closing=draw(vectors()),
+            T_frame_pregrasp=draw(poses()), axial=draw(finite), angle=draw(finite), width=draw(st.floats(0, 1)),
+            scores=GraspScores(support=draw(unit), fit=draw(unit), com=draw(unit), normal=draw(unit), total=draw(unit)),
+        )
+        for i in range(draw(st.integers(0, 3)))
+    )
+    return GraspCandidates(stamp=draw(stamps), seq=draw(st.integers(0, 10**9)), pipe=draw(pipe_models()),
+                           candidates=cands, seconds=draw(st.floats(0, 10)))
+
+
+@st.composite
+def reach_reports(draw: st.DrawFn) -> ReachReport:
+    results = tuple(
+        CandidateReach(
+            candidate_id=i, reachable=draw(st.booleans()), grasp_joints=tuple(draw(st.lists(finite, max_size=6))),
+            manipulability=draw(st.floats(0, 1)), capsules=tuple(draw(st.lists(capsules(), max_size=2))),
+            reason=draw(st.text(max_size=20)),
+        )
+        for i in range(draw(st.integers(0, 3)))
+    )
+    arm = ArmReach(arm=draw(names), shoulder=draw(vectors()), reach=draw(st.floats(0, 2)), results=results)
+    return ReachReport(stamp=draw(stamps), vehicle=draw(names), candidates_seq=draw(st.integers(0, 100)),
+                       T_world_vehicle=draw(poses()), hull=tuple(draw(st.lists(capsules(), max_size=3))), arms=(arm,))
+
+
+@st.composite
+def assignments(draw: st.DrawFn) -> GraspAssignment:
+    arms = tuple(
+        ArmAssignment(
+            vehicle=draw(names), arm=draw(names), candidate_id=i, T_world_grasp=draw(poses()),
+            T_world_pregrasp=draw(poses()), grasp_joints=(0.1,) * 6, pregrasp_joints=(0.2,) * 6, axial=draw(finite),
+            load_share=draw(unit), manipulability=draw(st.floats(0, 1)), score=draw(unit),
+        )
+        for i in range(draw(st.integers(0, 2)))
+    )
+    return GraspAssignment(
+        stamp=draw(stamps), status=draw(st.sampled_from(list(AssignmentStatus))), arms=arms,
+        reasons=tuple(draw(st.lists(st.text(max_size=30), max_size=2))),
+        margins=(Margin(constraint="separation", value=draw(finite), limit=1.0),),
+        objective=ObjectiveTerms(quality=1.0, load_sharing=-0.1, bending=-0.2, manipulability=0.3, total=1.0),
+    )
+
+
+@st.composite
+def pipe_clouds(draw: st.DrawFn) -> PipeCloud:
+    return PipeCloud(
+        stamp=draw(stamps), sources=("alpha",), source_stamps=(draw(stamps),), found=draw(st.booleans()),
+        reason=draw(st.text(max_size=30)), points=draw(packed()),
+        stages=(StageReport(name="colour", points_in=10, points_out=3, seconds=draw(st.floats(0, 1))),),
+    )
+
+
+ANY_MESSAGE = st.one_of(
+    grasp_candidates(), reach_reports(), assignments(), pipe_clouds(),
+    st.builds(PlanRequest, points=packed()),
+    st.builds(ErrorReport, service=names, key=names, kind=names, detail=st.text(max_size=40)),
+    st.integers(0, 100).map(agent_state), st.integers(0, 100).map(service_status),
+)
+
+
+@settings(max_examples=150, deadline=None)
+@given(ANY_MESSAGE)
+def test_every_model_round_trips_through_bytes(message):
+    data = codec.encode(message)
+    back = codec.decode(data, type(message))
+    assert back == message
+    assert codec.decode(data, codec.encoding_of(message)) == message
+
+
+@settings(max_examples=30, deadline=None)
+@given(grasp_candidates(), reach_reports())
+def test_solve_request_nests_messages(cands, report):
+    req = SolveRequest(candidates=cands, reports=(report,))
+    assert codec.decode(codec.encode(req), SolveRequest) == req
+
+
+def test_every_message_type_is_covered_by_a_strategy():
+    covered = {GraspCandidates, ReachReport, GraspAssignment, PipeCloud, PlanRequest, ErrorReport}
+    covered |= {type(agent_state(0)), type(service_status(0)), SolveRequest, type(camera_cloud(0, 4, 3))}
+    assert covered == set(MESSAGE_TYPES)
+
+
+@settings(max_examples=100, deadline=None)
+@given(packed())
+def test_packed_points_round_trip_and_use_the_standard_alphabet(p):
+    q = PackedPoints.from_xyz_rgb(p.xyz(), p.rgb())
+    assert np.array_equal(q.xyz(), p.xyz(), equal_nan=True)
+    assert "-" not in p.data and "_" not in p.data  # the URL-safe alphabet would use these
+    assert base64.b64decode(p.data, validate=True) == base64.b64decode(q.data)
+
+
+def test_camera_cloud_keeps_nan_for_missing_points():
+    cloud = camera_cloud(1, 8, 6)
+    back = codec.decode(codec.encode(cloud), type(cloud))
+    assert np.array_equal(back.points.xyz(), cloud.points.xyz(), equal_nan=True)
+    assert np.isnan(back.points.xyz()).any()
+
+
+@settings(max_examples=100, deadline=None)
+@given(quaternions(), vectors())
+def test_pose_matrix_inverse_is_a_bijection(q, v):
+    T = Pose(position=v, orientation=q).to_matrix()
+    assert np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-9)
+    back = Pose.of_matrix(T)
+    R1, R2 = q.to_matrix(), back.orientation.to_matrix()
+    assert np.allclose(R1, R2, atol=1e-9)
+    assert np.allclose(xyzw_to_matrix(matrix_to_xyzw(R1)), R1, atol=1e-9)
+    T_inv = np.linalg.inv(T)
+    assert np.allclose(T_inv @ T, np.eye(4), atol=1e-6)
+
+
+# ------------------------------------------------------------------------------------ bad bytes
+
+
+def _cloud_json() -> dict:
+    return json.loads(codec.encode(camera_cloud(2, 4, 3)))
+
+
+def test_not_json():
+    with pytest.raises(codec.NotJson, match="not UTF-8 JSON"):
+        codec.decode(b"\xff\xfe garbage", type(camera_cloud(0, 2, 2)))
+    with pytest.raises(codec.NotJson):
+        codec.decode(b'{"stamp": 1', ErrorReport)
+
+
+def test_unknown_schema_and_version():
+    with pytest.raises(codec.UnknownSchema, match="unknown schema 'Nope'"):
+        codec.decode(b"{}", "application/json;Nope/1")
+    with pytest.raises(codec.UnknownSchema):
+        codec.decode(b"{}", "text/plain")
+    with pytest.raises(codec.VersionMismatch, match="version 7"):
+        codec.decode(b"{}", "application/json;ErrorReport/7")
+    d = json.loads(codec.encode(ErrorReport(service="s", key="k", kind="x", detail="d")))
+    d["schema_version"] = 2
+    with pytest.raises(codec.VersionMismatch, match="schema_version 2"):
+        codec.decode(json.dumps(d).encode(), ErrorReport)
+
+
+def test_missing_and_extra_fields_are_named():
+    d = _cloud_json()
+    del d["vehicle"]
+    with pytest.raises(codec.ValidationFailed, match="vehicle: missing field"):
+        codec.decode(json.dumps(d).encode(), type(camera_cloud(0, 2, 2)))
+    d = _cloud_json()
+    d["colour"] = "yellow"
+    with pytest.raises(codec.ValidationFailed, match="colour: extra field"):
+        codec.decode(json.dumps(d).encode(), type(camera_cloud(0, 2, 2)))
+
+
+def test_array_length_not_a_multiple_of_the_stride():
+    d = _cloud_json()
+    d["points"]["data"] = base64.b64encode(b"\0" * 17).decode()
+    with pytest.raises(codec.BadArray, match="not a multiple of point_stride 16"):
+        codec.decode(json.dumps(d).encode(), type(camera_cloud(0, 2, 2)))
+    d["points"]["data"] = "abc"
+    with pytest.raises(codec.BadArray, match="base64"):
+        codec.decode(json.dumps(d).encode(), type(camera_cloud(0, 2, 2)))
+
+
+def test_organised_cloud_needs_width_times_height_points():
+    d = _cloud_json()
+    d["intrinsics"]["width"] = 5
+    with pytest.raises(codec.ValidationFailed, match="needs 15 points, got 12"):
+        codec.decode(json.dumps(d).encode(), type(camera_cloud(0, 2, 2)))
+
+
+def test_non_finite_values_are_rejected_where_not_allowed():
+    d = _cloud_json()
+    raw = json.dumps(d).replace('"x": 1.0', '"x": NaN', 1).encode()
+    with pytest.raises(codec.NonFinite, match="NaN"):
+        codec.decode(raw, type(camera_cloud(0, 2, 2)))
+    d["T_world_camera"]["position"]["x"] = 1e400  # parsed as inf by json
+    with pytest.raises(codec.NonFinite):
+        codec.validate(json.loads(json.dumps(d).replace("Infinity", "1e400")), type(camera_cloud(0, 2, 2)))
+
+
+def test_a_quaternion_must_be_unit():
+    with pytest.raises(ValueError, match="unit norm"):
+        Quaternion(x=0, y=0, z=0, w=2)
+
+
+def test_json_schema_of_every_model_is_valid_json_schema():
+    import jsonschema
+
+    for model in MESSAGE_TYPES:
+        schema = codec.json_schema(model)
+        jsonschema.Draft202012Validator.check_schema(schema)
+    cloud = json.loads(codec.encode(camera_cloud(3, 4, 3)))
+    jsonschema.validate(cloud, codec.json_schema(type(camera_cloud(0, 2, 2))))
+
+
+def test_messages_are_frozen():
+    msg = service_status(1)
+    with pytest.raises(Exception, match="frozen"):
+        msg.seq = 3  # type: ignore[misc]
