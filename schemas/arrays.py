@@ -70,9 +70,7 @@ class PackedPoints(BaseModel):
             raise ValueError(f"array data is not base64: length {n_b64} is not a multiple of 4")
         nbytes = n_b64 // 4 * 3 - self.data[-2:].count("=") if n_b64 else 0
         if nbytes % self.point_stride:
-            raise ValueError(
-                f"array data holds {nbytes} bytes, not a multiple of point_stride {self.point_stride}"
-            )
+            raise ValueError(f"array data holds {nbytes} bytes, not a multiple of point_stride {self.point_stride}")
         return self
 
     @property
@@ -103,9 +101,10 @@ class PackedPoints(BaseModel):
     def column(self, *names: str, dtype: type = np.float64) -> np.ndarray:
         """(N, len(names)) array of the named fields, cast to ``dtype``."""
         rec = self.to_records()
-        missing = [n for n in names if n not in rec.dtype.names]
+        have = rec.dtype.names or ()
+        missing = [n for n in names if n not in have]
         if missing:
-            raise KeyError(f"packed points have no field(s) {missing}; fields are {list(rec.dtype.names)}")
+            raise KeyError(f"packed points have no field(s) {missing}; fields are {list(have)}")
         return np.stack([rec[n].astype(dtype) for n in names], axis=-1)
 
     def xyz(self) -> np.ndarray:

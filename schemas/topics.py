@@ -52,7 +52,9 @@ class Topic:
 
     def match(self, key: str, prefix: str = DEFAULT_PREFIX) -> dict[str, str] | None:
         """The names in ``key`` if it is this topic, else None."""
-        pattern = "^" + re.escape(prefix + "/") + re.sub(r"\\\{(\w+)\\\}", r"(?P<\1>[^/]+)", re.escape(self.template)) + "$"
+        pattern = (
+            "^" + re.escape(prefix + "/") + re.sub(r"\\\{(\w+)\\\}", r"(?P<\1>[^/]+)", re.escape(self.template)) + "$"
+        )
         m = re.match(pattern, key)
         return m.groupdict() if m else None
 

@@ -27,7 +27,6 @@ M = TypeVar("M", bound=Message)
 T = TypeVar("T")
 
 
-
 def open_session(settings: BusSettings) -> zenoh.Session:
     """A Zenoh session for these settings; the caller closes it."""
     return zenoh.open(settings.zenoh_config())
@@ -264,9 +263,7 @@ class Queryable(Generic[M]):
         self._worker.join()
 
 
-def request(
-    session: zenoh.Session, key: str, message: Message, reply_model: type[M], *, timeout: float = 5.0
-) -> M:
+def request(session: zenoh.Session, key: str, message: Message, reply_model: type[M], *, timeout: float = 5.0) -> M:
     """Ask the queryable on ``key``; the first good reply, or RequestTimeout / RequestFailed."""
     replies = session.get(
         key,

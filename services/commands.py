@@ -11,7 +11,7 @@ from pathlib import Path
 from schemas import codec, topics
 from schemas.messages import MESSAGE_TYPES
 from services import mcapfile
-from services.recorder import COMPRESSIONS, DEFAULT_COMPRESSION, RecordOptions, Recorder
+from services.recorder import COMPRESSIONS, DEFAULT_COMPRESSION, Recorder, RecordOptions
 from services.replay import ReplayOptions, replay
 from services.runtime import Service, install_stop_signals
 from services.settings import BusSettings, add_bus_arguments, settings_from_args
@@ -60,8 +60,12 @@ def add_record_arguments(p: argparse.ArgumentParser) -> None:
 def run_record(args: argparse.Namespace) -> int:
     settings = settings_from_args(args)
     options = RecordOptions(
-        out=args.out, key_exprs=tuple(args.topics), compression=args.compression, chunk_size=args.chunk_size,
-        split_size=args.split_size, split_duration=args.split_duration,
+        out=args.out,
+        key_exprs=tuple(args.topics),
+        compression=args.compression,
+        chunk_size=args.chunk_size,
+        split_size=args.split_size,
+        split_duration=args.split_duration,
     )
     with Service("recorder", settings) as svc:
         recorder = Recorder(svc.session, settings, options)
@@ -71,7 +75,10 @@ def run_record(args: argparse.Namespace) -> int:
         print(f"recording {', '.join(options.key_exprs or (settings.prefix + '/**',))} to {args.out}", flush=True)
         deadline = None if args.duration is None else time.monotonic() + args.duration
         while not svc.stop_event.wait(0.5):
-            own = {topics.STATUS.key(settings.prefix, service="recorder"), topics.ERROR.key(settings.prefix, service="recorder")}
+            own = {
+                topics.STATUS.key(settings.prefix, service="recorder"),
+                topics.ERROR.key(settings.prefix, service="recorder"),
+            }
             svc.counters["recorded"] = sum(n for k, n in recorder.sink.counts.items() if k not in own)
             svc.counters["rejected_recorded"] = sum(recorder.sink.rejected.values())
             if deadline is not None and time.monotonic() >= deadline:
@@ -118,8 +125,13 @@ def add_replay_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--topics", nargs="+", default=[], metavar="KEYEXPR")
     p.add_argument("--remap", action="append", type=_remap, default=[], metavar="FROM:TO")
     p.add_argument("--through-services", action="store_true", help="re-run the camera clouds through the services")
-    p.add_argument("--wait-for", action="append", default=[], metavar="NAME",
-                   help="wait for NAME's liveliness token before publishing (repeatable)")
+    p.add_argument(
+        "--wait-for",
+        action="append",
+        default=[],
+        metavar="NAME",
+        help="wait for NAME's liveliness token before publishing (repeatable)",
+    )
     add_bus_arguments(p)
 
 
@@ -130,8 +142,12 @@ def run_replay(args: argparse.Namespace) -> int:
         return run_regression(args)
     settings = settings_from_args(args)
     options = ReplayOptions(
-        path=args.file, rate=args.rate, loop=args.loop, start_offset=args.start_offset,
-        key_exprs=tuple(args.topics), remap=tuple(args.remap),
+        path=args.file,
+        rate=args.rate,
+        loop=args.loop,
+        start_offset=args.start_offset,
+        key_exprs=tuple(args.topics),
+        remap=tuple(args.remap),
     )
     with Service("replay", settings) as svc:
         if args.wait_for:

@@ -110,8 +110,11 @@ class McapSink:
             publish = message.stamp if message is not None else sample.recv_ns
             seq = message.seq if message is not None else 0
             self._writer.add_message(
-                channel_id=channel_id, log_time=sample.recv_ns, data=sample.payload,
-                publish_time=publish, sequence=seq % 2**32,
+                channel_id=channel_id,
+                log_time=sample.recv_ns,
+                data=sample.payload,
+                publish_time=publish,
+                sequence=seq % 2**32,
             )
             self._dirty = True
             self._bytes += len(sample.payload)
@@ -146,7 +149,9 @@ class McapSink:
         if rejected:
             metadata[REJECTED] = "true"
         channel_id = self._writer.register_channel(
-            topic=sample.key, message_encoding="json" if not rejected else "", schema_id=schema_id,
+            topic=sample.key,
+            message_encoding="json" if not rejected else "",
+            schema_id=schema_id,
             metadata=metadata,
         )
         self._ch.channels[ident] = channel_id

@@ -144,8 +144,13 @@ class Service:
 
         return self.own(
             bus.Subscription(
-                self.session, key_expr, guarded, model=model, on_error=self._on_decode_error,
-                maxlen=maxlen, per_key=per_key,
+                self.session,
+                key_expr,
+                guarded,
+                model=model,
+                on_error=self._on_decode_error,
+                maxlen=maxlen,
+                per_key=per_key,
             )
         )
 

@@ -55,11 +55,19 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     group = parser.add_argument_group("Zenoh network")
     group.add_argument("--mode", choices=("peer", "client", "router"), default="peer", help="Zenoh mode")
     group.add_argument(
-        "--connect", "-e", action="append", default=[], metavar="ENDPOINT",
+        "--connect",
+        "-e",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
         help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)",
     )
     group.add_argument(
-        "--listen", "-l", action="append", default=[], metavar="ENDPOINT",
+        "--listen",
+        "-l",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
         help="endpoint to listen on (default: an ephemeral port on 127.0.0.1)",
     )
     group.add_argument("--config", dest="zenoh_config", type=Path, help="a Zenoh JSON5 config file")

@@ -1,7 +1,7 @@
 """A publisher process for service-level tests: waits for a peer's liveliness, then publishes a message mix.
 
-    python tests/busproc.py --connect tcp/127.0.0.1:PORT --prefix P --wait-for recorder [--clouds 3] [--small 20]
-      [--period 0.05] [--forever]
+python tests/busproc.py --connect tcp/127.0.0.1:PORT --prefix P --wait-for recorder [--clouds 3] [--small 20]
+  [--period 0.05] [--forever]
 """
 
 from __future__ import annotations
@@ -13,11 +13,11 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from factories import message_mix  # noqa: E402
+from factories import message_mix
 
-from schemas import codec  # noqa: E402
-from services import bus  # noqa: E402
-from services.settings import BusSettings  # noqa: E402
+from schemas import codec
+from services import bus
+from services.settings import BusSettings
 
 
 def main() -> int:
@@ -31,7 +31,10 @@ def main() -> int:
     p.add_argument("--forever", action="store_true", help="repeat the mix until killed")
     args = p.parse_args()
     settings = BusSettings(mode="peer", connect=(args.connect,), prefix=args.prefix)
-    mix = [(key, codec.encode(msg), codec.encoding_of(msg)) for key, msg in message_mix(args.prefix, args.clouds, args.small)]
+    mix = [
+        (key, codec.encode(msg), codec.encoding_of(msg))
+        for key, msg in message_mix(args.prefix, args.clouds, args.small)
+    ]
     session = bus.open_session(settings)
     try:
         alive = bus.Liveliness(session, args.prefix)

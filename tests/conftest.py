@@ -12,6 +12,7 @@ from procs import Proc, free_port, wait_port
 from services import bus
 from services.settings import BusSettings
 
+
 @pytest.fixture
 def prefix() -> str:
     return f"tgtest-{uuid.uuid4().hex[:8]}"
@@ -47,5 +48,3 @@ def session(router: str, prefix: str) -> Iterator[object]:
         yield s
     finally:
         s.close()
-
-

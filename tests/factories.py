@@ -12,8 +12,8 @@ from schemas.messages import (
     CameraCloud,
     CameraIntrinsics,
     Message,
-    ServiceStatus,
     ServiceState,
+    ServiceStatus,
 )
 from schemas.topics import CAMERA, STATE, STATUS
 
@@ -55,8 +55,12 @@ def agent_state(seq: int, vehicle: str = "alpha") -> AgentState:
 
 def service_status(seq: int, service: str = "planner") -> ServiceStatus:
     return ServiceStatus(
-        stamp=1_700_000_000_000_000_000 + seq, seq=seq, service=service, state=ServiceState.UP,
-        uptime=float(seq), counters={"received": seq},
+        stamp=1_700_000_000_000_000_000 + seq,
+        seq=seq,
+        service=service,
+        state=ServiceState.UP,
+        uptime=float(seq),
+        counters={"received": seq},
     )
 
 

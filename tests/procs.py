@@ -42,9 +42,8 @@ class Proc:
         self.err_path = tmp / f"{name}.err"
         cmd = [sys.executable, "-m", "services.cli", *args] if module else [sys.executable, *args]
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-        self.popen = subprocess.Popen(
-            cmd, cwd=ROOT, env=env, stdout=open(self.out_path, "wb"), stderr=open(self.err_path, "wb")
-        )
+        with open(self.out_path, "wb") as out, open(self.err_path, "wb") as err:
+            self.popen = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=out, stderr=err)  # the child keeps its copies
 
     def signal(self, sig: int) -> None:
         if self.popen.poll() is None:

@@ -159,10 +159,12 @@ def test_service_status_errors_and_liveliness(router, prefix, pair):
     a, _ = pair
     statuses: list[ServiceStatus] = []
     reports: list[ErrorReport] = []
-    sub_s = bus.Subscription(a, topics.STATUS.key(prefix, service="echo"), lambda k, m: statuses.append(m),
-                             model=ServiceStatus)
-    sub_e = bus.Subscription(a, topics.ERROR.key(prefix, service="echo"), lambda k, m: reports.append(m),
-                             model=ErrorReport)
+    sub_s = bus.Subscription(
+        a, topics.STATUS.key(prefix, service="echo"), lambda k, m: statuses.append(m), model=ServiceStatus
+    )
+    sub_e = bus.Subscription(
+        a, topics.ERROR.key(prefix, service="echo"), lambda k, m: reports.append(m), model=ErrorReport
+    )
     alive = bus.Liveliness(a, prefix)
     key = topics.STATE.key(prefix, vehicle="alpha")
     handled = threading.Event()

@@ -78,11 +78,19 @@ def packed(draw: st.DrawFn, with_rgb: bool | None = None) -> PackedPoints:
 @st.composite
 def pipe_models(draw: st.DrawFn) -> PipeModel:
     return PipeModel(
-        shape=draw(st.sampled_from(list(ShapeKind))), method=draw(st.sampled_from(["fit", "pca"])),
-        axis_point=draw(vectors()), axis_direction=draw(vectors()), radius=draw(st.floats(0, 1)),
-        length=draw(st.floats(0, 10)), ends=(draw(vectors()), draw(vectors())), center_of_mass=draw(vectors()),
-        visible_arc=draw(st.floats(0, 6.3)), residual=draw(st.floats(0, 1)), inlier_ratio=draw(unit),
-        point_count=draw(st.integers(0, 10**6)), note=draw(st.text(max_size=20)),
+        shape=draw(st.sampled_from(list(ShapeKind))),
+        method=draw(st.sampled_from(["fit", "pca"])),
+        axis_point=draw(vectors()),
+        axis_direction=draw(vectors()),
+        radius=draw(st.floats(0, 1)),
+        length=draw(st.floats(0, 10)),
+        ends=(draw(vectors()), draw(vectors())),
+        center_of_mass=draw(vectors()),
+        visible_arc=draw(st.floats(0, 6.3)),
+        residual=draw(st.floats(0, 1)),
+        inlier_ratio=draw(unit),
+        point_count=draw(st.integers(0, 10**6)),
+        note=draw(st.text(max_size=20)),
     )
 
 
@@ -90,43 +98,73 @@ def pipe_models(draw: st.DrawFn) -> PipeModel:
 def grasp_candidates(draw: st.DrawFn) -> GraspCandidates:
     cands = tuple(
         GraspCandidate(
-            id=i, T_frame_grasp=draw(poses()), approach=draw(vectors()), closing=draw(vectors()),
-            T_frame_pregrasp=draw(poses()), axial=draw(finite), angle=draw(finite), width=draw(st.floats(0, 1)),
+            id=i,
+            T_frame_grasp=draw(poses()),
+            approach=draw(vectors()),
+            closing=draw(vectors()),
+            T_frame_pregrasp=draw(poses()),
+            axial=draw(finite),
+            angle=draw(finite),
+            width=draw(st.floats(0, 1)),
             scores=GraspScores(support=draw(unit), fit=draw(unit), com=draw(unit), normal=draw(unit), total=draw(unit)),
         )
         for i in range(draw(st.integers(0, 3)))
     )
-    return GraspCandidates(stamp=draw(stamps), seq=draw(st.integers(0, 10**9)), pipe=draw(pipe_models()),
-                           candidates=cands, seconds=draw(st.floats(0, 10)))
+    return GraspCandidates(
+        stamp=draw(stamps),
+        seq=draw(st.integers(0, 10**9)),
+        pipe=draw(pipe_models()),
+        candidates=cands,
+        seconds=draw(st.floats(0, 10)),
+    )
 
 
 @st.composite
 def reach_reports(draw: st.DrawFn) -> ReachReport:
     results = tuple(
         CandidateReach(
-            candidate_id=i, reachable=draw(st.booleans()), grasp_joints=tuple(draw(st.lists(finite, max_size=6))),
-            manipulability=draw(st.floats(0, 1)), capsules=tuple(draw(st.lists(capsules(), max_size=2))),
+            candidate_id=i,
+            reachable=draw(st.booleans()),
+            grasp_joints=tuple(draw(st.lists(finite, max_size=6))),
+            manipulability=draw(st.floats(0, 1)),
+            capsules=tuple(draw(st.lists(capsules(), max_size=2))),
             reason=draw(st.text(max_size=20)),
         )
         for i in range(draw(st.integers(0, 3)))
     )
     arm = ArmReach(arm=draw(names), shoulder=draw(vectors()), reach=draw(st.floats(0, 2)), results=results)
-    return ReachReport(stamp=draw(stamps), vehicle=draw(names), candidates_seq=draw(st.integers(0, 100)),
-                       T_world_vehicle=draw(poses()), hull=tuple(draw(st.lists(capsules(), max_size=3))), arms=(arm,))
+    return ReachReport(
+        stamp=draw(stamps),
+        vehicle=draw(names),
+        candidates_seq=draw(st.integers(0, 100)),
+        T_world_vehicle=draw(poses()),
+        hull=tuple(draw(st.lists(capsules(), max_size=3))),
+        arms=(arm,),
+    )
 
 
 @st.composite
 def assignments(draw: st.DrawFn) -> GraspAssignment:
     arms = tuple(
         ArmAssignment(
-            vehicle=draw(names), arm=draw(names), candidate_id=i, T_world_grasp=draw(poses()),
-            T_world_pregrasp=draw(poses()), grasp_joints=(0.1,) * 6, pregrasp_joints=(0.2,) * 6, axial=draw(finite),
-            load_share=draw(unit), manipulability=draw(st.floats(0, 1)), score=draw(unit),
+            vehicle=draw(names),
+            arm=draw(names),
+            candidate_id=i,
+            T_world_grasp=draw(poses()),
+            T_world_pregrasp=draw(poses()),
+            grasp_joints=(0.1,) * 6,
+            pregrasp_joints=(0.2,) * 6,
+            axial=draw(finite),
+            load_share=draw(unit),
+            manipulability=draw(st.floats(0, 1)),
+            score=draw(unit),
         )
         for i in range(draw(st.integers(0, 2)))
     )
     return GraspAssignment(
-        stamp=draw(stamps), status=draw(st.sampled_from(list(AssignmentStatus))), arms=arms,
+        stamp=draw(stamps),
+        status=draw(st.sampled_from(list(AssignmentStatus))),
+        arms=arms,
         reasons=tuple(draw(st.lists(st.text(max_size=30), max_size=2))),
         margins=(Margin(constraint="separation", value=draw(finite), limit=1.0),),
         objective=ObjectiveTerms(quality=1.0, load_sharing=-0.1, bending=-0.2, manipulability=0.3, total=1.0),
@@ -136,17 +174,25 @@ def assignments(draw: st.DrawFn) -> GraspAssignment:
 @st.composite
 def pipe_clouds(draw: st.DrawFn) -> PipeCloud:
     return PipeCloud(
-        stamp=draw(stamps), sources=("alpha",), source_stamps=(draw(stamps),), found=draw(st.booleans()),
-        reason=draw(st.text(max_size=30)), points=draw(packed()),
+        stamp=draw(stamps),
+        sources=("alpha",),
+        source_stamps=(draw(stamps),),
+        found=draw(st.booleans()),
+        reason=draw(st.text(max_size=30)),
+        points=draw(packed()),
         stages=(StageReport(name="colour", points_in=10, points_out=3, seconds=draw(st.floats(0, 1))),),
     )
 
 
 ANY_MESSAGE = st.one_of(
-    grasp_candidates(), reach_reports(), assignments(), pipe_clouds(),
+    grasp_candidates(),
+    reach_reports(),
+    assignments(),
+    pipe_clouds(),
     st.builds(PlanRequest, points=packed()),
     st.builds(ErrorReport, service=names, key=names, kind=names, detail=st.text(max_size=40)),
-    st.integers(0, 100).map(agent_state), st.integers(0, 100).map(service_status),
+    st.integers(0, 100).map(agent_state),
+    st.integers(0, 100).map(service_status),
 )
 
 

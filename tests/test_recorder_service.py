@@ -8,10 +8,10 @@ from pathlib import Path
 
 import pytest
 from factories import message_mix
+from procs import Proc, start, wait_alive
 
 from schemas import codec
 from services import bus, mcapfile
-from procs import Proc, start, wait_alive
 
 pytestmark = [pytest.mark.service]
 
@@ -19,8 +19,11 @@ pytestmark = [pytest.mark.service]
 def _publisher(procs: list[Proc], tmp: Path, router: str, prefix: str, *extra: str) -> Proc:
     script = str(Path(__file__).with_name("busproc.py"))
     return start(
-        procs, tmp, f"pub{len(procs)}",
-        [script, "--connect", router, "--prefix", prefix, "--wait-for", "recorder", *extra], module=False,
+        procs,
+        tmp,
+        f"pub{len(procs)}",
+        [script, "--connect", router, "--prefix", prefix, "--wait-for", "recorder", *extra],
+        module=False,
     )
 
 
@@ -43,7 +46,9 @@ def test_recorder_keeps_every_message_byte_for_byte(tmp_path, router, prefix, se
     d = mcapfile.info(out)
     assert d["metadata"]["twingrasp.mission"]["prefix"] == prefix
     assert {c["schema"] for c in d["channels"] if c["topic"] in data_keys} == {
-        "AgentState", "ServiceStatus", "CameraCloud"
+        "AgentState",
+        "ServiceStatus",
+        "CameraCloud",
     }
 
 
@@ -121,15 +126,41 @@ def test_record_replay_record_keeps_order_and_timing(tmp_path, router, prefix, s
 
     second = tmp_path / "second.mcap"
     rec2 = start(
-        procs, tmp_path, "rec2",
-        ["record", str(second), "--connect", router, "--prefix", prefix, "--topics", f"{prefix}/alpha/**",
-         f"{prefix}/beta/**", f"{prefix}/planner/**"],
+        procs,
+        tmp_path,
+        "rec2",
+        [
+            "record",
+            str(second),
+            "--connect",
+            router,
+            "--prefix",
+            prefix,
+            "--topics",
+            f"{prefix}/alpha/**",
+            f"{prefix}/beta/**",
+            f"{prefix}/planner/**",
+        ],
     )
     wait_alive(session, prefix, "recorder")
     rp = start(
-        procs, tmp_path, "replay",
-        ["replay", str(first), "--connect", router, "--prefix", prefix, "--wait-for", "recorder",
-         "--topics", f"{prefix}/alpha/**", f"{prefix}/beta/**", f"{prefix}/planner/**"],
+        procs,
+        tmp_path,
+        "replay",
+        [
+            "replay",
+            str(first),
+            "--connect",
+            router,
+            "--prefix",
+            prefix,
+            "--wait-for",
+            "recorder",
+            "--topics",
+            f"{prefix}/alpha/**",
+            f"{prefix}/beta/**",
+            f"{prefix}/planner/**",
+        ],
     )
     assert rp.wait(120) == 0, rp.stderr
     _wait_recorded(session, prefix, len(expected))
