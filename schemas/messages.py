@@ -113,6 +113,7 @@ class ArmState(BaseModel):
     joint_names: tuple[str, ...] = Field(description="revolute joints base to tip")
     joints: tuple[float, ...] = Field(description="joint angles in the arm's reported convention [rad]")
     T_vehicle_armbase: Pose = Field(description="arm mount: pose of the arm base in the vehicle body frame (FRD)")
+    links: tuple[Capsule, ...] = Field(default=(), description="link collision capsules at these joints, world [m]")
 
 
 class AgentState(Message):
@@ -122,6 +123,7 @@ class AgentState(Message):
     frame_id: Literal["world"] = Field(default="world", description="frame of T_world_vehicle")
     T_world_vehicle: Pose = Field(description="pose of the vehicle body frame (FRD) in 'world' (NED) [m]")
     arms: tuple[ArmState, ...] = Field(description="the vehicle's arms")
+    hull: tuple[Capsule, ...] = Field(default=(), description="hull collision capsules at T_world_vehicle, world [m]")
     health: Health = Field(default=Health.OK, description="overall health")
     phase: TaskPhase = Field(default=TaskPhase.IDLE, description="progress on the current plan")
     plan_seq: int | None = Field(default=None, description="seq of the GraspAssignment being carried out")

@@ -286,6 +286,31 @@ def request(session: zenoh.Session, key: str, message: Message, reply_model: typ
     raise RequestTimeout(f"{key}: no reply within {timeout:.1f} s (is the service running?)")
 
 
+def gather(
+    session: zenoh.Session, key_expr: str, message: Message, reply_model: type[M], *, timeout: float = 5.0
+) -> tuple[list[M], list[str]]:
+    """Ask every queryable matching ``key_expr``; (good replies, error texts) once all answered or time ran out."""
+    replies = session.get(
+        key_expr,
+        payload=codec.encode(message),
+        encoding=codec.encoding_of(message),
+        timeout=timeout,
+        congestion_control=zenoh.CongestionControl.BLOCK,
+        consolidation=zenoh.ConsolidationMode.NONE,
+    )
+    good: list[M] = []
+    errors: list[str] = []
+    for reply in replies:
+        if reply.ok is not None:
+            try:
+                good.append(codec.decode(reply.ok.payload.to_bytes(), reply_model))
+            except codec.DecodeError as exc:
+                errors.append(f"{reply.ok.key_expr}: {exc}")
+        elif reply.err is not None:
+            errors.append(reply.err.payload.to_bytes().decode("utf-8", "replace"))
+    return good, errors
+
+
 class Liveliness:
     """Tracks which names hold a liveliness token under ``<prefix>/*/alive``."""
 

@@ -1,0 +1,289 @@
+"""The vehicle agent process: one simulated Girona 500 + Bravo 7 on the bus.
+
+It holds a liveliness token ``<vehicle>/alive``, publishes AgentState at 10 Hz on ``<vehicle>/state``, answers
+``<vehicle>/reach`` (GraspCandidates in, ReachReport out, from its own body and arms), streams its simulated
+stereo camera on ``<vehicle>/camera/points`` when it is placed in a simulated tank, and carries out the
+``assignment/plan``: the approach (pre-grasp) pose first, then the grasp, reporting its phase and joints.
+
+The station of a vehicle in the vehicle file is given for the reference pipe centre ``REFERENCE_PIPE_CENTRE``;
+in a simulated tank the vehicle hovers at the same place relative to the tank's pipe.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from agents.body import hull_capsules, link_capsules
+from agents.kinematics import from_reported
+from agents.missions import load_mission
+from agents.reach import ReachError, execute_plan_steps, reach_maps_for, reach_report
+from agents.vehicle import DEFAULT_VEHICLES_FILE, ArmConfig, VehicleConfig, load_vehicles, vehicle_by_name
+from schemas import topics
+from schemas.geometry import Capsule, Pose
+from schemas.messages import (
+    AgentState,
+    ArmState,
+    AssignmentStatus,
+    CameraCloud,
+    GraspAssignment,
+    GraspCandidates,
+    Health,
+    ReachReport,
+    TaskPhase,
+)
+from services.runtime import Service
+from services.settings import BusSettings, add_bus_arguments, settings_from_args
+
+if TYPE_CHECKING:
+    from agents.scene import Scenario
+
+log = logging.getLogger(__name__)
+
+REFERENCE_PIPE_CENTRE = np.array([2.0, 0.0, 3.0])  # world NED [m], see agents/default_vehicles.toml
+# The camera: at the bow, below the hull line, looking forward and steeply down at the work area.
+CAMERA_IN_BODY = (0.75, 0.0, 0.25)  # body FRD [m]
+CAMERA_PITCH = float(np.deg2rad(72.0))  # downward tilt of the optical axis [rad]
+
+
+@dataclass(frozen=True)
+class AgentOptions:
+    name: str
+    vehicles_file: Path = DEFAULT_VEHICLES_FILE
+    scenario: str | None = None  # a mission (name or TOML file, agents/missions): its tank; None: no camera
+    camera_rate: float = 2.0  # Hz
+    resolution: str = "640x480"
+    seed: int = 0
+    state_rate: float = 10.0  # Hz
+    execution_steps: int = 20
+    step_period: float = 0.05  # s between commanded arm configurations while executing
+
+
+class SimCamera:
+    """The vehicle's camera in a simulated tank."""
+
+    def __init__(self, scenario: Scenario, resolution: str, seed: int) -> None:
+        from agents.camera import intrinsics_for
+        from agents.scene import build_tank
+
+        self.scenario = scenario
+        self.tank = build_tank(self.scenario)
+        self.intrinsics = intrinsics_for(resolution)
+        self.seed = seed
+
+    @property
+    def pipe_centre(self) -> np.ndarray | None:
+        return None if self.scenario.pipe is None else np.asarray(self.scenario.pipe.center, dtype=float)
+
+    def frame(self, T_world_vehicle: np.ndarray, vehicle: str, stamp: int, seq: int) -> CameraCloud:
+        from agents.camera import camera_cloud_message, render
+        from agents.scene import camera_pose
+
+        p = T_world_vehicle[:3, :3] @ np.asarray(CAMERA_IN_BODY) + T_world_vehicle[:3, 3]
+        yaw = float(np.arctan2(T_world_vehicle[1, 0], T_world_vehicle[0, 0]))
+        T_world_camera = camera_pose(tuple(p), yaw, CAMERA_PITCH)
+        f = render(self.tank, T_world_camera, self.intrinsics, self.scenario.water, self.seed + seq)
+        return camera_cloud_message(f, vehicle, T_world_camera, self.intrinsics, stamp, seq)
+
+
+def station_in_tank(vehicle: VehicleConfig, pipe_centre: np.ndarray | None) -> VehicleConfig:
+    """The vehicle moved with the tank's pipe (stations are given for REFERENCE_PIPE_CENTRE)."""
+    if pipe_centre is None:
+        return vehicle
+    T = vehicle.T_world_vehicle.copy()
+    T[:3, 3] += pipe_centre - REFERENCE_PIPE_CENTRE
+    return vehicle.with_pose(T)
+
+
+class Agent:
+    """A vehicle's state and behaviour; the bus entities belong to the Service it runs in."""
+
+    def __init__(self, svc: Service, vehicle: VehicleConfig, options: AgentOptions, camera: SimCamera | None):
+        self.svc = svc
+        self.vehicle = vehicle
+        self.options = options
+        self.camera = camera
+        self.maps = reach_maps_for(vehicle)
+        self.hull = hull_capsules(vehicle.hull, vehicle.T_world_vehicle, f"{vehicle.name}/")
+        self.joints = {arm.name: tuple(float(x) for x in arm.zero_offsets) for arm in vehicle.arms}
+        self.phase = TaskPhase.IDLE
+        self.plan_seq: int | None = None
+        self.detail = ""
+        self._lock = threading.Lock()
+        self._abort = threading.Event()
+        self._executor: threading.Thread | None = None
+        p = svc.prefix
+        self.state_pub = svc.publisher(topics.STATE.key(p, vehicle=vehicle.name), AgentState)
+        self.camera_pub = svc.publisher(topics.CAMERA.key(p, vehicle=vehicle.name), CameraCloud)
+        self.state_seq = 0
+        self.camera_seq = 0
+
+    # ------------------------------------------------------------------------------------ state, camera
+
+    def _links(self, arm: ArmConfig, joints: tuple[float, ...]) -> tuple[Capsule, ...]:
+        kin = arm.kinematics()
+        q = from_reported(np.asarray(joints), arm.zero_offsets, kin)
+        T_world_armbase = self.vehicle.T_world_vehicle @ arm.mount.matrix()
+        return link_capsules(kin.frames(q), T_world_armbase, arm.link_radius, f"{self.vehicle.name}/{arm.name}/")
+
+    def state(self) -> AgentState:
+        with self._lock:
+            arms = tuple(
+                ArmState(
+                    arm=arm.name,
+                    joint_names=arm.joint_names,
+                    joints=self.joints[arm.name],
+                    T_vehicle_armbase=arm.mount.pose(),
+                    links=self._links(arm, self.joints[arm.name]),
+                )
+                for arm in self.vehicle.arms
+            )
+            msg = AgentState(
+                stamp=time.time_ns(),
+                seq=self.state_seq,
+                vehicle=self.vehicle.name,
+                T_world_vehicle=Pose.of_matrix(self.vehicle.T_world_vehicle),
+                arms=arms,
+                hull=self.hull,
+                health=Health.OK if self.phase != TaskPhase.FAILED else Health.DEGRADED,
+                phase=self.phase,
+                plan_seq=self.plan_seq,
+                detail=self.detail,
+            )
+            self.state_seq += 1
+        return msg
+
+    def state_loop(self) -> None:
+        period = 1.0 / self.options.state_rate
+        while not self.svc.stop_event.wait(period):
+            self.state_pub.put(self.state())
+
+    def camera_loop(self) -> None:
+        if self.camera is None:
+            return
+        period = 1.0 / self.options.camera_rate
+        next_due = time.monotonic()
+        while not self.svc.stop_event.is_set():
+            t0 = time.monotonic()
+            try:
+                cloud = self.camera.frame(
+                    self.vehicle.T_world_vehicle, self.vehicle.name, time.time_ns(), self.camera_seq
+                )
+            except Exception as exc:  # a render failure is reported; the camera keeps trying
+                self.svc.report_error(self.camera_pub.key, exc)
+            else:
+                self.camera_pub.put(cloud)
+                self.camera_seq += 1
+                self.svc.counters["frames"] += 1
+                self.svc.counters["render_ms"] = int((time.monotonic() - t0) * 1e3)
+            next_due = max(next_due + period, time.monotonic())
+            self.svc.stop_event.wait(max(0.0, next_due - time.monotonic()))
+
+    # ------------------------------------------------------------------------------------ reach
+
+    def on_reach(self, candidates: GraspCandidates) -> ReachReport:
+        self.svc.counters["reach_queries"] += 1
+        try:
+            return reach_report(self.vehicle, candidates, self.maps, stamp=time.time_ns(), seq=candidates.seq)
+        except ReachError as exc:
+            self.svc.report_error(topics.REACH.key(self.svc.prefix, vehicle=self.vehicle.name), exc)
+            raise
+
+    # ------------------------------------------------------------------------------------ plans
+
+    def on_plan(self, _key: str, plan: GraspAssignment) -> None:
+        mine = [a for a in plan.arms if a.vehicle == self.vehicle.name]
+        if plan.status != AssignmentStatus.OPTIMAL:
+            if self._executor is not None and self._executor.is_alive():
+                self._abort.set()
+            with self._lock:
+                if self.phase in (TaskPhase.APPROACHING, TaskPhase.GRASPING, TaskPhase.GRASPED):
+                    self.phase = TaskPhase.ABORTED
+                    self.detail = f"plan {plan.seq} {plan.status.value}: {'; '.join(plan.reasons)}"
+            return
+        if not mine:
+            return
+        with self._lock:
+            busy = self.phase in (TaskPhase.APPROACHING, TaskPhase.GRASPING, TaskPhase.GRASPED)
+        if busy:
+            return  # one grasp at a time: a newer optimal plan does not interrupt a running execution
+        self._abort.clear()
+        self._executor = threading.Thread(
+            target=self._execute, args=(plan, mine), daemon=True, name=f"{self.vehicle.name}:execute"
+        )
+        self._executor.start()
+
+    def _execute(self, plan: GraspAssignment, mine: list) -> None:  # type: ignore[type-arg]
+        with self._lock:
+            self.plan_seq = plan.seq
+        results = []
+        steppers = [
+            execute_plan_steps(self.vehicle, a, self.joints[a.arm], steps=self.options.execution_steps) for a in mine
+        ]
+        for a, steps in zip(mine, steppers, strict=True):
+            for step in steps:
+                if self._abort.is_set():
+                    return
+                with self._lock:
+                    self.joints[a.arm] = step.joints
+                    self.phase = step.phase
+                    self.detail = step.detail
+                if step.done:
+                    results.append(bool(step.success))
+                    break
+                self.svc.stop_event.wait(self.options.step_period)
+        with self._lock:
+            self.phase = TaskPhase.GRASPED if all(results) else TaskPhase.FAILED
+        self.svc.counters["grasped" if all(results) else "failed"] += 1
+        self.state_pub.put(self.state())
+
+
+def main(settings: BusSettings, options: AgentOptions) -> None:
+    vehicle = vehicle_by_name(load_vehicles(options.vehicles_file), options.name)
+    camera = None
+    if options.scenario:
+        camera = SimCamera(load_mission(options.scenario).tank_scenario(), options.resolution, options.seed)
+    vehicle = station_in_tank(vehicle, camera.pipe_centre if camera else None)
+    with Service(vehicle.name, settings) as svc:
+        agent = Agent(svc, vehicle, options, camera)
+        svc.serve(topics.REACH.key(svc.prefix, vehicle=vehicle.name), GraspCandidates, agent.on_reach)
+        svc.subscribe(topics.PLAN.key(svc.prefix), GraspAssignment, agent.on_plan)
+        threads = [
+            threading.Thread(target=f, daemon=True, name=f"{vehicle.name}:{f.__name__}")
+            for f in (agent.state_loop, agent.camera_loop)
+        ]
+        for t in threads:
+            t.start()
+        svc.run_until_stopped()
+        for t in threads:
+            t.join(5.0)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--name", required=True, help="vehicle name (a [[vehicle]] of the vehicle file)")
+    p.add_argument("--vehicles", type=Path, default=DEFAULT_VEHICLES_FILE, help="vehicle file (TOML)")
+    p.add_argument("--scenario", help="mission (name or TOML) whose tank the camera sees (default: no camera)")
+    p.add_argument("--camera-rate", type=float, default=2.0, help="camera frames per second")
+    p.add_argument("--resolution", default="640x480", choices=("640x480", "1280x720"))
+    p.add_argument("--seed", type=int, default=0)
+    add_bus_arguments(p)
+
+
+def run(args: argparse.Namespace) -> int:
+    options = AgentOptions(
+        name=args.name,
+        vehicles_file=args.vehicles,
+        scenario=args.scenario,
+        camera_rate=args.camera_rate,
+        resolution=args.resolution,
+        seed=args.seed,
+    )
+    main(settings_from_args(args), options)
+    return 0

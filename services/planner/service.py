@@ -1,0 +1,84 @@
+"""The planner service: ``perception/pipe`` in, ``planner/candidates`` out; the same work on ``planner/plan``."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from schemas import topics
+from schemas.messages import GraspCandidates, PipeCloud, PlanRequest
+from services.planner import PlannerConfig, PlannerError, plan
+from services.runtime import Service
+from services.settings import BusSettings, add_bus_arguments, settings_from_args
+
+NAME = "planner"
+
+
+class PlannerNode:
+    def __init__(self, svc: Service, config: PlannerConfig) -> None:
+        self.svc = svc
+        self.config = config
+        self.seq = 0
+        self.pub = svc.publisher(topics.CANDIDATES.key(svc.prefix), GraspCandidates)
+
+    def _plan(self, points_msg: PipeCloud | PlanRequest, method: str = "fit") -> GraspCandidates:
+        result = plan(
+            points_msg.points.xyz(),
+            self.config,
+            method,  # type: ignore[arg-type]
+            frame_id=points_msg.frame_id,
+            stamp=time.time_ns(),
+            seq=self.seq,
+            pipe_stamp=points_msg.stamp,
+        )
+        self.seq += 1
+        self.svc.counters["plans"] += 1
+        if result.candidates:
+            self.svc.degraded_reasons.discard("no candidates")
+            self.svc.detail = f"{len(result.candidates)} candidates in {result.seconds:.3f} s"
+        else:
+            self.svc.degraded_reasons.add("no candidates")
+            self.svc.detail = f"no candidates: {result.note}"
+        return result
+
+    def on_pipe(self, key: str, pipe: PipeCloud) -> None:
+        if not pipe.found:
+            self.svc.counters["skipped_no_pipe"] += 1
+            return
+        try:
+            result = self._plan(pipe)
+        except PlannerError as exc:
+            self.svc.report_error(key, exc)
+            return
+        self.pub.put(result)
+
+    def on_request(self, request: PlanRequest) -> GraspCandidates:
+        self.svc.counters["requests"] += 1
+        return self._plan(request, request.method)
+
+
+def load_planner_config(path: Path | None) -> PlannerConfig:
+    if path is None:
+        return PlannerConfig()
+    from services.planner.config import load_config
+
+    return load_config(path)
+
+
+def main(settings: BusSettings, config: PlannerConfig | None = None) -> None:
+    with Service(NAME, settings) as svc:
+        node = PlannerNode(svc, config or PlannerConfig())
+        svc.subscribe(topics.PIPE.key(svc.prefix), PipeCloud, node.on_pipe, maxlen=1)
+        svc.serve(topics.PLAN_QUERY.key(svc.prefix), PlanRequest, node.on_request)
+        svc.run_until_stopped()
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--planner-config", type=Path, help="planner config (TOML or JSON)")
+    add_bus_arguments(p)
+
+
+def run(args: argparse.Namespace) -> int:
+    main(settings_from_args(args), load_planner_config(args.planner_config))
+    return 0
