@@ -8,7 +8,7 @@ from __future__ import annotations
 import tomllib
 from dataclasses import replace
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
@@ -35,6 +35,9 @@ class Mission(BaseModel):
     lose_vehicle: str | None = Field(default=None, description="vehicle stopped after the first plan")
     lost_for: float = Field(default=5.0, ge=0, description="seconds before the lost vehicle is restarted [s]")
     seed: int = Field(default=0, description="simulation seed")
+    perception: dict[str, Any] = Field(default_factory=dict, description="perception config overrides")
+    planner: dict[str, Any] = Field(default_factory=dict, description="planner config overrides")
+    assignment: dict[str, Any] = Field(default_factory=dict, description="assignment config overrides")
 
     def tank_scenario(self):  # -> agents.scene.Scenario
         from agents.scene import SCENARIOS

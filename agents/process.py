@@ -166,7 +166,7 @@ class Agent:
             self.state_pub.put(self.state())
 
     def camera_loop(self) -> None:
-        if self.camera is None:
+        if self.camera is None or self.options.camera_rate <= 0:
             return
         period = 1.0 / self.options.camera_rate
         next_due = time.monotonic()
@@ -270,7 +270,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--name", required=True, help="vehicle name (a [[vehicle]] of the vehicle file)")
     p.add_argument("--vehicles", type=Path, default=DEFAULT_VEHICLES_FILE, help="vehicle file (TOML)")
     p.add_argument("--scenario", help="mission (name or TOML) whose tank the camera sees (default: no camera)")
-    p.add_argument("--camera-rate", type=float, default=2.0, help="camera frames per second")
+    p.add_argument("--camera-rate", type=float, default=2.0, help="camera frames per second (0: no camera)")
     p.add_argument("--resolution", default="640x480", choices=("640x480", "1280x720"))
     p.add_argument("--seed", type=int, default=0)
     add_bus_arguments(p)

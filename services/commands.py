@@ -17,6 +17,13 @@ from services.runtime import Service, install_stop_signals
 from services.settings import BusSettings, add_bus_arguments, settings_from_args
 
 
+def _pair(text: str) -> tuple[str, str]:
+    key, sep, value = text.partition("=")
+    if not sep or not key:
+        raise SystemExit(f"error: --metadata wants KEY=VALUE, got {text!r}")
+    return key, value
+
+
 def _size(text: str) -> int:
     units = {"k": 1e3, "m": 1e6, "g": 1e9}
     t = text.strip().lower().rstrip("b")
@@ -54,6 +61,7 @@ def add_record_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--split-size", type=_size, help="start a new file after this many bytes (e.g. 500M)")
     p.add_argument("--split-duration", type=float, help="start a new file after this many seconds")
     p.add_argument("--duration", type=float, help="stop after this many seconds")
+    p.add_argument("--metadata", action="append", default=[], metavar="KEY=VALUE", help="mission metadata")
     add_bus_arguments(p)
 
 
@@ -66,6 +74,7 @@ def run_record(args: argparse.Namespace) -> int:
         chunk_size=args.chunk_size,
         split_size=args.split_size,
         split_duration=args.split_duration,
+        metadata=tuple(_pair(m) for m in args.metadata),
     )
     with Service("recorder", settings) as svc:
         recorder = Recorder(svc.session, settings, options)
@@ -125,6 +134,9 @@ def add_replay_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--topics", nargs="+", default=[], metavar="KEYEXPR")
     p.add_argument("--remap", action="append", type=_remap, default=[], metavar="FROM:TO")
     p.add_argument("--through-services", action="store_true", help="re-run the camera clouds through the services")
+    from services.regression import add_regression_arguments
+
+    add_regression_arguments(p)
     p.add_argument(
         "--wait-for",
         action="append",

@@ -9,9 +9,7 @@ chosen grasps, margins, timings, the recording) and draws a PNG.
 from __future__ import annotations
 
 import argparse
-import signal
-import socket
-import subprocess
+import json
 import sys
 import threading
 import time
@@ -28,16 +26,11 @@ from schemas.messages import (
     ServiceStatus,
     TaskPhase,
 )
+from services.children import Children, free_port
 from services.runtime import Service, install_stop_signals
 from services.settings import BusSettings
 
 SERVICES = ("perception", "planner", "assignment")
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 @dataclass
@@ -48,6 +41,9 @@ class Watch:
     plans: list[tuple[float, GraspAssignment]] = field(default_factory=list)  # (monotonic receive time, plan)
     candidates: GraspCandidates | None = None
     pipe: PipeCloud | None = None
+    candidates_by_seq: dict[int, GraspCandidates] = field(default_factory=dict)
+    pipes_by_stamp: dict[int, PipeCloud] = field(default_factory=dict)
+    final_states: dict[str, AgentState] | None = None  # vehicle states when the outcome was decided
     statuses: dict[str, ServiceStatus] = field(default_factory=dict)
     frames: int = 0
     changed: threading.Event = field(default_factory=threading.Event)
@@ -62,10 +58,29 @@ class Watch:
 
     def on_candidates(self, _k: str, m: GraspCandidates) -> None:
         self.candidates = m
+        self.candidates_by_seq[m.seq] = m
+        while len(self.candidates_by_seq) > 100:
+            self.candidates_by_seq.pop(next(iter(self.candidates_by_seq)))
 
     def on_pipe(self, _k: str, m: PipeCloud) -> None:
         if m.found:
             self.pipe = m
+            self.pipes_by_stamp[m.stamp] = m
+            while len(self.pipes_by_stamp) > 100:
+                self.pipes_by_stamp.pop(next(iter(self.pipes_by_stamp)))
+
+    def planned_on(self, plan: GraspAssignment | None) -> tuple[GraspCandidates | None, PipeCloud | None]:
+        """The candidates and pipe cloud a plan was made from (the newest ones when unknown)."""
+        if plan is None:
+            return self.candidates, self.pipe
+        cands = self.candidates_by_seq.get(plan.candidates_seq, self.candidates)
+        pipe = self.pipes_by_stamp.get(cands.pipe_stamp, self.pipe) if cands is not None else self.pipe
+        return cands, pipe
+
+    def shown_plan(self) -> GraspAssignment | None:
+        """The last optimal plan, else the last plan."""
+        optimal = [p for _, p in self.plans if p.status == AssignmentStatus.OPTIMAL]
+        return optimal[-1] if optimal else self.latest_plan()
 
     def on_status(self, _k: str, m: ServiceStatus) -> None:
         self.statuses[m.service] = m
@@ -88,45 +103,6 @@ class Watch:
         ]
         parts += [f"{v}: {self.states[v].phase.value if v in self.states else 'starting'}" for v in vehicles]
         return "  ".join(parts)
-
-
-class Children:
-    """The mission's processes; stopped newest first with SIGINT."""
-
-    def __init__(self, endpoint: str, prefix: str, logdir: Path) -> None:
-        self.common = ["--connect", endpoint, "--prefix", prefix]
-        self.logdir = logdir
-        self.procs: dict[str, subprocess.Popen[bytes]] = {}
-
-    def start(self, name: str, args: list[str]) -> None:
-        with open(self.logdir / f"{name}.log", "wb") as log:
-            self.procs[name] = subprocess.Popen(
-                [sys.executable, "-m", "services.cli", *args, *self.common], stdout=log, stderr=subprocess.STDOUT
-            )
-
-    def kill(self, name: str) -> None:
-        p = self.procs.pop(name)
-        p.kill()
-        p.wait()
-
-    def stop(self, name: str, timeout: float = 20.0) -> int | None:
-        p = self.procs.pop(name, None)
-        if p is None:
-            return None
-        if p.poll() is None:
-            p.send_signal(signal.SIGINT)
-        try:
-            return p.wait(timeout)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            return p.wait()
-
-    def dead(self) -> list[str]:
-        return [n for n, p in self.procs.items() if p.poll() is not None]
-
-    def stop_all(self) -> None:
-        for name in reversed(list(self.procs)):
-            self.stop(name)
 
 
 def run_mission(args: argparse.Namespace) -> int:
@@ -160,13 +136,18 @@ def run_mission(args: argparse.Namespace) -> int:
         alive = svc.liveliness()
         svc.announce()
         say(f"mission {mission.name}: {mission.description}")
-        children.start("recorder", ["record", str(out)])
+        children.start("recorder", ["record", str(out), "--metadata", f"mission={args.scenario}"])
         if not alive.wait_for({"recorder"}, 30):
             print("error: the recorder did not start; see " + str(logdir), file=sys.stderr)
             children.stop_all()
             return 1
         for name in SERVICES:
             extra = ["--vehicles", *vehicles] if name == "assignment" else []
+            overrides = getattr(mission, name)
+            if overrides:
+                cfg = logdir / f"{name}.json"
+                cfg.write_text(json.dumps(overrides))
+                extra += [f"--{name}-config", str(cfg)]
             children.start(name, [name, *extra])
         agent_args = [
             "--scenario",
@@ -231,6 +212,9 @@ def run_mission(args: argparse.Namespace) -> int:
             if not args.quiet and sys.stderr.isatty():
                 print(file=sys.stderr)
         finally:
+            watch.final_states = dict(watch.states)
+            for name in (*reversed(SERVICES), *vehicles, "recorder"):  # services first: no plan is withdrawn
+                children.stop(name)
             children.stop_all()
     from services.demo_report import draw_png, summary
 

@@ -68,7 +68,8 @@ def summary(
 ) -> str:
     lines = [f"mission {mission.name}: {outcome} after {seconds:.1f} s (expected {mission.expect})"]
     truth = mission.tank_scenario().pipe
-    c = watch.candidates
+    shown = watch.shown_plan()
+    c, pipe_cloud = watch.planned_on(shown)
     if c is not None and truth is not None:
         e = pipe_errors(
             c.pipe,
@@ -78,20 +79,18 @@ def summary(
             truth.outer_diameter / 2,
         )
         lines.append(
-            f"pipe: {c.pipe.shape.value}, radius {c.pipe.radius * 1e3:.1f} mm (true {truth.outer_diameter * 500:.1f}), "
-            f"visible length {c.pipe.length:.3f} m (true {truth.length:.3f}), fit residual {c.pipe.residual * 1e3:.2f} mm"
+            f"pipe: {c.pipe.shape.value}, radius {c.pipe.radius * 1e3:.1f} mm "
+            f"(true {truth.outer_diameter * 500:.1f}), visible length {c.pipe.length:.3f} m "
+            f"(true {truth.length:.3f}), fit residual {c.pipe.residual * 1e3:.2f} mm"
         )
         lines.append(
             f"  against ground truth: axis {e['axis_deg']:.2f} deg, axis position {e['axis_m'] * 1e3:.1f} mm, "
             f"radius {e['radius_m'] * 1e3:.1f} mm, ends {e['ends_m'] * 1e2:.1f} cm; {len(c.candidates)} candidates "
             f"in {c.seconds * 1e3:.0f} ms"
         )
-    if watch.pipe is not None:
-        st = ", ".join(f"{s.name} {s.points_out}/{s.points_in} {s.seconds * 1e3:.0f} ms" for s in watch.pipe.stages)
-        lines.append(f"perception ({', '.join(watch.pipe.sources)}): {st}")
-    optimal = [p for _, p in watch.plans if p.status == AssignmentStatus.OPTIMAL]
-    last = watch.latest_plan()
-    shown = optimal[-1] if optimal else last
+    if pipe_cloud is not None:
+        st = ", ".join(f"{s.name} {s.points_out}/{s.points_in} {s.seconds * 1e3:.0f} ms" for s in pipe_cloud.stages)
+        lines.append(f"perception ({', '.join(pipe_cloud.sources)}): {st}")
     if shown is not None:
         lines += _plan_lines(shown)
     if withdrawn_after is not None:
@@ -100,7 +99,7 @@ def summary(
             f"vehicle lost: plan withdrawn {withdrawn_after * 1e3:.0f} ms after {withdrawn.missing[0]} "
             f"vanished ({withdrawn.reasons[0]})"
         )
-    for v, st in sorted(watch.states.items()):
+    for v, st in sorted((watch.final_states or watch.states).items()):
         lines.append(f"{v}: {st.phase.value} {st.detail}")
     lines.append(f"recording: {recording} (twingrasp info {recording})")
     if png is not None:
@@ -117,15 +116,16 @@ def draw_png(watch: Watch, path: Path) -> None:
 
     fig, axes = plt.subplots(1, 2, figsize=(14, 6))
     views = (("top view (north up)", 1, 0, False), ("side view (down is down)", 1, 2, True))
-    plan = next((p for _, p in reversed(watch.plans) if p.status == AssignmentStatus.OPTIMAL), None)
+    plan = watch.shown_plan()
+    cands, pipe_cloud = watch.planned_on(plan)
     for ax, (title, i, j, invert) in zip(axes, views, strict=True):
-        if watch.pipe is not None:
-            xyz = watch.pipe.points.xyz()
+        if pipe_cloud is not None:
+            xyz = pipe_cloud.points.xyz()
             ax.scatter(xyz[:, i], xyz[:, j], s=0.5, c="goldenrod", label="pipe cloud")
-        if watch.candidates is not None and watch.candidates.candidates:
-            g = np.array([c.T_frame_grasp.position.to_numpy() for c in watch.candidates.candidates])
+        if cands is not None and cands.candidates:
+            g = np.array([c.T_frame_grasp.position.to_numpy() for c in cands.candidates])
             ax.scatter(g[:, i], g[:, j], s=4, c="grey", label="candidates")
-        for v, st in sorted(watch.states.items()):
+        for v, st in sorted((watch.final_states or watch.states).items()):
             for cap in st.hull:
                 a, b = cap.a.to_numpy(), cap.b.to_numpy()
                 ax.plot([a[i], b[i]], [a[j], b[j]], lw=cap.radius * 80, alpha=0.25, solid_capstyle="round")
@@ -135,7 +135,7 @@ def draw_png(watch: Watch, path: Path) -> None:
                     ax.plot([a[i], b[i]], [a[j], b[j]], "k-", lw=2)
             p = st.T_world_vehicle.position.to_numpy()
             ax.annotate(v, (p[i], p[j]))
-        if plan is not None:
+        if plan is not None and plan.status == AssignmentStatus.OPTIMAL:
             for a in plan.arms:
                 p = a.T_world_grasp.position.to_numpy()
                 q = a.T_world_pregrasp.position.to_numpy()

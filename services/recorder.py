@@ -41,6 +41,7 @@ class RecordOptions:
     flush_period: float = 1.0  # seconds between forced flushes
     split_size: int | None = None  # bytes
     split_duration: float | None = None  # seconds
+    metadata: tuple[tuple[str, str], ...] = ()  # extra mission metadata, e.g. (("mission", "clean"),)
 
 
 @dataclass
@@ -99,6 +100,7 @@ class McapSink:
             "mcap_version": _version("mcap"),
             "python_version": platform.python_version(),
             "host": platform.node(),
+            **dict(self.options.metadata),
         }
 
     def write(self, sample: bus.RawSample) -> None:

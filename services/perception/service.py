@@ -72,13 +72,13 @@ def main(settings: BusSettings, config: PerceptionConfig | None = None, fresh_s:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--pipeline-config", type=Path, help="perception config (TOML or JSON)")
+    p.add_argument("--perception-config", type=Path, help="perception config (TOML or JSON)")
     p.add_argument("--fresh", type=float, default=1.0, help="fuse clouds whose stamps are this close [s]")
     add_bus_arguments(p)
 
 
 def run(args: argparse.Namespace) -> int:
-    config = load_config(args.pipeline_config) if args.pipeline_config else PerceptionConfig()
+    config = load_config(args.perception_config) if args.perception_config else PerceptionConfig()
     main(settings_from_args(args), config, args.fresh)
     return 0
 

@@ -1,0 +1,194 @@
+"""``twingrasp replay FILE --through-services``: the recorded camera clouds through today's services.
+
+The harness starts perception, planner, assignment and the mission's vehicle agents (without cameras, hovering
+where the mission puts them) on an embedded router, publishes the recorded clouds one at a time, waits for each
+cloud's pipe, candidates and plan, and compares the final plan with the recording's. One cloud at a time keeps
+the run deterministic: the same inputs and seeds give the same plan. ``--write OUT.mcap`` records the run, which
+is how the sample missions in ``recordings/`` are made (``--downsample N`` keeps every N-th row and column).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import threading
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from schemas import codec, topics
+from schemas.arrays import PackedPoints
+from schemas.messages import AssignmentStatus, CameraCloud, GraspAssignment, GraspCandidates, PipeCloud
+from services.children import Children, free_port
+from services.mcapfile import RecordingError, info, read_messages
+from services.runtime import Service
+from services.settings import BusSettings
+
+SERVICES = ("perception", "planner", "assignment")
+
+
+def downsample_cloud(cloud: CameraCloud, factor: int) -> CameraCloud:
+    """Every ``factor``-th row and column of an organised cloud, with the intrinsics scaled to match."""
+    if factor <= 1:
+        return cloud
+    w, h = cloud.intrinsics.width, cloud.intrinsics.height
+    rec = cloud.points.to_records().reshape(h, w)[::factor, ::factor]
+    xyz = np.stack([rec["x"], rec["y"], rec["z"]], axis=-1).reshape(-1, 3)
+    rgb = cloud.points.rgb()
+    rgb_small = None if rgb is None else rgb.reshape(h, w, 3)[::factor, ::factor].reshape(-1, 3)
+    hh, ww = rec.shape
+    k = cloud.intrinsics
+    intr = k.model_copy(
+        update={
+            "width": ww,
+            "height": hh,
+            "fx": k.fx / factor,
+            "fy": k.fy / factor,
+            "cx": k.cx / factor,
+            "cy": k.cy / factor,
+        }
+    )
+    return cloud.model_copy(update={"intrinsics": intr, "points": PackedPoints.from_xyz_rgb(xyz, rgb_small)})
+
+
+@dataclass
+class Collected:
+    pipes: list[PipeCloud] = field(default_factory=list)
+    candidates: list[GraspCandidates] = field(default_factory=list)
+    plans: list[GraspAssignment] = field(default_factory=list)
+    cond: threading.Condition = field(default_factory=threading.Condition)
+
+    def add(self, bucket: list, item: object) -> None:  # type: ignore[type-arg]
+        with self.cond:
+            bucket.append(item)
+            self.cond.notify_all()
+
+    def wait(self, pred, timeout: float) -> bool:  # type: ignore[no-untyped-def]
+        with self.cond:
+            return self.cond.wait_for(pred, timeout)
+
+
+def compare_plans(old: GraspAssignment | None, new: GraspAssignment | None, tol: float = 1e-3) -> list[str]:
+    """Differences between two plans that matter: status, arms, candidates, poses, joints, objective."""
+    if old is None or new is None:
+        return [f"plan missing: recorded {old is not None}, replayed {new is not None}"]
+    diffs = []
+    if old.status != new.status:
+        diffs.append(f"status {old.status.value} -> {new.status.value}")
+    if old.reasons != new.reasons:
+        diffs.append(f"reasons {list(old.reasons)} -> {list(new.reasons)}")
+    a_old = {(a.vehicle, a.arm): a for a in old.arms}
+    a_new = {(a.vehicle, a.arm): a for a in new.arms}
+    for key in sorted(set(a_old) | set(a_new)):
+        a, b = a_old.get(key), a_new.get(key)
+        if a is None or b is None:
+            diffs.append(f"{key[0]}/{key[1]}: assigned {a is not None} -> {b is not None}")
+            continue
+        if a.candidate_id != b.candidate_id:
+            diffs.append(f"{key[0]}/{key[1]}: candidate {a.candidate_id} -> {b.candidate_id}")
+        dp = float(np.linalg.norm(a.T_world_grasp.position.to_numpy() - b.T_world_grasp.position.to_numpy()))
+        if dp > tol:
+            diffs.append(f"{key[0]}/{key[1]}: grasp moved {dp * 1e3:.1f} mm")
+        dq = float(np.max(np.abs(np.subtract(a.grasp_joints, b.grasp_joints)))) if a.grasp_joints else 0.0
+        if dq > tol:
+            diffs.append(f"{key[0]}/{key[1]}: grasp joints differ by up to {dq:.4f} rad")
+    if old.objective is not None and new.objective is not None and abs(old.objective.total - new.objective.total) > tol:
+        diffs.append(f"objective {old.objective.total:.6f} -> {new.objective.total:.6f}")
+    return diffs
+
+
+def run_regression(args: argparse.Namespace) -> int:
+    path: Path = args.file
+    try:
+        meta = info(path)["metadata"].get("twingrasp.mission", {})
+        messages = list(read_messages(path))
+    except RecordingError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    mission = meta.get("mission", "clean")
+    prefix = args.prefix
+    clouds = [codec.decode(m.data, CameraCloud) for m in messages if m.schema == "CameraCloud" and not m.rejected]
+    recorded = [codec.decode(m.data, GraspAssignment) for m in messages if m.schema == "GraspAssignment"]
+    if not clouds:
+        print(f"error: {path} holds no camera clouds to replay", file=sys.stderr)
+        return 1
+    clouds = [downsample_cloud(c, args.downsample) for c in clouds]
+    vehicles = sorted({c.vehicle for c in clouds})
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    workdir = Path(args.workdir or path.with_suffix(".regression"))
+    workdir.mkdir(parents=True, exist_ok=True)
+    children = Children(endpoint, prefix, workdir)
+    got = Collected()
+    settings = BusSettings(mode="router", listen=(endpoint,), prefix=prefix)
+    with Service("regression", settings) as svc:
+        svc.subscribe(topics.PIPE.key(prefix), PipeCloud, lambda k, m: got.add(got.pipes, m))
+        svc.subscribe(topics.CANDIDATES.key(prefix), GraspCandidates, lambda k, m: got.add(got.candidates, m))
+        svc.subscribe(topics.PLAN.key(prefix), GraspAssignment, lambda k, m: got.add(got.plans, m))
+        alive = svc.liveliness()
+        pubs = {v: svc.publisher(topics.CAMERA.key(prefix, vehicle=v), CameraCloud) for v in vehicles}
+        svc.announce()
+        try:
+            names = set(SERVICES) | set(vehicles)
+            if args.write:
+                children.start("recorder", ["record", str(args.write), "--metadata", f"mission={mission}"])
+                names.add("recorder")
+            for name in SERVICES:
+                extra = ["--vehicles", *vehicles] if name == "assignment" else []
+                children.start(name, [name, *extra])
+            for v in vehicles:
+                children.start(v, ["agent", "--name", v, "--scenario", mission, "--camera-rate", "0"])
+            if not alive.wait_for(names, 60):
+                print(f"error: {sorted(names - alive.alive)} did not start; logs in {workdir}", file=sys.stderr)
+                return 1
+            for i, cloud in enumerate(clouds):
+                n_pipes, n_plans = len(got.pipes), len(got.plans)
+                pubs[cloud.vehicle].put(cloud)
+                if not got.wait(lambda n=n_pipes: len(got.pipes) > n, 30):
+                    print(f"error: no pipe for cloud {i} within 30 s", file=sys.stderr)
+                    return 1
+                pipe = got.pipes[-1]
+                if pipe.found and not got.wait(lambda n=n_plans: len(got.plans) > n, 60):
+                    print(f"error: no plan for cloud {i} within 60 s", file=sys.stderr)
+                    return 1
+                if not args.quiet:
+                    plan = got.plans[-1] if got.plans else None
+                    print(
+                        f"cloud {i + 1}/{len(clouds)} {cloud.vehicle}: pipe {pipe.points.count} pts, "
+                        f"plan {plan.status.value if plan else '-'}",
+                        file=sys.stderr,
+                    )
+        finally:
+            children.stop_all()
+    new_final = _final(got.plans)
+    old_final = _final(recorded)
+    print(
+        f"replayed {len(clouds)} clouds through {', '.join(SERVICES)} and {', '.join(vehicles)}: "
+        f"{len(got.plans)} plans (recording had {len(recorded)})"
+    )
+    if args.write:
+        print(f"wrote {args.write}")
+        return 0 if new_final is not None else 1
+    diffs = compare_plans(old_final, new_final)
+    if diffs:
+        print("the plan differs from the recording:")
+        print("\n".join(f"  - {d}" for d in diffs))
+        return 1
+    print(
+        f"same plan as the recording: {new_final.status.value}, "  # type: ignore[union-attr]
+        + ", ".join(f"{a.vehicle}/{a.arm} candidate {a.candidate_id}" for a in new_final.arms)
+    )  # type: ignore[union-attr]
+    return 0
+
+
+def _final(plans: list[GraspAssignment]) -> GraspAssignment | None:
+    decided = [p for p in plans if p.status in (AssignmentStatus.OPTIMAL, AssignmentStatus.INFEASIBLE)]
+    return decided[-1] if decided else (plans[-1] if plans else None)
+
+
+def add_regression_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--write", type=Path, help="record the replayed run to this MCAP file")
+    p.add_argument("--downsample", type=int, default=1, metavar="N", help="keep every N-th row/column of clouds")
+    p.add_argument("--workdir", type=Path, help="where the services' logs go")
+    p.add_argument("--quiet", action="store_true")
