@@ -27,7 +27,7 @@ from services.settings import BusSettings
 log = logging.getLogger(__name__)
 
 COMPRESSIONS = {"none": CompressionType.NONE, "lz4": CompressionType.LZ4, "zstd": CompressionType.ZSTD}
-DEFAULT_COMPRESSION = "lz4"
+DEFAULT_COMPRESSION = "none"  # benchmarks/RESULTS.md: lz4 saves ~7% on clouds at half the speed
 PROFILE = "twingrasp"
 REJECTED = "twingrasp.rejected"
 

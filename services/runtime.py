@@ -51,6 +51,7 @@ class Service:
         self._status_period = status_period
         self._started = time.monotonic()
         self._entities: list[_Closable] = []
+        self._subscriptions: list[bus.Subscription] = []
         self._lock = threading.Lock()
         self._status_seq = 0
         self._error_seq = 0
@@ -142,7 +143,7 @@ class Service:
                 log.exception("%s: handling %s failed", self.name, key)
                 self.report_error(key, exc)
 
-        return self.own(
+        sub = self.own(
             bus.Subscription(
                 self.session,
                 key_expr,
@@ -153,6 +154,8 @@ class Service:
                 per_key=per_key,
             )
         )
+        self._subscriptions.append(sub)
+        return sub
 
     def serve(self, key: str, request_model: type[M], handler: Callable[[M], Message]) -> bus.Queryable[M]:
         return self.own(bus.Queryable(self.session, key, request_model, handler, on_error=self.report_error))
@@ -197,7 +200,7 @@ class Service:
             service=self.name,
             state=state,
             uptime=time.monotonic() - self._started,
-            counters=dict(self.counters),
+            counters={**self.counters, "dropped_stale": sum(s.inbox.dropped for s in self._subscriptions)},
             last_error=self.last_error,
             detail="; ".join(sorted(self.degraded_reasons)) or self.detail,
         )

@@ -1,0 +1,256 @@
+"""Service level, real processes: a whole mission on one router, then faults injected into it.
+
+Order matters (one mission per module): the mission reaches a plan and both vehicles grasp; malformed messages
+on every topic and queryable leave every service serving; the planner killed with -9 and restarted, the mission
+goes on; a vehicle vanishes, the plan is withdrawn naming it within 2 s, and it is planned again when the vehicle
+returns; finally the recording holds every message the test saw on the bus, the malformed ones included.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import signal
+import threading
+import time
+from collections import Counter
+from pathlib import Path
+
+import pytest
+from procs import Proc, free_port, wait_alive, wait_port
+
+from schemas import codec, topics
+from schemas.arrays import PackedPoints
+from schemas.messages import (
+    AssignmentStatus,
+    GraspAssignment,
+    GraspCandidates,
+    PlanRequest,
+    ServiceStatus,
+    SolveRequest,
+    TaskPhase,
+)
+from services import bus, mcapfile
+from services.errors import RequestFailed
+from services.settings import BusSettings
+
+pytestmark = [pytest.mark.service, pytest.mark.slow]
+
+PREFIX = "faults"
+SERVICES = ("perception", "planner", "assignment")
+
+
+class Mission:
+    """The processes of one mission and what the test session sees of it."""
+
+    def __init__(self, tmp: Path) -> None:
+        self.tmp = tmp
+        port = free_port()
+        self.endpoint = f"tcp/127.0.0.1:{port}"
+        self.procs: dict[str, Proc] = {}
+        self.procs["router"] = Proc(["router", "--listen", self.endpoint], tmp, "router")
+        wait_port(port)
+        self.session = bus.open_session(BusSettings(connect=(self.endpoint,), prefix=PREFIX))
+        self.seen: Counter[tuple[str, str]] = Counter()  # (key, sha256 of payload) -> count
+        self.plans: list[tuple[float, GraspAssignment]] = []
+        self.statuses: dict[str, ServiceStatus] = {}
+        self.states: dict[str, object] = {}
+        self.candidates: dict[int, GraspCandidates] = {}
+        self.cond = threading.Condition()
+        self.raw = bus.Subscription(self.session, f"{PREFIX}/**", self._on_raw, raw=True)
+        self.alive = bus.Liveliness(self.session, PREFIX)
+        self.recording = tmp / "mission.mcap"
+        self.start("recorder", ["record", str(self.recording)])
+        wait_alive(self.session, PREFIX, "recorder")
+        self.planner_config = tmp / "planner.toml"
+        self.planner_config.write_text("extent_gap = 0.8\n")  # as agents/missions/clean.toml
+        for name in SERVICES:
+            self.start_service(name)
+        for v in ("alpha", "beta"):
+            self.start_agent(v)
+
+    def start(self, name: str, args: list[str]) -> None:
+        self.procs[name] = Proc([*args, "--connect", self.endpoint, "--prefix", PREFIX], self.tmp, name)
+
+    def start_service(self, name: str) -> None:
+        extra = {
+            "assignment": ["--vehicles", "alpha", "beta"],
+            "planner": ["--planner-config", str(self.planner_config)],
+        }
+        self.start(name, [name, *extra.get(name, [])])
+
+    def start_agent(self, v: str) -> None:
+        self.start(v, ["agent", "--name", v, "--scenario", "clean", "--camera-rate", "1"])
+
+    def _on_raw(self, key: str, s: bus.RawSample) -> None:
+        with self.cond:
+            self.seen[(key, hashlib.sha256(s.payload).hexdigest())] += 1
+            if key == topics.PLAN.key(PREFIX):
+                try:
+                    self.plans.append((time.monotonic(), codec.decode(s.payload, GraspAssignment)))
+                except codec.DecodeError:
+                    pass  # the test's own malformed plans
+            elif key == topics.CANDIDATES.key(PREFIX):
+                try:
+                    c = codec.decode(s.payload, GraspCandidates)
+                    self.candidates[c.seq] = c
+                except codec.DecodeError:
+                    pass
+            elif key.endswith("/status"):
+                try:
+                    st = codec.decode(s.payload, ServiceStatus)
+                    self.statuses[st.service] = st
+                except codec.DecodeError:
+                    pass
+            elif key.endswith("/state"):
+                try:
+                    m = codec.decode(s.payload, "application/json;AgentState/1")
+                    self.states[m.vehicle] = m  # type: ignore[attr-defined]
+                except codec.DecodeError:
+                    pass
+            self.cond.notify_all()
+
+    def wait(self, pred, timeout: float, what: str) -> None:  # type: ignore[no-untyped-def]
+        with self.cond:
+            assert self.cond.wait_for(pred, timeout), f"{what} not seen within {timeout} s"
+
+    def close(self) -> None:
+        for name in [n for n in self.procs if n not in ("router", "recorder")]:
+            self.procs[name].stop()
+        if "recorder" in self.procs and self.procs["recorder"].popen.poll() is None:
+            self.procs["recorder"].stop()
+        self.raw.close()
+        self.alive.close()
+        self.session.close()
+        self.procs["router"].stop()
+
+
+@pytest.fixture(scope="module")
+def mission(tmp_path_factory: pytest.TempPathFactory):
+    m = Mission(tmp_path_factory.mktemp("mission"))
+    try:
+        yield m
+    finally:
+        m.close()
+
+
+def _optimal_after(m: Mission, t: float) -> bool:
+    return any(ts > t and p.status == AssignmentStatus.OPTIMAL for ts, p in m.plans)
+
+
+def test_mission_plans_and_both_vehicles_grasp(mission: Mission):
+    mission.wait(lambda: _optimal_after(mission, 0.0), 180, "an optimal plan")
+    plan = next(p for _, p in mission.plans if p.status == AssignmentStatus.OPTIMAL)
+    assert {a.vehicle for a in plan.arms} == {"alpha", "beta"}
+    sep = abs(plan.arms[0].axial - plan.arms[1].axial)
+    assert sep >= 1.0 - 1e-6
+    mission.wait(
+        lambda: all(getattr(mission.states.get(v), "phase", None) == TaskPhase.GRASPED for v in ("alpha", "beta")),
+        60,
+        "both vehicles grasped",
+    )
+
+
+GARBAGE = b"\x00not json{"
+
+
+def test_malformed_messages_on_every_topic_leave_services_serving(mission: Mission):
+    s = mission.session
+    keys = [
+        topics.CAMERA.key(PREFIX, vehicle="alpha"),
+        topics.PIPE.key(PREFIX),
+        topics.CANDIDATES.key(PREFIX),
+        topics.PLAN.key(PREFIX),
+    ]
+    targets = {  # key -> the service that subscribes to it
+        topics.CAMERA.key(PREFIX, vehicle="alpha"): "perception",
+        topics.PIPE.key(PREFIX): "planner",
+        topics.CANDIDATES.key(PREFIX): "assignment",
+        topics.PLAN.key(PREFIX): "alpha",
+    }
+    wrong_schema = codec.encode(PlanRequest(points=PackedPoints.from_xyz_rgb([[0.0, 0.0, 0.0]])))
+    for key, service in targets.items():
+        pub = s.declare_publisher(key)
+        for payload in (GARBAGE, wrong_schema):
+            n = mission.statuses[service].counters.get("rejected", 0)
+            pub.put(payload)
+            # one at a time: a keep-newest subscriber would otherwise drop the older one unread (as stale)
+            mission.wait(
+                lambda sv=service, n0=n: mission.statuses[sv].counters.get("rejected", 0) > n0,
+                15,
+                f"{service} counting a malformed message on {key}",
+            )
+        pub.undeclare()
+    # the queryables answer bad requests with a clear error, and keep answering good ones
+    for key in (
+        topics.PLAN_QUERY.key(PREFIX),
+        topics.SOLVE_QUERY.key(PREFIX),
+        topics.REACH.key(PREFIX, vehicle="beta"),
+    ):
+        replies = s.get(key, payload=GARBAGE, timeout=10)
+        errs = [r.err.payload.to_bytes().decode() for r in replies if r.err is not None]
+        assert errs and "NotJson" in errs[0], (key, errs)
+    before = targets.values()
+    for n in before:
+        st = mission.statuses[n]
+        assert st.last_error, n
+        assert any(k in st.last_error for k in ("NotJson", "ValidationFailed", "UnknownSchema"))
+    # still serving: a fresh plan arrives, and the queryables answer good requests
+    t = time.monotonic()
+    mission.wait(lambda: _optimal_after(mission, t), 120, "an optimal plan after the malformed messages")
+    plan = next(p for ts, p in reversed(mission.plans) if p.status == AssignmentStatus.OPTIMAL)
+    cands = mission.candidates[plan.candidates_seq]  # candidates that did give an optimal plan
+    reply = bus.request(s, topics.SOLVE_QUERY.key(PREFIX), SolveRequest(candidates=cands), GraspAssignment, timeout=60)
+    assert reply.status == AssignmentStatus.OPTIMAL
+
+
+def test_planner_killed_and_restarted_mission_goes_on(mission: Mission):
+    mission.procs["planner"].signal(signal.SIGKILL)
+    mission.procs["planner"].wait(10)
+    assert mission.alive.wait_for({"planner"}, 10, present=False)
+    mission.start_service("planner")
+    t = time.monotonic()
+    wait_alive(mission.session, PREFIX, "planner", timeout=60)
+    mission.wait(lambda: _optimal_after(mission, t), 120, "an optimal plan from the restarted planner")
+
+
+def test_vehicle_vanishes_plan_withdrawn_then_replanned(mission: Mission):
+    t = time.monotonic()
+    mission.wait(lambda: _optimal_after(mission, t - 60), 120, "a current optimal plan")
+    mission.procs["beta"].signal(signal.SIGKILL)
+    killed = time.monotonic()
+    mission.procs["beta"].wait(10)
+    mission.wait(
+        lambda: any(
+            ts > killed and p.status == AssignmentStatus.WITHDRAWN and "beta" in p.missing for ts, p in mission.plans
+        ),
+        5,
+        "a withdrawn plan naming beta",
+    )
+    withdrawn_at = next(ts for ts, p in mission.plans if ts > killed and p.status == AssignmentStatus.WITHDRAWN)
+    assert withdrawn_at - killed <= 2.0
+    mission.wait(lambda: "beta" in mission.statuses["assignment"].detail, 3, "assignment status naming beta")
+    # no optimal plan while beta is gone
+    time_gone = time.monotonic()
+    mission.start_agent("beta")
+    wait_alive(mission.session, PREFIX, "beta", timeout=60)
+    mission.wait(lambda: _optimal_after(mission, time_gone), 120, "an optimal plan once beta is back")
+    back = next(p for ts, p in mission.plans if ts > time_gone and p.status == AssignmentStatus.OPTIMAL)
+    assert {a.vehicle for a in back.arms} == {"alpha", "beta"}
+    between = [p for ts, p in mission.plans if withdrawn_at < ts < time_gone]
+    assert all(p.status != AssignmentStatus.OPTIMAL for p in between)
+
+
+def test_recording_keeps_every_message_seen_on_the_bus(mission: Mission):
+    for name in (*SERVICES, "alpha", "beta"):
+        mission.procs[name].stop()
+    with mission.cond:
+        seen = Counter(mission.seen)
+    assert mission.procs["recorder"].stop() == 0
+    recorded: Counter[tuple[str, str]] = Counter(
+        (m.topic, hashlib.sha256(m.data).hexdigest()) for m in mcapfile.read_messages(mission.recording)
+    )
+    missing = {k: n for k, n in seen.items() if recorded[k] < n and not k[0].endswith("recorder/status")}
+    assert not missing, f"{sum(missing.values())} messages seen on the bus are not in the recording"
+    rejected = [m for m in mcapfile.read_messages(mission.recording) if m.rejected]
+    assert sum(1 for m in rejected if m.data == GARBAGE) >= 4  # one per topic, each kept, flagged
+    assert len(seen) > 100
