@@ -19,11 +19,11 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from agents.camera import camera_cloud_message, intrinsics_for, render  # noqa: E402
-from agents.scene import SCENARIOS, build_tank  # noqa: E402
-from schemas import codec, topics  # noqa: E402
-from services.bus import RawSample  # noqa: E402
-from services.recorder import COMPRESSIONS, McapSink, RecordOptions  # noqa: E402
+from agents.camera import camera_cloud_message, intrinsics_for, render
+from agents.scene import SCENARIOS, build_tank
+from schemas import codec, topics
+from services.bus import RawSample
+from services.recorder import COMPRESSIONS, McapSink, RecordOptions
 
 
 def samples(n_clouds: int) -> list[RawSample]:

@@ -25,6 +25,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "planner": ("services.planner.service", "run the planner service"),
     "assignment": ("services.assignment.service", "run the assignment service"),
     "agent": ("agents.process", "run a simulated vehicle agent"),
+    "viz": ("services.viz_live", "live Foxglove WebSocket view of a mission (127.0.0.1)"),
+    "reach": ("agents.reach_cli", "which candidates each vehicle of a vehicle file reaches"),
     "simulate": ("agents.simulate_cli", "render one simulated camera frame to a file"),
     "perceive": ("services.perception.cli", "segment the pipe out of a point-cloud file"),
     "plan": ("services.planner.cli", "fit the pipe and plan grasp candidates on a file"),

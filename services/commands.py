@@ -61,6 +61,7 @@ def add_record_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--split-size", type=_size, help="start a new file after this many bytes (e.g. 500M)")
     p.add_argument("--split-duration", type=float, help="start a new file after this many seconds")
     p.add_argument("--duration", type=float, help="stop after this many seconds")
+    p.add_argument("--no-viz", action="store_true", help="do not write the Foxglove viz channels")
     p.add_argument("--metadata", action="append", default=[], metavar="KEY=VALUE", help="mission metadata")
     add_bus_arguments(p)
 
@@ -75,6 +76,7 @@ def run_record(args: argparse.Namespace) -> int:
         split_size=args.split_size,
         split_duration=args.split_duration,
         metadata=tuple(_pair(m) for m in args.metadata),
+        viz=not args.no_viz,
     )
     with Service("recorder", settings) as svc:
         recorder = Recorder(svc.session, settings, options)

@@ -23,6 +23,7 @@ from schemas import codec, topics
 from schemas.messages import Message
 from services import bus
 from services.settings import BusSettings
+from services.viz import FOXGLOVE_SCHEMAS, to_foxglove
 
 log = logging.getLogger(__name__)
 
@@ -42,6 +43,7 @@ class RecordOptions:
     split_size: int | None = None  # bytes
     split_duration: float | None = None  # seconds
     metadata: tuple[tuple[str, str], ...] = ()  # extra mission metadata, e.g. (("mission", "clean"),)
+    viz: bool = True  # also write Foxglove views (services.viz) on <prefix>/viz/... channels
 
 
 @dataclass
@@ -118,6 +120,8 @@ class McapSink:
                 publish_time=publish,
                 sequence=seq % 2**32,
             )
+            if message is not None and self.options.viz:
+                self._write_viz(sample, message)
             self._dirty = True
             self._bytes += len(sample.payload)
             self.counts[sample.key] = self.counts.get(sample.key, 0) + 1
@@ -158,6 +162,30 @@ class McapSink:
         )
         self._ch.channels[ident] = channel_id
         return channel_id
+
+    def _write_viz(self, sample: bus.RawSample, message: Message) -> None:
+        """The Foxglove views of a message, on their own channels (log time: the source's receive time)."""
+        assert self._writer is not None
+        for vm in to_foxglove(sample.key, message, self.prefix):
+            ident = (vm.topic, False)
+            channel_id = self._ch.channels.get(ident)
+            if channel_id is None:
+                schema_id = self._ch.schemas.get(vm.schema_name, 0)
+                if not schema_id:
+                    data = json.dumps(FOXGLOVE_SCHEMAS[vm.schema_name]).encode()
+                    schema_id = self._writer.register_schema(name=vm.schema_name, encoding="jsonschema", data=data)
+                    self._ch.schemas[vm.schema_name] = schema_id
+                channel_id = self._writer.register_channel(
+                    topic=vm.topic, message_encoding="json", schema_id=schema_id, metadata={"twingrasp.viz": "true"}
+                )
+                self._ch.channels[ident] = channel_id
+            self._writer.add_message(
+                channel_id=channel_id,
+                log_time=sample.recv_ns,
+                data=json.dumps(vm.payload).encode(),
+                publish_time=message.stamp,
+                sequence=message.seq % 2**32,
+            )
 
     def _maybe_split(self) -> None:
         o = self.options

@@ -8,6 +8,7 @@ returns; finally the recording holds every message the test saw on the bus, the 
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import signal
 import threading
@@ -21,6 +22,7 @@ from procs import Proc, free_port, wait_alive, wait_port
 from schemas import codec, topics
 from schemas.arrays import PackedPoints
 from schemas.messages import (
+    AgentState,
     AssignmentStatus,
     GraspAssignment,
     GraspCandidates,
@@ -30,7 +32,6 @@ from schemas.messages import (
     TaskPhase,
 )
 from services import bus, mcapfile
-from services.errors import RequestFailed
 from services.settings import BusSettings
 
 pytestmark = [pytest.mark.service, pytest.mark.slow]
@@ -55,6 +56,7 @@ class Mission:
         self.statuses: dict[str, ServiceStatus] = {}
         self.states: dict[str, object] = {}
         self.candidates: dict[int, GraspCandidates] = {}
+        self.payloads: dict[str, bytes] = {}  # digest -> the start of the payload, for failure messages
         self.cond = threading.Condition()
         self.raw = bus.Subscription(self.session, f"{PREFIX}/**", self._on_raw, raw=True)
         self.alive = bus.Liveliness(self.session, PREFIX)
@@ -83,31 +85,22 @@ class Mission:
 
     def _on_raw(self, key: str, s: bus.RawSample) -> None:
         with self.cond:
-            self.seen[(key, hashlib.sha256(s.payload).hexdigest())] += 1
-            if key == topics.PLAN.key(PREFIX):
-                try:
-                    self.plans.append((time.monotonic(), codec.decode(s.payload, GraspAssignment)))
-                except codec.DecodeError:
-                    pass  # the test's own malformed plans
-            elif key == topics.CANDIDATES.key(PREFIX):
-                try:
-                    c = codec.decode(s.payload, GraspCandidates)
-                    self.candidates[c.seq] = c
-                except codec.DecodeError:
-                    pass
-            elif key.endswith("/status"):
-                try:
-                    st = codec.decode(s.payload, ServiceStatus)
-                    self.statuses[st.service] = st
-                except codec.DecodeError:
-                    pass
-            elif key.endswith("/state"):
-                try:
-                    m = codec.decode(s.payload, "application/json;AgentState/1")
-                    self.states[m.vehicle] = m  # type: ignore[attr-defined]
-                except codec.DecodeError:
-                    pass
+            digest = hashlib.sha256(s.payload).hexdigest()
+            self.seen[(key, digest)] += 1
+            self.payloads[digest] = s.payload[:300]
+            with contextlib.suppress(codec.DecodeError):  # the test's own malformed messages
+                self._note(codec.decode(s.payload, s.encoding))
             self.cond.notify_all()
+
+    def _note(self, m: object) -> None:
+        if isinstance(m, GraspAssignment):
+            self.plans.append((time.monotonic(), m))
+        elif isinstance(m, GraspCandidates):
+            self.candidates[m.seq] = m
+        elif isinstance(m, ServiceStatus):
+            self.statuses[m.service] = m
+        elif isinstance(m, AgentState):
+            self.states[m.vehicle] = m
 
     def wait(self, pred, timeout: float, what: str) -> None:  # type: ignore[no-untyped-def]
         with self.cond:
@@ -155,14 +148,9 @@ GARBAGE = b"\x00not json{"
 
 def test_malformed_messages_on_every_topic_leave_services_serving(mission: Mission):
     s = mission.session
-    keys = [
-        topics.CAMERA.key(PREFIX, vehicle="alpha"),
-        topics.PIPE.key(PREFIX),
-        topics.CANDIDATES.key(PREFIX),
-        topics.PLAN.key(PREFIX),
-    ]
     targets = {  # key -> the service that subscribes to it
-        topics.CAMERA.key(PREFIX, vehicle="alpha"): "perception",
+        # a camera key of its own: alpha's real frames would replace a malformed one in the keep-newest slot
+        topics.CAMERA.key(PREFIX, vehicle="intruder"): "perception",
         topics.PIPE.key(PREFIX): "planner",
         topics.CANDIDATES.key(PREFIX): "assignment",
         topics.PLAN.key(PREFIX): "alpha",
@@ -200,7 +188,7 @@ def test_malformed_messages_on_every_topic_leave_services_serving(mission: Missi
     plan = next(p for ts, p in reversed(mission.plans) if p.status == AssignmentStatus.OPTIMAL)
     cands = mission.candidates[plan.candidates_seq]  # candidates that did give an optimal plan
     reply = bus.request(s, topics.SOLVE_QUERY.key(PREFIX), SolveRequest(candidates=cands), GraspAssignment, timeout=60)
-    assert reply.status == AssignmentStatus.OPTIMAL
+    assert reply.status == AssignmentStatus.OPTIMAL, reply.reasons
 
 
 def test_planner_killed_and_restarted_mission_goes_on(mission: Mission):
@@ -250,7 +238,7 @@ def test_recording_keeps_every_message_seen_on_the_bus(mission: Mission):
         (m.topic, hashlib.sha256(m.data).hexdigest()) for m in mcapfile.read_messages(mission.recording)
     )
     missing = {k: n for k, n in seen.items() if recorded[k] < n and not k[0].endswith("recorder/status")}
-    assert not missing, f"{sum(missing.values())} messages seen on the bus are not in the recording"
+    assert not missing, f"not in the recording: {[(k, mission.payloads[d]) for k, d in missing]}"
     rejected = [m for m in mcapfile.read_messages(mission.recording) if m.rejected]
     assert sum(1 for m in rejected if m.data == GARBAGE) >= 4  # one per topic, each kept, flagged
     assert len(seen) > 100

@@ -1,0 +1,377 @@
+"""Perception core: ground-truth accuracy on the simulated tank, bad inputs, stages, config, files, CLI."""
+
+from __future__ import annotations
+
+import argparse
+import colorsys
+import json
+from functools import cache
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as hst
+from hypothesis.extra import numpy as hnp
+
+from agents.camera import Frame, camera_cloud_message, render_scenario
+from agents.scene import SCENARIOS, Label, camera_pose
+from schemas.messages import CameraCloud
+from services.perception import stages as st
+from services.perception.cloud_io import load_cloud_file, save_cloud_file
+from services.perception.config import ColourConfig, PerceptionConfig, PlanesConfig, load_config
+from services.perception.errors import CloudFileError, MalformedCloudError, PerceptionConfigError
+from services.perception.pipeline import perceive_clouds, precision_recall, segment
+
+PLANE_ONLY = PerceptionConfig.model_validate(
+    {
+        "colour": {"mode": "none"},
+        "planes": {"apply": "always", "remove_distance": 0.03},
+        "outliers": {"enabled": False},
+        "cluster": {"min_points": 1},
+        "shape": {"select": "all"},
+    }
+)
+
+
+@cache
+def frame(name: str, seed: int = 0, resolution: str = "640x480") -> Frame:
+    return render_scenario(name, resolution, seed=seed)
+
+
+def flat(f: Frame) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    return f.xyz.reshape(-1, 3), f.rgb.reshape(-1, 3), f.label.reshape(-1)
+
+
+def evaluate(name: str, config: PerceptionConfig | None = None, seed: int = 0) -> tuple[float, float, bool]:
+    xyz, rgb, label = flat(frame(name, seed))
+    r = segment(xyz, rgb, config)
+    p, rc = precision_recall(r.indices, label == Label.PIPE)
+    return p, rc, r.found
+
+
+# ------------------------------------------------------------------------------------ accuracy (ground truth)
+
+
+@pytest.mark.parametrize("name", ["clean", "turbid", "marine_snow", "occluded", "clutter", "far"])
+def test_pipe_precision_and_recall_targets(name: str):
+    p, r, found = evaluate(name, seed=1)
+    assert found
+    assert p >= 0.99, f"{name}: precision {p:.4f}"
+    assert r >= 0.90, f"{name}: recall {r:.4f}"
+
+
+def test_occluded_pipe_pieces_are_merged():
+    xyz, rgb, _ = flat(frame("occluded"))
+    r = segment(xyz, rgb)
+    shape = next(s for s in r.stages if s.name == "shape")
+    assert "from 2 cluster(s)" in shape.note
+    along = r.points @ np.linalg.svd(r.points - r.points.mean(0), full_matrices=False)[2][0]
+    assert np.ptp(along) > 2.0  # both sides of the post, not just one piece
+
+
+def test_no_pipe_is_not_found_with_a_reason():
+    xyz, rgb, _ = flat(frame("no_pipe"))
+    r = segment(xyz, rgb)
+    assert not r.found and r.indices.size == 0
+    assert "none pipe-like" in r.reason and "elongation" in r.reason  # the yellowish float is rejected by shape
+
+
+def test_thesis_rgb_box_fails_on_attenuated_yellow():
+    xyz, rgb, _ = flat(frame("clean"))
+    r = segment(xyz, rgb, PerceptionConfig(colour=ColourConfig(mode="rgb")))
+    assert not r.found
+    assert r.reason.startswith("0 of ") and "RGB box [192, 192, 0]-[255, 255, 64]" in r.reason
+
+
+def test_plane_only_pipeline_keeps_the_background():
+    """Thesis 4.2.1: plane segmentation alone fails under water (several planes, water particles)."""
+    xyz, _, label = flat(frame("marine_snow"))
+    r = segment(xyz, None, PLANE_ONLY)
+    p, rc = precision_recall(r.indices, label == Label.PIPE)
+    kept = np.bincount(label[r.indices], minlength=10)
+    assert p < 0.3 and rc > 0.9
+    assert kept[Label.WALL] + kept[Label.FLOOR] + kept[Label.SURFACE] > 0 and kept[Label.SNOW] > 0
+
+
+def test_shape_only_path_finds_the_pipe_without_colours():
+    """No rgb: large planes removed (RANSAC), clusters, the most line-like pipe-sized one, split off its bar."""
+    xyz, _, label = flat(frame("clean"))
+    r = segment(xyz, None)
+    p, rc = precision_recall(r.indices, label == Label.PIPE)
+    assert r.found and p >= 0.95 and rc >= 0.9
+    assert any("shape-only path" in w for w in r.warnings)
+    assert [s.name for s in r.stages][2:4] == ["voxel", "planes"]
+
+
+# ------------------------------------------------------------------------------------------------ bad input
+
+
+def good() -> tuple[np.ndarray, np.ndarray]:
+    xyz, rgb, _ = flat(frame("clean"))
+    return xyz, rgb
+
+
+def test_empty_cloud():
+    r = segment(np.zeros((0, 3)), np.zeros((0, 3), np.uint8))
+    assert not r.found and "empty" in r.reason
+    assert segment(*good()).found  # a good frame after a bad one
+
+
+def test_all_nan_cloud():
+    xyz = np.full((307200, 3), np.nan, np.float32)
+    r = segment(xyz, np.zeros((307200, 3), np.uint8))
+    assert not r.found and r.reason == "0 of 307200 points are finite (the cloud is all NaN/inf)"
+    assert segment(*good()).found
+
+
+@pytest.mark.parametrize(
+    ("xyz", "rgb", "match"),
+    [
+        (np.zeros((10, 2)), None, r"\(N, 3\)"),
+        (np.zeros((10, 3, 2)), None, r"\(N, 3\)"),
+        (np.zeros((10, 3)), np.zeros((9, 3), np.uint8), r"rgb must be \(10, 3\)"),
+        (np.zeros((10, 3)), np.zeros((10, 4), np.uint8), r"rgb must be \(10, 3\)"),
+        (np.array([["a", "b", "c"]]), None, "numeric"),
+    ],
+)
+def test_malformed_arrays_raise(xyz, rgb, match):
+    with pytest.raises(MalformedCloudError, match=match):
+        segment(xyz, rgb)
+    assert segment(*good()).found
+
+
+def test_huge_cloud_is_subsampled_with_a_warning():
+    xyz, rgb = good()
+    big_xyz, big_rgb = np.tile(xyz, (33, 1)), np.tile(rgb, (33, 1))  # 10.1 M points
+    r = segment(big_xyz, big_rgb)
+    assert r.found
+    assert any("exceed guard.max_points 2000000" in w for w in r.warnings)
+    assert r.indices.max() < big_xyz.shape[0]
+    refuse = PerceptionConfig.model_validate({"guard": {"oversize": "reject"}})
+    r = segment(big_xyz, big_rgb, refuse)
+    assert not r.found and "refused" in r.reason
+    assert segment(xyz, rgb, refuse).found
+
+
+def test_cloud_in_millimetres_is_named():
+    xyz, rgb = good()
+    r = segment(xyz * 1000.0, rgb)
+    assert not r.found and "millimetres" in r.reason and r.warnings
+    assert segment(xyz, rgb).found
+
+
+def test_float_colours_in_unit_range_are_accepted():
+    xyz, rgb = good()
+    r = segment(xyz, rgb.astype(np.float64) / 255.0)
+    assert r.found and r.colors is not None and r.colors.dtype == np.uint8
+
+
+# ------------------------------------------------------------------------------------------ fusion (messages)
+
+
+def cloud(name: str, vehicle: str, T: np.ndarray | None = None, stamp: int = 1) -> CameraCloud:
+    f = render_scenario(name, seed=2, T_world_camera=T)
+    return camera_cloud_message(f, vehicle, f.T_world_camera, f.intrinsics, stamp=stamp, seq=0)
+
+
+def test_two_vehicle_clouds_fuse_in_world():
+    beta_pose = camera_pose((2.0, -2.3, 1.0), yaw=np.pi / 2, pitch=np.deg2rad(20))  # from the west, looking east
+    clouds = [cloud("clean", "alpha", stamp=5), cloud("clean", "beta", beta_pose, stamp=7)]
+    pc = perceive_clouds(clouds)
+    assert pc.found and pc.sources == ("alpha", "beta") and pc.source_stamps == (5, 7) and pc.stamp == 7
+    p = pc.points.xyz()
+    pipe = SCENARIOS["clean"].pipe
+    radial = np.linalg.norm((p - np.asarray(pipe.center))[:, [0, 2]], axis=1)
+    assert abs(np.median(radial) - pipe.outer_diameter / 2) < 0.01
+    alone = perceive_clouds(clouds[:1]).points.count
+    assert p.shape[0] > alone * 1.1
+    assert {"alpha:colour", "beta:colour", "shape"} <= {s.name for s in pc.stages}
+
+
+def test_bad_cloud_next_to_a_good_one_is_reported_not_fatal():
+    good_msg = cloud("clean", "alpha")
+    n = good_msg.intrinsics.width * good_msg.intrinsics.height
+    from schemas.arrays import PackedPoints
+
+    nan_msg = good_msg.model_copy(
+        update={
+            "vehicle": "beta",
+            "points": PackedPoints.from_xyz_rgb(np.full((n, 3), np.nan), np.zeros((n, 3))),
+        }
+    )
+    pc = perceive_clouds([nan_msg, good_msg])
+    assert pc.found and any("beta: 0 of 307200 points are finite" in w for w in pc.warnings)
+    pc = perceive_clouds([nan_msg])
+    assert not pc.found and "beta: 0 of 307200" in pc.reason
+
+
+def test_no_clouds_and_wrong_types():
+    pc = perceive_clouds([])
+    assert not pc.found and pc.reason == "no camera clouds to fuse" and pc.points.count == 0
+    with pytest.raises(MalformedCloudError, match="CameraCloud"):
+        perceive_clouds([np.zeros((3, 3))])  # type: ignore[list-item]
+
+
+def test_no_pipe_cloud_message():
+    pc = perceive_clouds([cloud("no_pipe", "alpha")])
+    assert not pc.found and "none pipe-like" in pc.reason
+
+
+# ---------------------------------------------------------------------------------------------------- stages
+
+
+@settings(max_examples=40, deadline=None)
+@given(hnp.arrays(np.uint8, (64, 3)))
+def test_hsv_matches_colorsys(rgb):
+    hue, sat, val = st.hsv(rgb)
+    for i, (r, g, b) in enumerate(rgb.astype(float) / 255.0):
+        h, s, v = colorsys.rgb_to_hsv(r, g, b)
+        assert val[i] == pytest.approx(v, abs=1e-6) and sat[i] == pytest.approx(s, abs=1e-5)
+        if s > 0:
+            assert min(abs(hue[i] - 360 * h), 360 - abs(hue[i] - 360 * h)) < 1e-3
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    hnp.arrays(np.uint8, (300, 3)),
+    hst.floats(0, 360),
+    hst.floats(0, 360),
+    hst.floats(0, 1),
+    hst.floats(0, 1),
+)
+def test_hsv_mask_with_its_channel_pretest_equals_the_plain_window(rgb, h0, h1, s0, v0):
+    cfg = ColourConfig(hue_min=h0, hue_max=h1, sat_min=s0, val_min=v0)
+    hue, sat, val = st.hsv(rgb)
+    inside = (hue >= h0) & (hue <= h1) if h0 <= h1 else (hue >= h0) | (hue <= h1)
+    expect = inside & (sat >= s0) & (sat > 0) & (val >= v0)
+    assert np.array_equal(st.colour_mask(rgb, cfg), expect)
+    where = np.arange(300) % 3 == 0
+    assert np.array_equal(st.colour_mask(rgb, cfg, where=where), expect & where)
+
+
+@settings(max_examples=40, deadline=None)
+@given(hnp.arrays(np.uint8, (200, 3)))
+def test_rgb_box_mask_is_the_thesis_inequality(rgb):
+    m = st.colour_mask(rgb, ColourConfig(mode="rgb"))
+    expect = np.all((rgb >= [192, 192, 0]) & (rgb <= [255, 255, 64]), axis=1)
+    assert np.array_equal(m, expect)
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    hnp.arrays(np.float64, (300, 3), elements=hst.floats(-5, 5)),
+    hst.floats(0.01, 1.0),
+)
+def test_voxel_grid_centroids_lie_in_their_voxels(xyz, size):
+    g = st.voxel_grid(xyz, size)
+    assert g.counts.sum() == xyz.shape[0]
+    keys = np.floor(xyz / size)
+    ckeys = np.floor(g.centroids / size)
+    assert np.array_equal(ckeys[g.inverse], keys) or np.allclose(g.centroids[g.inverse], xyz, atol=size * 1.0001)
+    for v in range(0, g.centroids.shape[0], max(1, g.centroids.shape[0] // 10)):
+        assert np.allclose(xyz[g.inverse == v].mean(0), g.centroids[v])
+
+
+def test_radial_trim_drops_points_off_the_axis():
+    rng = np.random.default_rng(1)
+    t = rng.uniform(-1, 1, 2000)
+    a = rng.uniform(-np.pi / 2, np.pi / 2, 2000)  # the half facing a camera on -z
+    pipe = np.c_[0.0375 * np.sin(a), t, -0.0375 * np.cos(a)] + rng.normal(0, 0.002, (2000, 3))
+    flying = np.c_[np.zeros(20), rng.uniform(-1, 1, 20), -rng.uniform(0.15, 0.5, 20)]
+    keep = st.radial_inliers(np.vstack([pipe, flying]), 4.0)
+    assert keep[:2000].mean() > 0.995 and not keep[2000:].any()
+
+
+def test_voxel_grid_survives_a_huge_extent():
+    pts = np.array([[0.0, 0, 0], [1e6, 1e6, 1e6], [0.001, 0, 0], [1e6, 1e6, 1e6 + 0.001]])
+    g = st.voxel_grid(pts, 0.01)  # 1e8 voxels per axis: more than one int64 key can hold
+    assert g.counts.tolist() == [2, 2] and g.inverse.tolist() == [0, 1, 0, 1]
+
+
+def test_ransac_recovers_a_noisy_plane():
+    rng = np.random.default_rng(3)
+    uv = rng.uniform(-1, 1, (3000, 2))
+    n = np.array([0.2, -0.3, 0.93])
+    n /= np.linalg.norm(n)
+    a = np.cross(n, [1, 0, 0])
+    a /= np.linalg.norm(a)
+    b = np.cross(n, a)
+    pts = uv[:, :1] * a + uv[:, 1:] * b + n * (0.5 + rng.normal(0, 0.005, (3000, 1)))
+    pts = np.vstack([pts, rng.uniform(-1, 1, (1000, 3))])
+    plane = st.ransac_plane(pts, PlanesConfig(distance=0.02), rng)
+    assert plane is not None and abs(abs(plane.normal @ n) - 1) < 1e-3
+    assert abs(abs(plane.d) - 0.5) < 0.01 and plane.inliers.size >= 2900 and min(plane.extents) > 1.5
+
+
+def test_clusters_are_split_by_the_tolerance():
+    rng = np.random.default_rng(0)
+    blob = rng.normal(0, 0.01, (200, 3))
+    pts = np.vstack([blob, blob + np.array([1.0, 0, 0]), blob[:50] + np.array([0, 2.0, 0])])
+    labels = st.euclidean_clusters(pts, 0.05)
+    assert np.bincount(labels).tolist() == [200, 200, 50]
+
+
+# ------------------------------------------------------------------------------------------- config and files
+
+
+def test_config_defaults_and_files(tmp_path):
+    cfg = PerceptionConfig()
+    assert cfg.colour.mode == "hsv" and cfg.colour.rgb_min == (192, 192, 0)
+    with pytest.raises(ValueError, match="frozen"):
+        cfg.seed = 3  # type: ignore[misc]
+    (tmp_path / "p.toml").write_text('[colour]\nmode = "rgb"\n[voxel]\nsize = 0.01\n')
+    assert load_config(tmp_path / "p.toml").colour.mode == "rgb"
+    (tmp_path / "p.json").write_text(json.dumps(cfg.model_dump()))
+    assert load_config(tmp_path / "p.json") == cfg
+    (tmp_path / "bad.toml").write_text("[colour]\nmodee = 'rgb'\n")
+    with pytest.raises(PerceptionConfigError, match="modee"):
+        load_config(tmp_path / "bad.toml")
+    with pytest.raises(PerceptionConfigError, match="cannot read"):
+        load_config(tmp_path / "missing.toml")
+
+
+def test_cad_mesh_is_poisson_sampled_and_found(tmp_path):
+    import open3d as o3d
+
+    mesh = o3d.geometry.TriangleMesh.create_cylinder(radius=0.0375, height=2.5, resolution=64)
+    mesh.compute_triangle_normals()  # the STL writer needs them
+    o3d.io.write_triangle_mesh(str(tmp_path / "pipe.stl"), mesh)
+    xyz, rgb = load_cloud_file(tmp_path / "pipe.stl", mesh_points=4000)
+    assert xyz.shape == (4000, 3) and rgb is None
+    side = np.abs(xyz[:, 2]) < 1.2
+    np.testing.assert_allclose(np.linalg.norm(xyz[side, :2], axis=1), 0.0375, atol=2e-3)
+    cfg = PerceptionConfig.model_validate({"range": {"enabled": False}})
+    assert segment(xyz, None, cfg).found
+
+
+def test_cloud_files_round_trip_and_errors(tmp_path):
+    xyz, rgb = good()
+    save_cloud_file(tmp_path / "f.ply", np.nan_to_num(xyz[:1000]), rgb[:1000])
+    back, back_rgb = load_cloud_file(tmp_path / "f.ply")
+    np.testing.assert_allclose(back, np.nan_to_num(xyz[:1000]), atol=1e-6)
+    assert back_rgb is not None and np.array_equal(back_rgb, rgb[:1000])
+    with pytest.raises(CloudFileError, match="no such file"):
+        load_cloud_file(tmp_path / "nope.pcd")
+    (tmp_path / "x.las").write_text("")
+    with pytest.raises(CloudFileError, match="unknown suffix"):
+        load_cloud_file(tmp_path / "x.las")
+
+
+def test_perceive_cli_on_a_simulated_frame(tmp_path, capsys):
+    from agents import simulate_cli
+    from services.perception import cli
+
+    sim = argparse.ArgumentParser()
+    simulate_cli.add_arguments(sim)
+    assert simulate_cli.run(sim.parse_args(["occluded", "--out", str(tmp_path / "f.pcd")])) == 0
+    per = argparse.ArgumentParser()
+    cli.add_arguments(per)
+    capsys.readouterr()
+    rc = cli.run(per.parse_args([str(tmp_path / "f.pcd"), "--json", "--out", str(tmp_path / "pipe.pcd")]))
+    doc = json.loads(capsys.readouterr().out)
+    assert rc == 0 and doc["found"] and doc["pipe_points"] > 5000 and (tmp_path / "pipe.pcd").is_file()
+    assert [s["name"] for s in doc["stages"]][:3] == ["finite", "range", "colour"]
+    assert simulate_cli.run(sim.parse_args(["no_pipe", "--out", str(tmp_path / "n.pcd")])) == 0
+    assert cli.run(per.parse_args([str(tmp_path / "n.pcd")])) == 1
+    assert "no pipe: " in capsys.readouterr().out
+    assert cli.run(per.parse_args([str(tmp_path / "missing.pcd")])) == 2
