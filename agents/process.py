@@ -124,6 +124,7 @@ class Agent:
         self.camera_pub = svc.publisher(topics.CAMERA.key(p, vehicle=vehicle.name), CameraCloud)
         self.state_seq = 0
         self.camera_seq = 0
+        self._reach_cache: dict[tuple[int, int, int], ReachReport] = {}
 
     # ------------------------------------------------------------------------------------ state, camera
 
@@ -189,12 +190,24 @@ class Agent:
     # ------------------------------------------------------------------------------------ reach
 
     def on_reach(self, candidates: GraspCandidates) -> ReachReport:
+        """Answer a reach query; the same candidate set asked again (plan loop and solve queries) is answered
+        from a small cache instead of solving IK twice."""
         self.svc.counters["reach_queries"] += 1
+        ident = (candidates.seq, candidates.stamp, len(candidates.candidates))
+        cached = self._reach_cache.get(ident)
+        if cached is not None:
+            self.svc.counters["reach_cache_hits"] += 1
+            return cached
         try:
-            return reach_report(self.vehicle, candidates, self.maps, stamp=time.time_ns(), seq=candidates.seq)
+            report = reach_report(self.vehicle, candidates, self.maps, stamp=time.time_ns(), seq=candidates.seq)
         except ReachError as exc:
             self.svc.report_error(topics.REACH.key(self.svc.prefix, vehicle=self.vehicle.name), exc)
             raise
+        self._reach_cache[ident] = report
+        while len(self._reach_cache) > 8:
+            self._reach_cache.pop(next(iter(self._reach_cache)))
+        self.svc.counters["reach_ms"] = int(report.seconds * 1e3)
+        return report
 
     # ------------------------------------------------------------------------------------ plans
 

@@ -135,6 +135,7 @@ def add_replay_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--start-offset", type=float, default=0.0, metavar="S", help="skip the first S seconds")
     p.add_argument("--topics", nargs="+", default=[], metavar="KEYEXPR")
     p.add_argument("--remap", action="append", type=_remap, default=[], metavar="FROM:TO")
+    p.add_argument("--linger", type=float, default=1.0, help="seconds to stay connected after the last message")
     p.add_argument("--through-services", action="store_true", help="re-run the camera clouds through the services")
     from services.regression import add_regression_arguments
 
@@ -176,6 +177,8 @@ def run_replay(args: argparse.Namespace) -> int:
         except mcapfile.RecordingError as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 1
+        # Closing a session can drop what is still queued in it: give the last messages time to leave.
+        svc.stop_event.wait(args.linger)
     print(f"replayed {sent} messages from {args.file}", flush=True)
     return 0
 

@@ -99,8 +99,8 @@ def summary(
             f"vehicle lost: plan withdrawn {withdrawn_after * 1e3:.0f} ms after {withdrawn.missing[0]} "
             f"vanished ({withdrawn.reasons[0]})"
         )
-    for v, st in sorted((watch.final_states or watch.states).items()):
-        lines.append(f"{v}: {st.phase.value} {st.detail}")
+    for name, state in sorted((watch.final_states or watch.states).items()):
+        lines.append(f"{name}: {state.phase.value} {state.detail}")
     lines.append(f"recording: {recording} (twingrasp info {recording})")
     if png is not None:
         lines.append(f"picture: {png}")
@@ -136,9 +136,9 @@ def draw_png(watch: Watch, path: Path) -> None:
             p = st.T_world_vehicle.position.to_numpy()
             ax.annotate(v, (p[i], p[j]))
         if plan is not None and plan.status == AssignmentStatus.OPTIMAL:
-            for a in plan.arms:
-                p = a.T_world_grasp.position.to_numpy()
-                q = a.T_world_pregrasp.position.to_numpy()
+            for chosen in plan.arms:
+                p = chosen.T_world_grasp.position.to_numpy()
+                q = chosen.T_world_pregrasp.position.to_numpy()
                 ax.plot([q[i], p[i]], [q[j], p[j]], "r-")
                 ax.scatter([p[i]], [p[j]], s=60, c="red", marker="x")
         ax.set_title(title)

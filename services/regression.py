@@ -113,6 +113,8 @@ def run_regression(args: argparse.Namespace) -> int:
     if not clouds:
         print(f"error: {path} holds no camera clouds to replay", file=sys.stderr)
         return 1
+    if args.max_clouds:
+        clouds = clouds[-args.max_clouds :]
     clouds = [downsample_cloud(c, args.downsample) for c in clouds]
     vehicles = sorted({c.vehicle for c in clouds})
     port = free_port()
@@ -175,10 +177,9 @@ def run_regression(args: argparse.Namespace) -> int:
         print("the plan differs from the recording:")
         print("\n".join(f"  - {d}" for d in diffs))
         return 1
-    print(
-        f"same plan as the recording: {new_final.status.value}, "  # type: ignore[union-attr]
-        + ", ".join(f"{a.vehicle}/{a.arm} candidate {a.candidate_id}" for a in new_final.arms)
-    )  # type: ignore[union-attr]
+    assert new_final is not None  # compare_plans reports a missing plan as a difference
+    arms = ", ".join(f"{a.vehicle}/{a.arm} candidate {a.candidate_id}" for a in new_final.arms)
+    print(f"same plan as the recording: {new_final.status.value}, {arms}")
     return 0
 
 
@@ -190,5 +191,6 @@ def _final(plans: list[GraspAssignment]) -> GraspAssignment | None:
 def add_regression_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--write", type=Path, help="record the replayed run to this MCAP file")
     p.add_argument("--downsample", type=int, default=1, metavar="N", help="keep every N-th row/column of clouds")
+    p.add_argument("--max-clouds", type=int, metavar="N", help="replay only the last N camera clouds")
     p.add_argument("--workdir", type=Path, help="where the services' logs go")
     p.add_argument("--quiet", action="store_true")

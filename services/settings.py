@@ -18,7 +18,7 @@ from schemas.topics import DEFAULT_PREFIX
 class BusSettings:
     """How a process joins the mission's Zenoh network."""
 
-    mode: str = "peer"  # peer | client | router
+    mode: str | None = None  # peer | client | router; None: client when connecting to endpoints, else peer
     connect: tuple[str, ...] = ()  # e.g. ("tcp/127.0.0.1:7447",)
     listen: tuple[str, ...] = ()  # e.g. ("tcp/127.0.0.1:7447",); default: an ephemeral loopback port
     config_file: Path | None = None  # a Zenoh JSON5 config file; the flags above override it
@@ -30,13 +30,14 @@ class BusSettings:
         import zenoh
 
         conf = zenoh.Config.from_file(str(self.config_file)) if self.config_file else zenoh.Config()
-        if self.mode not in ("peer", "client", "router"):
-            raise ValueError(f"mode must be peer, client or router, got {self.mode!r}")
-        if not self.config_file or self.mode != "peer":
-            conf.insert_json5("mode", json.dumps(self.mode))
+        mode = self.resolved_mode
+        if mode not in ("peer", "client", "router"):
+            raise ValueError(f"mode must be peer, client or router, got {mode!r}")
+        if not self.config_file or self.mode is not None:
+            conf.insert_json5("mode", json.dumps(mode))
         if not self.config_file:
             conf.insert_json5("scouting/multicast/enabled", "false")
-            listen = list(self.listen) or (["tcp/127.0.0.1:0"] if self.mode != "client" else [])
+            listen = list(self.listen) or (["tcp/127.0.0.1:0"] if mode != "client" else [])
             conf.insert_json5("listen/endpoints", json.dumps(listen))
         elif self.listen:
             conf.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
@@ -46,6 +47,14 @@ class BusSettings:
             conf.insert_json5(path, json.dumps(value))
         return conf
 
+    @property
+    def resolved_mode(self) -> str:
+        """A process that connects to endpoints (a router) is its client, so everything it sends goes through
+        the router to every subscriber the router knows, the recorder included, from its first message on."""
+        if self.mode is not None:
+            return self.mode
+        return "client" if self.connect and not self.listen else "peer"
+
     def with_prefix(self, prefix: str) -> BusSettings:
         return BusSettings(self.mode, self.connect, self.listen, self.config_file, prefix, dict(self.extra))
 
@@ -53,7 +62,10 @@ class BusSettings:
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     """The flags every twingrasp command shares."""
     group = parser.add_argument_group("Zenoh network")
-    group.add_argument("--mode", choices=("peer", "client", "router"), default="peer", help="Zenoh mode")
+    group.add_argument(
+        "--mode", choices=("peer", "client", "router"), default=None,
+        help="Zenoh mode (default: client with --connect, else peer)",
+    )
     group.add_argument(
         "--connect",
         "-e",

@@ -20,6 +20,26 @@ from services import bus
 from services.settings import BusSettings
 
 
+def _recorded(session: object, prefix: str, n: int, timeout: float) -> bool:
+    """Wait until the recorder's status counts at least n recorded messages."""
+    import threading
+
+    from schemas.messages import ServiceStatus
+    from schemas.topics import STATUS
+
+    done = threading.Event()
+
+    def on_status(_key: str, st: ServiceStatus) -> None:
+        if st.counters.get("recorded", 0) >= n:
+            done.set()
+
+    sub = bus.Subscription(session, STATUS.key(prefix, service="recorder"), on_status, model=ServiceStatus)  # type: ignore[arg-type]
+    try:
+        return done.wait(timeout)
+    finally:
+        sub.close()
+
+
 def main() -> int:
     p = argparse.ArgumentParser()
     p.add_argument("--connect", required=True)
@@ -30,7 +50,7 @@ def main() -> int:
     p.add_argument("--period", type=float, default=0.0, help="seconds between messages")
     p.add_argument("--forever", action="store_true", help="repeat the mix until killed")
     args = p.parse_args()
-    settings = BusSettings(mode="peer", connect=(args.connect,), prefix=args.prefix)
+    settings = BusSettings(connect=(args.connect,), prefix=args.prefix)
     mix = [
         (key, codec.encode(msg), codec.encoding_of(msg))
         for key, msg in message_mix(args.prefix, args.clouds, args.small)
@@ -59,6 +79,10 @@ def main() -> int:
             print(f"sent {sent}", flush=True)
             if not args.forever:
                 break
+        # Closing a session may drop what is still queued in it: stay until the recorder has it all.
+        if args.wait_for == ["recorder"] and not _recorded(session, args.prefix, sent, timeout=60.0):
+            print("the recorder did not confirm every message within 60 s", file=sys.stderr)
+            return 1
         for pub in pubs.values():
             pub.undeclare()
     finally:

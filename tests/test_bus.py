@@ -47,6 +47,7 @@ def test_inbox_bounded_and_unbounded():
 def test_settings_default_to_loopback_without_multicast():
     conf = BusSettings().zenoh_config()
     assert '"tcp/127.0.0.1:0"' in conf.get_json("listen/endpoints")
+    assert BusSettings(connect=("tcp/127.0.0.1:7447",)).resolved_mode == "client"
     assert conf.get_json("scouting/multicast/enabled") == "false"
     with pytest.raises(ValueError, match="mode must be"):
         BusSettings(mode="satellite").zenoh_config()

@@ -63,8 +63,6 @@ class Mission:
         self.recording = tmp / "mission.mcap"
         self.start("recorder", ["record", str(self.recording)])
         wait_alive(self.session, PREFIX, "recorder")
-        self.planner_config = tmp / "planner.toml"
-        self.planner_config.write_text("extent_gap = 0.8\n")  # as agents/missions/clean.toml
         for name in SERVICES:
             self.start_service(name)
         for v in ("alpha", "beta"):
@@ -74,11 +72,7 @@ class Mission:
         self.procs[name] = Proc([*args, "--connect", self.endpoint, "--prefix", PREFIX], self.tmp, name)
 
     def start_service(self, name: str) -> None:
-        extra = {
-            "assignment": ["--vehicles", "alpha", "beta"],
-            "planner": ["--planner-config", str(self.planner_config)],
-        }
-        self.start(name, [name, *extra.get(name, [])])
+        self.start(name, [name, *(["--vehicles", "alpha", "beta"] if name == "assignment" else [])])
 
     def start_agent(self, v: str) -> None:
         self.start(v, ["agent", "--name", v, "--scenario", "clean", "--camera-rate", "1"])

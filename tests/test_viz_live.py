@@ -179,7 +179,7 @@ def test_subscriptions_cover_the_mission() -> None:
 
 
 def test_the_layout_file_is_the_generated_one() -> None:
-    on_disk = json.loads((ROOT / "foxglove" / "twingrasp_layout.json").read_text())
+    on_disk = json.loads((ROOT / "layouts" / "twingrasp_layout.json").read_text())
     assert on_disk == viz_live.layout_document(topics.DEFAULT_PREFIX)
 
 

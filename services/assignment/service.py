@@ -147,7 +147,7 @@ class AssignmentNode:
         return self.solve(request.candidates, list(request.reports) if request.reports is not None else None)
 
 
-def main(settings: BusSettings, config: AssignmentConfig | None = None, reach_timeout: float = 5.0) -> None:
+def main(settings: BusSettings, config: AssignmentConfig | None = None, reach_timeout: float = 15.0) -> None:
     with Service(NAME, settings) as svc:
         node = AssignmentNode(svc, config or AssignmentConfig(), reach_timeout)
         svc.subscribe(topics.CANDIDATES.key(svc.prefix), GraspCandidates, node.on_candidates, maxlen=1)
@@ -160,7 +160,7 @@ def main(settings: BusSettings, config: AssignmentConfig | None = None, reach_ti
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--assignment-config", type=Path, help="assignment config (TOML or JSON)")
     p.add_argument("--vehicles", nargs="+", metavar="NAME", help="vehicles the mission needs (overrides config)")
-    p.add_argument("--reach-timeout", type=float, default=5.0, help="deadline for the vehicles' reach answers [s]")
+    p.add_argument("--reach-timeout", type=float, default=15.0, help="deadline for the vehicles' reach answers [s]")
     add_bus_arguments(p)
 
 

@@ -1,0 +1,220 @@
+"""End to end: camera frame published -> its plan published, and a 10 Hz two-vehicle stream with the recorder on.
+
+    python benchmarks/bench_mission.py [--quick] [--frames 100] [--stream-seconds 60]
+
+Real processes on one router: recorder, perception, planner, assignment, and the two vehicle agents (their
+cameras off: this script publishes pre-rendered 640x480 frames of the clean tank with fresh stamps, so rendering
+is not measured). Latency of a frame = receive time of the plan made from it (plan -> candidates -> pipe ->
+newest source stamp) minus the frame's publish time, all on this machine's clock.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import statistics
+import sys
+import tempfile
+import threading
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests"))
+
+from procs import Proc, free_port, wait_alive, wait_port  # noqa: E402
+
+from schemas import topics  # noqa: E402
+from schemas.messages import CameraCloud, GraspAssignment, GraspCandidates, PipeCloud  # noqa: E402
+from services import bus, mcapfile  # noqa: E402
+from services.settings import BusSettings  # noqa: E402
+
+PREFIX = "bench"
+
+
+def frames(n: int) -> dict[str, list[CameraCloud]]:
+    from agents.missions import load_mission
+    from agents.process import SimCamera, station_in_tank
+    from agents.vehicle import default_vehicles
+
+    cam = SimCamera(load_mission("clean").tank_scenario(), "640x480", 0)
+    out: dict[str, list[CameraCloud]] = {}
+    for v in default_vehicles():
+        v = station_in_tank(v, cam.pipe_centre)
+        out[v.name] = [cam.frame(v.T_world_vehicle, v.name, 0, i) for i in range(n)]
+    return out
+
+
+class Rig:
+    def __init__(self, tmp: Path) -> None:
+        port = free_port()
+        self.endpoint = f"tcp/127.0.0.1:{port}"
+        self.procs = {"router": Proc(["router", "--listen", self.endpoint], tmp, "router")}
+        wait_port(port)
+        self.session = bus.open_session(BusSettings(connect=(self.endpoint,), prefix=PREFIX))
+        self.recording = tmp / "bench.mcap"
+        common = ["--connect", self.endpoint, "--prefix", PREFIX]
+        args = {
+            "recorder": ["record", str(self.recording)],
+            "perception": ["perception"],
+            "planner": ["planner"],
+            "assignment": ["assignment", "--vehicles", "alpha", "beta"],
+            "alpha": ["agent", "--name", "alpha", "--scenario", "clean", "--camera-rate", "0"],
+            "beta": ["agent", "--name", "beta", "--scenario", "clean", "--camera-rate", "0"],
+        }
+        for name, a in args.items():
+            self.procs[name] = Proc([*a, *common], tmp, name)
+        wait_alive(self.session, PREFIX, *args, timeout=120)
+        self.lock = threading.Condition()
+        self.pipes: dict[int, PipeCloud] = {}
+        self.cands: dict[int, GraspCandidates] = {}
+        self.plans: list[tuple[int, GraspAssignment]] = []
+        self.subs = [
+            bus.Subscription(self.session, topics.PIPE.key(PREFIX), self._on, model=PipeCloud),
+            bus.Subscription(self.session, topics.CANDIDATES.key(PREFIX), self._on, model=GraspCandidates),
+            bus.Subscription(self.session, topics.PLAN.key(PREFIX), self._on, model=GraspAssignment),
+        ]
+        self.pubs = {
+            v: bus.Publisher(self.session, topics.CAMERA.key(PREFIX, vehicle=v), CameraCloud) for v in ("alpha", "beta")
+        }
+        self.sent: Counter[str] = Counter()
+
+    def _on(self, _k: str, m: object) -> None:
+        t = time.time_ns()
+        with self.lock:
+            if isinstance(m, PipeCloud):
+                self.pipes[m.stamp] = m
+            elif isinstance(m, GraspCandidates):
+                self.cands[m.seq] = m
+            elif isinstance(m, GraspAssignment):
+                self.plans.append((t, m))
+            self.lock.notify_all()
+
+    def publish(self, cloud: CameraCloud) -> int:
+        stamp = time.time_ns()
+        self.pubs[cloud.vehicle].put(cloud.model_copy(update={"stamp": stamp, "seq": self.sent[cloud.vehicle]}))
+        self.sent[cloud.vehicle] += 1
+        return stamp
+
+    def source_of(self, plan: GraspAssignment) -> int | None:
+        c = self.cands.get(plan.candidates_seq)
+        return None if c is None else c.pipe_stamp
+
+    def close(self) -> None:
+        for s in self.subs:
+            s.close()
+        for p in self.pubs.values():
+            p.close()
+        for name in ("assignment", "planner", "perception", "alpha", "beta", "recorder"):
+            self.procs[name].stop()
+        self.session.close()
+        self.procs["router"].stop()
+
+
+def latency(rig: Rig, clouds: dict[str, list[CameraCloud]], n: int) -> list[float]:
+    """Publish one frame at a time (vehicles alternating) and wait for its plan; seconds per frame."""
+    out = []
+    for i in range(n):
+        v = ("alpha", "beta")[i % 2]
+        with rig.lock:
+            n_plans = len(rig.plans)
+        stamp = rig.publish(clouds[v][i % len(clouds[v])])
+        with rig.lock:
+            ok = rig.lock.wait_for(lambda s=stamp, k=n_plans: any(rig.source_of(p) == s for _, p in rig.plans[k:]), 30)
+            if not ok:
+                print(f"  frame {i}: no plan within 30 s", file=sys.stderr)
+                continue
+            t_plan = next(t for t, p in rig.plans[n_plans:] if rig.source_of(p) == stamp)
+        out.append((t_plan - stamp) / 1e9)
+    return out
+
+
+def stream(rig: Rig, clouds: dict[str, list[CameraCloud]], seconds: float, rate: float) -> dict[str, float]:
+    """Both vehicles at `rate` Hz for `seconds`; lag of plans behind their frames, first and last quarter."""
+    lags: list[tuple[float, float]] = []
+    start_plans = len(rig.plans)
+    t0 = time.monotonic()
+    k = 0
+    while time.monotonic() - t0 < seconds:
+        due = t0 + k / rate
+        time.sleep(max(0.0, due - time.monotonic()))  # pacing the load generator
+        for v in ("alpha", "beta"):
+            rig.publish(clouds[v][k % len(clouds[v])])
+        k += 1
+    time.sleep(3.0)  # let the last plans arrive (measurement window, not synchronisation)
+    with rig.lock:
+        for t, p in rig.plans[start_plans:]:
+            src = rig.source_of(p)
+            if src is not None:
+                lags.append(((src / 1e9) - 0, (t - src) / 1e9))
+    lags.sort()
+    q = max(1, len(lags) // 4)
+    first = [lag for _, lag in lags[:q]]
+    last = [lag for _, lag in lags[-q:]]
+    return {
+        "frames": 2 * k,
+        "plans": len(lags),
+        "lag_first_quarter_median": statistics.median(first) if first else float("nan"),
+        "lag_last_quarter_median": statistics.median(last) if last else float("nan"),
+    }
+
+
+def breakdown(rig: Rig) -> dict[str, float]:
+    """Medians over the optimal plans: perception stages, planning, reach queries, MILP."""
+    rows = []
+    for _, p in rig.plans:
+        c = rig.cands.get(p.candidates_seq)
+        pipe = rig.pipes.get(c.pipe_stamp) if c is not None else None
+        if c is None or pipe is None or p.status.value != "optimal":
+            continue
+        perception = sum(s.seconds for s in pipe.stages)
+        rows.append((perception, c.seconds, p.total_seconds - p.solve_seconds, p.solve_seconds))
+    if not rows:
+        return {}
+    names = ("perception stages", "planner", "reach queries", "assignment solve")
+    return {n: statistics.median(r[i] for r in rows) for i, n in enumerate(names)}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--frames", type=int, default=100)
+    ap.add_argument("--stream-seconds", type=float, default=60.0)
+    ap.add_argument("--rate", type=float, default=10.0)
+    a = ap.parse_args()
+    n_frames, seconds = (6, 3.0) if a.quick else (a.frames, a.stream_seconds)
+    clouds = frames(2 if a.quick else 4)
+    with tempfile.TemporaryDirectory() as tmp:
+        rig = Rig(Path(tmp))
+        try:
+            lat = latency(rig, clouds, n_frames)
+            st = stream(rig, clouds, seconds, a.rate)
+        finally:
+            with contextlib.suppress(Exception):
+                rig.close()
+        counts = Counter(m.topic for m in mcapfile.read_messages(rig.recording))
+    print(
+        f"frame -> plan latency over {len(lat)} frames (640x480, recorder on): "
+        f"median {statistics.median(lat) * 1e3:.0f} ms, p95 {np.percentile(lat, 95) * 1e3:.0f} ms"
+    )
+    print(
+        f"stream {a.rate:g} Hz x 2 vehicles for {seconds:g} s: {st['frames']} frames, {st['plans']} plans; "
+        f"plan lag median first quarter {st['lag_first_quarter_median'] * 1e3:.0f} ms, "
+        f"last quarter {st['lag_last_quarter_median'] * 1e3:.0f} ms"
+    )
+    parts = breakdown(rig)
+    print("median per stage: " + ", ".join(f"{k} {v * 1e3:.0f} ms" for k, v in parts.items()))
+    cam_sent = sum(rig.sent.values())
+    cam_rec = sum(n for t, n in counts.items() if t.endswith("/camera/points"))
+    print(
+        f"recording: {cam_rec} of {cam_sent} camera frames published; "
+        f"{sum(counts.values())} messages on {len(counts)} channels"
+    )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,85 @@
+"""``twingrasp assign CANDIDATES.json VEHICLES.toml``: assign grasps from files.
+
+CANDIDATES.json is the JSON of a GraspCandidates message; VEHICLES.toml the vehicles' ``[[vehicle]]`` tables
+(as ``agents/default_vehicles.toml``). The reach reports are computed in-process from the vehicle models: this
+file-based shell is the one place in ``services/assignment`` that imports ``agents`` (lazily, in ``run``); the
+service asks the live vehicles instead.
+
+Exit codes: 0 optimal plan, 1 infeasible (the reasons are printed), 2 bad input (unreadable or invalid
+files, candidates a vehicle cannot place, solver error).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from schemas.messages import AssignmentStatus, GraspAssignment
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.description = "Choose one grasp per arm from candidate and vehicle files (cvxpy MILP with HiGHS)."
+    parser.add_argument("candidates", type=Path, metavar="CANDIDATES.json", help="GraspCandidates message JSON")
+    parser.add_argument("vehicles", type=Path, metavar="VEHICLES.toml", help="vehicle configuration TOML")
+    parser.add_argument("--config", type=Path, default=None, help="assignment config (.toml or .json)")
+    parser.add_argument("--json", action="store_true", help="print the GraspAssignment message as JSON")
+
+
+def run(args: argparse.Namespace) -> int:
+    from schemas.codec import DecodeError, decode, encode
+    from schemas.messages import GraspCandidates
+    from services.assignment import AssignmentError
+    from services.assignment.config import AssignmentConfig, load_config
+    from services.assignment.solver import solve
+
+    try:
+        config = load_config(args.config) if args.config else AssignmentConfig()
+        candidates = decode(Path(args.candidates).read_bytes(), GraspCandidates)
+    except (OSError, DecodeError, AssignmentError) as exc:
+        print(f"twingrasp assign: {exc}", file=sys.stderr)
+        return 2
+    try:
+        from agents.reach import reach_report
+        from agents.vehicle import VehicleModelError, load_vehicles
+    except ImportError as exc:  # the vehicle models are a separate part of the distribution
+        print(f"twingrasp assign: the vehicle models are not available: {exc}", file=sys.stderr)
+        return 2
+    try:
+        vehicles = load_vehicles(args.vehicles)
+        reports = [reach_report(v, candidates) for v in vehicles]
+    except VehicleModelError as exc:
+        print(f"twingrasp assign: {exc}", file=sys.stderr)
+        return 2
+    plan = solve(candidates, reports, config, stamp=candidates.stamp)
+    if args.json:
+        sys.stdout.write(encode(plan).decode("utf-8") + "\n")
+    else:
+        print(summary(plan))
+    return {AssignmentStatus.OPTIMAL: 0, AssignmentStatus.INFEASIBLE: 1}.get(plan.status, 2)
+
+
+def summary(plan: GraspAssignment) -> str:
+    """A few human-readable lines about a plan."""
+    lines = [
+        f"status {plan.status.value}; vehicles {', '.join(plan.vehicles) or '-'}"
+        + (f"; missing {', '.join(plan.missing)}" if plan.missing else "")
+        + f"; {plan.solver} {plan.solve_seconds * 1e3:.1f} ms (total {plan.total_seconds * 1e3:.1f} ms)"
+    ]
+    lines += [f"  why: {r}" for r in plan.reasons]
+    for a in plan.arms:
+        p = a.T_world_grasp.position
+        lines.append(
+            f"  {a.vehicle}/{a.arm}: candidate {a.candidate_id} at {a.axial:.3f} m along the pipe, "
+            f"grasp ({p.x:.3f}, {p.y:.3f}, {p.z:.3f}) m world, load share {a.load_share:.2f}, "
+            f"score {a.score:.2f}, manipulability {a.manipulability:.3f}"
+        )
+    for m in plan.margins:
+        lines.append(f"  margin {m.constraint}: {m.value:.3f} (limit {m.limit:.3f}, slack {m.slack:+.3f})")
+    if plan.objective is not None:
+        o = plan.objective
+        lines.append(
+            f"  objective {o.total:.4f} = quality {o.quality:.4f} + manipulability {o.manipulability:.4f} "
+            f"{o.load_sharing:+.4f} load sharing {o.bending:+.4f} bending"
+        )
+    return "\n".join(lines)

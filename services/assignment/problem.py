@@ -1,0 +1,307 @@
+"""The arm x candidate tables of one assignment, built from a GraspCandidates message and ReachReports.
+
+Everything here is about the data, not the optimisation: which (arm, candidate) pairs are feasible on their own,
+what each is worth, and the capsule distances between arms of different vehicles (computed on demand, a row
+at a time, because most pairs never matter to the optimum).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import numpy as np
+
+from schemas.messages import CandidateReach, GraspCandidates, ObjectiveTerms, ReachReport
+from services.assignment import InputError
+from services.assignment.clearance import CapsuleArray, segment_distances, set_distances
+from services.assignment.config import AssignmentConfig
+from services.assignment.loads import ideal_support_fractions
+
+TOL = 1e-9  # [m] slack allowed on every geometric limit
+
+
+@dataclass(frozen=True)
+class ArmInfo:
+    """One arm of one vehicle as seen by the assignment."""
+
+    vehicle: str
+    arm: str
+    vehicle_index: int
+    shoulder: np.ndarray  # (3,) world [m]
+    reach: float  # [m]
+
+    @property
+    def label(self) -> str:
+        return f"{self.vehicle}/{self.arm}"
+
+
+@dataclass
+class ArmLinks:
+    """Link capsules of one arm at every candidate: grasp and pre-grasp capsules together, padded to M."""
+
+    a: np.ndarray  # (N, M, 3) world [m]
+    b: np.ndarray  # (N, M, 3)
+    r: np.ndarray  # (N, M) [m]
+    valid: np.ndarray  # (N, M) bool
+
+    def at(self, c: int) -> CapsuleArray:
+        v = self.valid[c]
+        return CapsuleArray(self.a[c][v], self.b[c][v], self.r[c][v])
+
+
+@dataclass
+class Problem:
+    """Tables over k arms and N candidates. Rows follow ``arms``, columns follow ``candidates.candidates``."""
+
+    candidates: GraspCandidates
+    config: AssignmentConfig
+    arms: tuple[ArmInfo, ...]
+    vehicles: tuple[str, ...]
+    length: float  # visible pipe length [m]
+    com_axial: float  # CoM position along the axis from ends[0] [m]
+    axial: np.ndarray  # (N,) [m]
+    score: np.ndarray  # (N,) in [0, 1]
+    grasp_xyz: np.ndarray  # (N, 3) world [m]
+    pregrasp_xyz: np.ndarray  # (N, 3) world [m]
+    results: list[list[CandidateReach | None]]  # [k][N]
+    reachable: np.ndarray  # (k, N) bool: reported reachable
+    residual_ok: np.ndarray  # (k, N) bool: IK residual within max_position_error
+    position_error: np.ndarray  # (k, N) [m]
+    manipulability: np.ndarray  # (k, N)
+    links: list[ArmLinks]  # [k]
+    hulls: list[CapsuleArray]  # [V]
+    unary: np.ndarray  # (k, V, N): arm links at a candidate to vehicle w's hull [m], +inf for its own vehicle
+    hull_hull: np.ndarray  # (V, V) [m], +inf on the diagonal
+    _rows: dict[tuple[int, int, int], np.ndarray] = field(default_factory=dict, repr=False)
+
+    @property
+    def k(self) -> int:
+        return len(self.arms)
+
+    @property
+    def n(self) -> int:
+        return int(self.axial.shape[0])
+
+    @property
+    def offset(self) -> np.ndarray:
+        """(N,) axial offset of each candidate from the centre of mass [m]."""
+        return self.axial - self.com_axial
+
+    @cached_property
+    def bending(self) -> np.ndarray:
+        """(N,) distance to the nearest of the k ideal support positions, as a fraction of the length."""
+        ideal = np.asarray(ideal_support_fractions(self.k)) * self.length
+        return np.abs(self.axial[:, None] - ideal[None, :]).min(axis=1) / max(self.length, 1e-9)
+
+    @property
+    def unary_ok(self) -> np.ndarray:
+        """(k, N) bool: the arm's links at the candidate clear every other vehicle's hull."""
+        return self.unary.min(axis=1) >= self.config.min_clearance - TOL
+
+    @cached_property
+    def feasible(self) -> np.ndarray:
+        """(k, N) bool: the arm may take the candidate as far as it alone is concerned."""
+        return self.reachable & self.residual_ok & self.unary_ok
+
+    @cached_property
+    def manipulability_norm(self) -> np.ndarray:
+        """(k, N): manipulability over the arm's best among its reachable candidates, in [0, 1]."""
+        m = np.where(self.reachable, self.manipulability, 0.0)
+        best = m.max(axis=1, keepdims=True) if self.n else np.zeros((self.k, 1))
+        return np.divide(m, best, out=np.zeros_like(m), where=best > 0)
+
+    def utility(self) -> np.ndarray:
+        """(k, N) the separable part of the objective: weighted quality + manipulability - bending."""
+        w = self.config.weights
+        return (
+            w.quality * self.score[None, :]
+            + w.manipulability * self.manipulability_norm
+            - w.bending * self.bending[None, :]
+        )
+
+    def link_row(self, i: int, c: int, j: int) -> np.ndarray:
+        """(N,) distance between arm i's links at candidate c and arm j's links at each feasible candidate [m].
+
+        +inf where arm j cannot take the candidate anyway.
+        """
+        key = (i, c, j)
+        row = self._rows.get(key)
+        if row is None:
+            cols = np.nonzero(self.feasible[j])[0]
+            Lj = self.links[j]
+            row = np.full(self.n, np.inf)
+            row[cols] = set_distances(Lj.a[cols], Lj.b[cols], Lj.r[cols], self.links[i].at(c), Lj.valid[cols])
+            self._rows[key] = row
+        return row
+
+    def link_table(self, i: int, cands_i: np.ndarray, j: int, cands_j: np.ndarray) -> np.ndarray:
+        """(len(cands_i), len(cands_j)) link-to-link distances between arm i and arm j at those candidates [m]."""
+        Li, Lj = self.links[i], self.links[j]
+        a, b = np.asarray(cands_i, dtype=int), np.asarray(cands_j, dtype=int)
+        d = segment_distances(
+            Li.a[a][:, None, :, None], Li.b[a][:, None, :, None], Lj.a[b][None, :, None], Lj.b[b][None, :, None]
+        )
+        d = d - Li.r[a][:, None, :, None] - Lj.r[b][None, :, None, :]
+        valid = Li.valid[a][:, None, :, None] & Lj.valid[b][None, :, None, :]
+        return np.where(valid, d, np.inf).min(axis=(2, 3), initial=np.inf)
+
+    def link_pairs(self, i: int, cands_i: np.ndarray, j: int, cands_j: np.ndarray) -> np.ndarray:
+        """(B,) link-to-link distance of arm i at cands_i[b] and arm j at cands_j[b], pair by pair [m]."""
+        Li, Lj = self.links[i], self.links[j]
+        a, b = np.asarray(cands_i, dtype=int), np.asarray(cands_j, dtype=int)
+        d = segment_distances(Li.a[a][:, :, None], Li.b[a][:, :, None], Lj.a[b][:, None], Lj.b[b][:, None])
+        d = d - Li.r[a][:, :, None] - Lj.r[b][:, None, :]
+        valid = Li.valid[a][:, :, None] & Lj.valid[b][:, None, :]
+        return np.where(valid, d, np.inf).min(axis=(1, 2), initial=np.inf)
+
+    def terms(self, choice: dict[int, int]) -> ObjectiveTerms:
+        """The objective of a choice {arm index: candidate index}, term by term (see ``milp.py``)."""
+        w = self.config.weights
+        arms = sorted(choice)
+        cands = np.array([choice[i] for i in arms], dtype=int)
+        quality = w.quality * float(self.score[cands].sum())
+        manip = w.manipulability * float(self.manipulability_norm[arms, cands].sum())
+        bending = -w.bending * float(self.bending[cands].sum())
+        load = -w.load_sharing * abs(float(self.offset[cands].sum())) / max(self.length, 1e-9)
+        return ObjectiveTerms(
+            quality=quality,
+            load_sharing=load,
+            bending=bending,
+            manipulability=manip,
+            total=quality + manip + bending + load,
+        )
+
+    def vehicle_clearance(self, v: int, w: int, choice: dict[int, int]) -> float:
+        """Distance between vehicles v and w (hulls and links) for a choice {arm index: candidate index} [m]."""
+        d = float(self.hull_hull[v, w])
+        for i, c in choice.items():
+            vi = self.arms[i].vehicle_index
+            if vi == v:
+                d = min(d, float(self.unary[i, w, c]))
+            elif vi == w:
+                d = min(d, float(self.unary[i, v, c]))
+        for i, c in choice.items():
+            for j, b in choice.items():
+                if self.arms[i].vehicle_index == v and self.arms[j].vehicle_index == w:
+                    d = min(d, float(self.link_pairs(i, np.array([c]), j, np.array([b]))[0]))
+        return d
+
+
+def _xyz(v: object) -> list[float]:
+    return [v.x, v.y, v.z]  # type: ignore[attr-defined]
+
+
+def build_problem(candidates: GraspCandidates, reports: Sequence[ReachReport], config: AssignmentConfig) -> Problem:
+    """Tables for ``reports`` (already restricted to the vehicles taking part). Raises InputError."""
+    if candidates.frame_id != "world":
+        raise InputError(
+            f"candidates are in frame {candidates.frame_id!r}; the assignment needs 'world' (reach reports are)"
+        )
+    ids = [c.id for c in candidates.candidates]
+    if len(set(ids)) != len(ids):
+        raise InputError(f"{len(ids) - len(set(ids))} duplicate candidate ids in GraspCandidates")
+    names = [r.vehicle for r in reports]
+    if len(set(names)) != len(names):
+        raise InputError(f"more than one reach report for a vehicle: {sorted(names)}")
+    pipe = candidates.pipe
+    e0 = np.array(_xyz(pipe.ends[0]))
+    u = np.array(_xyz(pipe.axis_direction))
+    com_axial = float((np.array(_xyz(pipe.center_of_mass)) - e0) @ u)
+    n = len(ids)
+    index = {cid: i for i, cid in enumerate(ids)}
+    axial = np.array([c.axial for c in candidates.candidates], dtype=float)
+    score = np.array([c.scores.total for c in candidates.candidates], dtype=float)
+    g = np.array([_xyz(c.T_frame_grasp.position) for c in candidates.candidates], dtype=float).reshape(n, 3)
+    pg = np.array([_xyz(c.T_frame_pregrasp.position) for c in candidates.candidates], dtype=float).reshape(n, 3)
+    numbers = np.concatenate([axial, score, g.ravel(), pg.ravel(), e0, u, [com_axial, pipe.length]])
+    if not np.isfinite(numbers).all():
+        raise InputError("candidates hold non-finite numbers (NaN or infinity) in poses, axial positions or scores")
+    arms: list[ArmInfo] = []
+    results: list[list[CandidateReach | None]] = []
+    links: list[ArmLinks] = []
+    for v, rep in enumerate(reports):
+        arm_names = [a.arm for a in rep.arms]
+        if len(set(arm_names)) != len(arm_names):
+            raise InputError(f"vehicle {rep.vehicle} reports arm names twice: {arm_names}")
+        for a in rep.arms:
+            arms.append(ArmInfo(rep.vehicle, a.arm, v, np.array(_xyz(a.shoulder)), float(a.reach)))
+            row: list[CandidateReach | None] = [None] * n
+            for res in a.results:
+                ci = index.get(res.candidate_id)
+                if ci is not None:
+                    row[ci] = res
+            results.append(row)
+            links.append(_links(row))
+    k = len(arms)
+    reachable = np.array([[r is not None and r.reachable for r in row] for row in results], dtype=bool)
+    reachable = reachable.reshape(k, n)
+    err = np.array([[r.position_error if r is not None else np.inf for r in row] for row in results]).reshape(k, n)
+    manip = np.array([[r.manipulability if r is not None else 0.0 for r in row] for row in results]).reshape(k, n)
+    hulls = [CapsuleArray.of(r.hull) for r in reports]
+    nv = len(reports)
+    hull_hull = np.full((nv, nv), np.inf)
+    for v in range(nv):
+        for w in range(v + 1, nv):
+            hull_hull[v, w] = hull_hull[w, v] = _min_pair(hulls[v], hulls[w])
+    residual_ok = err <= config.max_position_error + TOL
+    unary = np.full((k, nv, n), np.inf)
+    for i, arm in enumerate(arms):
+        cols = np.nonzero(reachable[i] & residual_ok[i])[0]
+        L = links[i]
+        for w in range(nv):
+            if w != arm.vehicle_index:
+                unary[i, w, cols] = set_distances(L.a[cols], L.b[cols], L.r[cols], hulls[w], L.valid[cols])
+    return Problem(
+        candidates=candidates,
+        config=config,
+        arms=tuple(arms),
+        vehicles=tuple(names),
+        length=float(pipe.length),
+        com_axial=com_axial,
+        axial=axial,
+        score=score,
+        grasp_xyz=g,
+        pregrasp_xyz=pg,
+        results=results,
+        reachable=reachable,
+        residual_ok=residual_ok,
+        position_error=err,
+        manipulability=manip,
+        links=links,
+        hulls=hulls,
+        unary=unary,
+        hull_hull=hull_hull,
+    )
+
+
+def _min_pair(A: CapsuleArray, B: CapsuleArray) -> float:
+    if len(A) == 0 or len(B) == 0:
+        return float("inf")
+    d = segment_distances(A.a[:, None], A.b[:, None], B.a[None], B.b[None]) - A.r[:, None] - B.r[None]
+    return float(d.min())
+
+
+def _links(row: list[CandidateReach | None]) -> ArmLinks:
+    """Pack the grasp + pre-grasp link capsules of every reachable candidate into padded arrays."""
+    n = len(row)
+    sets = [(r.capsules + r.pregrasp_capsules) if r is not None and r.reachable else () for r in row]
+    m = max((len(s) for s in sets), default=0)
+    a = np.zeros((n, m, 3))
+    b = np.zeros((n, m, 3))
+    rad = np.zeros((n, m))
+    valid = np.zeros((n, m), dtype=bool)
+    flat = [(x.a.x, x.a.y, x.a.z, x.b.x, x.b.y, x.b.z, x.radius) for caps in sets for x in caps]
+    if flat:
+        counts = np.array([len(caps) for caps in sets])
+        rows = np.repeat(np.arange(n), counts)
+        slots = np.arange(len(flat)) - np.repeat(np.cumsum(counts) - counts, counts)
+        v = np.array(flat, dtype=float)
+        a[rows, slots] = v[:, 0:3]
+        b[rows, slots] = v[:, 3:6]
+        rad[rows, slots] = v[:, 6]
+        valid[rows, slots] = True
+    if not (np.isfinite(a).all() and np.isfinite(b).all() and np.isfinite(rad).all()):
+        raise InputError("a reach report holds non-finite capsule coordinates")
+    return ArmLinks(a, b, rad, valid)

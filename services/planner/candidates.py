@@ -1,0 +1,322 @@
+"""Grasp candidates on a fitted pipe: stations along the axis, approach directions around it, scores.
+
+Grasp frame (``GraspCandidate``): origin on the axis at the tool point, x along the axis, z the approach
+(towards the axis), y = z x x the jaw's closing direction. Angles about the axis are measured from
+``e_ref``, the part of the configured ``up`` perpendicular to the axis (any perpendicular when the axis is
+vertical): at angle theta the gripper sits on the side u = cos(theta) e_ref + sin(theta) (d x e_ref) and
+approaches along -u. Stations are centred on the middle of the visible extent, ``axial_spacing`` apart, at
+least ``end_margin`` from either end; ids are ``(k + 500) * bins + j`` for station k (signed, from the middle)
+and angle bin j, so they stay put when the pipe is seen again a little longer or shorter.
+
+Reachable side: a gripper direction u is kept when it lies within ``reach_window_deg / 2`` of the reference
+side: the direction from the axis towards the viewpoint (the camera; an arm mounted under its vehicle comes
+from the camera's side), or ``e_ref`` (from above) when no viewpoint is given. The default window of 180 deg
+is the half-space facing that side.
+
+Scores, each in [0, 1]: ``support`` is the share of footprint cells (1 cm x 7.5 deg over the patch facing the
+jaw: ``finger_width`` along the axis, +-``footprint_half_angle_deg`` around the approach) holding an inlier;
+``fit`` is 1 - RMS residual of the 30 nearest neighbours of the surface point under the jaw (the thesis'
+projection, section 3.5) / ``fit_tolerance``; ``com`` is 1 - |axial distance to the centre of mass| / half
+length; ``normal`` is |n . approach| for n the PCA normal of those neighbours (the surface patch under the
+jaw), so a grasp at the edge of the seen side, where the patch is one-sided and tilted, scores lower.
+"""
+
+from __future__ import annotations
+
+import gc
+from collections.abc import Iterator
+from contextlib import contextmanager
+from functools import cache
+
+import numpy as np
+from pydantic import TypeAdapter
+from scipy.spatial import cKDTree
+
+from schemas.geometry import Quaternion, Vector3, matrix_to_xyzw
+from schemas.messages import GraspCandidate, PipeModel, ShapeKind
+from services.planner.config import PlannerConfig
+from services.planner.cylinder import basis_perpendicular, smallest_eigenvectors
+from services.planner.fit import FitDetail, clean_points, draw_pool
+
+ID_OFFSET = 500  # added to the signed station index so that ids are >= 0
+_AXIAL_CELL = 0.01  # [m] footprint cell along the axis
+_ANGLE_CELL = np.radians(7.5)  # [rad] footprint cell around the axis
+
+
+@cache
+def _candidates_adapter() -> TypeAdapter[list[GraspCandidate]]:
+    return TypeAdapter(list[GraspCandidate])  # built on first use, not at import
+
+
+def reference_frame(pipe: PipeModel, config: PlannerConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(d, e_ref, e2) of the angle convention: unit axis, reference side (from ``up``), d x e_ref."""
+    d = pipe.axis_direction.to_numpy()
+    up = np.asarray(config.up, dtype=float)
+    e_ref = up - (up @ d) * d
+    n = np.linalg.norm(e_ref)
+    e_ref = e_ref / n if n > 1e-6 else basis_perpendicular(d)[0]
+    return d, e_ref, np.cross(d, e_ref)
+
+
+def jaw_width(pipe: PipeModel, config: PlannerConfig) -> float:
+    """Opening needed on this pipe: its diameter plus the clearance [m]."""
+    return 2.0 * pipe.radius + config.jaw_clearance
+
+
+def _quat_mul(q: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """Hamilton product of xyzw quaternions, (4,) x (M, 4) -> (M, 4)."""
+    x1, y1, z1, w1 = q
+    x2, y2, z2, w2 = r.T
+    return np.stack(
+        [
+            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+        ],
+        axis=1,
+    )
+
+
+def _footprint_support(t: np.ndarray, phi: np.ndarray, s: np.ndarray, theta: np.ndarray, config: PlannerConfig):
+    """(M,) share of occupied footprint cells at stations s (M,), angles theta (M,); inliers at (t, phi)."""
+    n_ang = round(2 * np.pi / _ANGLE_CELL)
+    length = max(float(t.max()), float(s.max())) + config.finger_width
+    n_ax = int(length / _AXIAL_CELL) + 2
+    ia = np.clip((t / _AXIAL_CELL).astype(np.int64), 0, n_ax - 1)
+    ip = ((phi % (2 * np.pi)) / _ANGLE_CELL).astype(np.int64) % n_ang
+    occ = np.zeros(n_ax * n_ang, bool)
+    occ[ia * n_ang + ip] = True
+    occ = occ.reshape(n_ax, n_ang)
+    half_ax = max(1, round(config.finger_width / 2 / _AXIAL_CELL))
+    half_ang = max(1, round(np.radians(config.footprint_half_angle_deg) / _ANGLE_CELL))
+    # Summed-area table over the grid padded by half_ax empty rows each side and wrapped 2 half_ang columns.
+    padded = np.zeros((n_ax + 2 * half_ax, n_ang + 2 * half_ang), np.int32)
+    padded[half_ax : half_ax + n_ax, :n_ang] = occ
+    padded[half_ax : half_ax + n_ax, n_ang:] = occ[:, : 2 * half_ang]
+    table = np.zeros((padded.shape[0] + 1, padded.shape[1] + 1), np.int32)
+    table[1:, 1:] = padded.cumsum(axis=0).cumsum(axis=1)
+    r0 = np.clip(np.floor(s / _AXIAL_CELL).astype(np.int64), 0, n_ax - 1)  # rows r0 - half_ax .. + half_ax
+    c0 = (np.round((theta % (2 * np.pi)) / _ANGLE_CELL).astype(np.int64) - half_ang) % n_ang
+    r1, c1 = r0 + 2 * half_ax, c0 + 2 * half_ang
+    hits = table[r1, c1] - table[r0, c1] - table[r1, c0] + table[r0, c0]
+    return hits / (4 * half_ax * half_ang)
+
+
+def surface_projection(
+    tree: cKDTree,
+    pool: np.ndarray,
+    pipe: PipeModel,
+    axis_points: np.ndarray,
+    outward: np.ndarray,
+    k: int,
+    threshold: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The thesis' surface projection (section 3.5) at (M, 3) ``axis_points``, gripper on ``outward``.
+
+    The k nearest pool points to the nominal surface point under the jaw (axis point + radius * outward)
+    are found; those within max(8 cm, 2 radii) count ("near"). The projected surface point is the axis point
+    pushed out along ``outward`` to the mean radial distance of the near inliers (|residual| < threshold).
+    Returns projected points (M, 3), the neighbours (M, k, 3), near mask (M, k), radial residuals (M, k).
+    """
+    k = min(k, pool.shape[0])
+    dist, idx = tree.query(axis_points + pipe.radius * outward, k=k)
+    dist, idx = dist.reshape(-1, k), idx.reshape(-1, k)
+    d = pipe.axis_direction.to_numpy()
+    nb = pool[idx]  # (M, k, 3)
+    w = nb - axis_points[:, None, :]
+    along = w @ d
+    rho = np.sqrt(np.maximum(np.einsum("mki,mki->mk", w, w) - along * along, 0.0))
+    res = rho - pipe.radius
+    near = dist < max(0.08, 2 * pipe.radius)
+    use = near & (np.abs(res) < threshold)
+    n_use = use.sum(axis=1)
+    mean_rho = np.where(n_use > 0, (rho * use).sum(axis=1) / np.maximum(n_use, 1), pipe.radius)
+    return axis_points + outward * mean_rho[:, None], nb, near, res
+
+
+def patch_normals(nb: np.ndarray, use: np.ndarray) -> np.ndarray:
+    """(M, 3) unit normals (unoriented) of M patches of (M, k, 3) points, PCA over the ``use`` (M, k) ones."""
+    wgt = use.astype(float)
+    n = np.maximum(wgt.sum(axis=1), 1.0)
+    mean = (nb * wgt[:, :, None]).sum(axis=1) / n[:, None]
+    x = (nb - mean[:, None, :]) * np.sqrt(wgt)[:, :, None]
+    return smallest_eigenvectors(x.transpose(0, 2, 1) @ x)
+
+
+def _orientations(d: np.ndarray, e_ref: np.ndarray, e2: np.ndarray, theta: np.ndarray) -> np.ndarray:
+    """(B, 4) xyzw grasp orientations at angles theta: R(theta) = [d, e2, -e_ref] . Rx(theta)."""
+    q0 = matrix_to_xyzw(np.column_stack([d, e2, -e_ref]))
+    half = theta / 2
+    zero = np.zeros_like(half)
+    return _quat_mul(q0, np.column_stack([np.sin(half), zero, zero, np.cos(half)]))
+
+
+def _why_none(pipe: PipeModel, config: PlannerConfig) -> str:
+    """Why no candidate can exist on this pipe at all, or ''."""
+    if pipe.shape != ShapeKind.CYLINDER:
+        return f"no candidates: the points are not a cylinder (shape {pipe.shape.value})"
+    width = jaw_width(pipe, config)
+    if width > config.jaw_max_opening:
+        return (
+            f"no candidates: pipe diameter {2000 * pipe.radius:.1f} mm + clearance "
+            f"{1000 * config.jaw_clearance:.1f} mm = {1000 * width:.1f} mm exceeds the jaw's maximum opening "
+            f"{1000 * config.jaw_max_opening:.1f} mm"
+        )
+    if pipe.length / 2 - config.end_margin < 0:
+        return (
+            f"no candidates: visible length {1000 * pipe.length:.0f} mm is shorter than twice the end margin"
+            f" {1000 * config.end_margin:.0f} mm"
+        )
+    return ""
+
+
+def _detail(points: np.ndarray, pipe: PipeModel, config: PlannerConfig) -> FitDetail:
+    """What the scoring needs when no fit detail is at hand: clean points, residuals, the pool and its tree."""
+    p, _ = clean_points(points)
+    pool = draw_pool(p, config, np.random.default_rng(config.seed))
+    c, d = pipe.axis_point.to_numpy(), pipe.axis_direction.to_numpy()
+    w = p - c
+    e = np.linalg.norm(w - (w @ d)[:, None] * d, axis=1) - pipe.radius
+    return FitDetail(p, e, pool, cKDTree(pool))
+
+
+def candidate_set(
+    points: np.ndarray,
+    pipe: PipeModel,
+    config: PlannerConfig,
+    viewpoint: np.ndarray | None = None,
+    detail: FitDetail | None = None,
+) -> tuple[list[GraspCandidate], str]:
+    """Candidates and, when there are none, why; ``detail`` (from :func:`fit_detailed`) saves recomputing."""
+    why = _why_none(pipe, config)
+    if why:
+        return [], why
+    det = detail if detail is not None else _detail(points, pipe, config)
+    if det.points.shape[0] == 0:
+        return [], "no candidates: no points to score the grasps on"
+    d, e_ref, e2 = reference_frame(pipe, config)
+    end0 = pipe.ends[0].to_numpy()
+    # Angle bins on the full circle, kept where the gripper side lies in the reachable window.
+    n_bins = max(1, round(360.0 / config.angle_step_deg))
+    theta_b = np.arange(n_bins) * (2 * np.pi / n_bins)
+    u_b = np.outer(np.cos(theta_b), e_ref) + np.outer(np.sin(theta_b), e2)  # (B, 3) gripper sides
+    side = e_ref
+    if viewpoint is not None:
+        v = np.asarray(viewpoint, dtype=float).reshape(3) - pipe.axis_point.to_numpy()
+        v = v - (v @ d) * d
+        if np.linalg.norm(v) > 1e-9:
+            side = v / np.linalg.norm(v)
+    bins = np.flatnonzero(u_b @ side >= np.cos(np.radians(config.reach_window_deg / 2)) - 1e-9)
+    # Stations centred on the middle of the extent.
+    k_max = int(np.floor((pipe.length / 2 - config.end_margin) / config.axial_spacing + 1e-9))
+    K2, J2 = np.meshgrid(np.arange(-k_max, k_max + 1), bins, indexing="ij")
+    K, J = K2.ravel(), J2.ravel()
+    S = pipe.length / 2 + K * config.axial_spacing  # (M,) axial position from ends[0]
+    centres = end0 + np.outer(S, d)  # (M, 3) grasp origins on the axis
+    u = u_b[J]
+    # Scores.
+    inl = np.abs(det.residuals) < config.inlier_threshold
+    w = det.points[inl] - end0
+    phi = np.arctan2(w @ e2, w @ e_ref)
+    support = _footprint_support(w @ d, phi, S, theta_b[J], config) if w.size else np.zeros(S.size)
+    _, nb, near, res = surface_projection(
+        det.tree, det.pool, pipe, centres, u, config.surface_neighbours, config.inlier_threshold
+    )
+    n_near = np.maximum(near.sum(axis=1), 1)
+    clipped = np.minimum(res * res, config.inlier_threshold**2)
+    rms = np.sqrt((clipped * near).sum(axis=1) / n_near)
+    fit = np.where(near.any(axis=1), np.clip(1 - rms / config.fit_tolerance, 0, 1), 0.0)
+    use = near & (np.abs(res) < config.inlier_threshold)
+    enough = use.sum(axis=1) >= 3
+    normal = np.where(enough, np.abs(np.einsum("mi,mi->m", patch_normals(nb, use), u)), 0.0)
+    s_com = float((pipe.center_of_mass.to_numpy() - end0) @ d)
+    com = np.clip(1 - np.abs(S - s_com) / max(pipe.length / 2, 1e-9), 0, 1)
+    weights = np.array([config.weight_support, config.weight_fit, config.weight_com, config.weight_normal])
+    scores = np.clip(np.column_stack([support, fit, com, normal]), 0, 1)
+    total = np.clip(scores @ weights / max(weights.sum(), 1e-12), 0, 1)
+    keep = np.flatnonzero(support >= config.min_support)
+    if keep.size == 0:
+        return [], (
+            f"no candidates: none of {S.size} grasps ({2 * k_max + 1} stations x {bins.size} angles) has "
+            f"support >= {config.min_support:.2f} (best {support.max(initial=0.0):.2f})"
+        )
+    return _build(pipe, config, d, e_ref, e2, theta_b, u_b, n_bins, K[keep], J[keep], S[keep],
+                  centres[keep], np.column_stack([scores[keep], total[keep]])), ""  # fmt: skip
+
+
+@contextmanager
+def paused_gc() -> Iterator[None]:
+    """Pause the cyclic garbage collector while thousands of small frozen models are built.
+
+    They hold no reference cycles, but their allocation triggers collections that cost a few milliseconds
+    per plan (measured: median candidate time 16.5 -> 13.7 ms, p90 22.7 -> 15.9 ms). The previous state is
+    restored even on error.
+    """
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
+
+
+def _build(
+    pipe: PipeModel, config: PlannerConfig, d: np.ndarray, e_ref: np.ndarray, e2: np.ndarray,
+    theta_b: np.ndarray, u_b: np.ndarray, n_bins: int, K: np.ndarray, J: np.ndarray, S: np.ndarray,
+    centres: np.ndarray, scores: np.ndarray,
+) -> list[GraspCandidate]:  # fmt: skip
+    """GraspCandidate models; frozen sub-models that depend only on the angle bin are built once, shared."""
+    q_b = _orientations(d, e_ref, e2, theta_b)
+    closing_b = np.cross(-u_b, d)
+    used = np.unique(J).tolist()
+    quat = {j: Quaternion.of_xyzw(q_b[j]) for j in used}
+    appr = {j: Vector3.of(-u_b[j]) for j in used}
+    clos = {j: Vector3.of(closing_b[j]) for j in used}
+    angle = {j: float(theta_b[j]) for j in used}
+    pre = centres + config.standoff * u_b[J]
+    width = jaw_width(pipe, config)
+    ids = (K + ID_OFFSET) * n_bins + J
+    rows = zip(ids.tolist(), J.tolist(), centres.tolist(), pre.tolist(), S.tolist(), scores.tolist(), strict=True)
+    with paused_gc():
+        dicts = [
+            {
+                "id": i,
+                "T_frame_grasp": {"position": {"x": g[0], "y": g[1], "z": g[2]}, "orientation": quat[j]},
+                "approach": appr[j],
+                "closing": clos[j],
+                "T_frame_pregrasp": {"position": {"x": r[0], "y": r[1], "z": r[2]}, "orientation": quat[j]},
+                "axial": s,
+                "angle": angle[j],
+                "width": width,
+                "scores": {"support": c[0], "fit": c[1], "com": c[2], "normal": c[3], "total": c[4]},
+            }
+            for i, j, g, r, s, c in rows
+        ]
+        return _candidates_adapter().validate_python(dicts)
+
+
+def generate_candidates(
+    points: np.ndarray, pipe: PipeModel, config: PlannerConfig, viewpoint: np.ndarray | None = None
+) -> list[GraspCandidate]:
+    """6-DoF grasp candidates on ``pipe`` scored against (N, 3) ``points`` (same frame); [] when none apply.
+
+    ``viewpoint`` (3,), the camera position in the same frame, centres the reachable window; without it the
+    window faces ``config.up``. :func:`candidate_set` also says why a list is empty.
+    """
+    return candidate_set(points, pipe, config, viewpoint)[0]
+
+
+def contact_points(candidates: list[GraspCandidate], radius: float) -> np.ndarray:
+    """(M, 3, 3) surface points of each grasp on a pipe of ``radius``: [palm, finger +y, finger -y].
+
+    The palm point is where the approach meets the surface (origin - radius * z); the fingers close along
+    +-y and touch at origin +- radius * y.
+    """
+    out = np.empty((len(candidates), 3, 3))
+    for k, c in enumerate(candidates):
+        T = c.T_frame_grasp.to_matrix()
+        o, y, z = T[:3, 3], T[:3, 1], T[:3, 2]
+        out[k] = [o - radius * z, o + radius * y, o - radius * y]
+    return out

@@ -1,0 +1,174 @@
+"""``twingrasp plan CLOUD_FILE``: fit the pipe and list its grasp candidates, from a point-cloud file.
+
+Without ``--segment`` the file holds the pipe's points already (NaN rows are dropped). With ``--segment``
+the perception stages run first (range, plane removal, clustering, shape choice; colour when the file has
+it), so the file may be a whole organised scan in the sensor's frame; the viewpoint then defaults to the
+sensor origin.
+
+Exit codes: 0 candidates planned, 1 no pipe or no candidates (the reason is printed), 2 bad input
+(unreadable file or config, malformed cloud).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from schemas.geometry import Vector3
+from schemas.messages import GraspCandidates
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.description = "Fit a pipe to a point cloud file and generate 6-DoF grasp candidates on it."
+    parser.add_argument("cloud", type=Path, metavar="CLOUD_FILE", help="point cloud (PCD/PLY/XYZ), metres")
+    parser.add_argument("--segment", action="store_true", help="run the perception stages first")
+    parser.add_argument("--method", choices=("fit", "pca"), default="fit", help="cylinder fit or thesis PCA")
+    parser.add_argument("--config", type=Path, default=None, help="planner config (.toml or .json)")
+    parser.add_argument("--perception-config", type=Path, default=None, help="perception config for --segment")
+    parser.add_argument(
+        "--viewpoint",
+        type=float,
+        nargs=3,
+        default=None,
+        metavar=("X", "Y", "Z"),
+        help="camera position in the cloud's frame; centres the reachable side (default: the sensor origin "
+        "with --segment, else the config's 'up')",
+    )
+    parser.add_argument("--frame-id", default="cloud", help="frame name written into the result [cloud]")
+    parser.add_argument("--json", action="store_true", help="print the result as JSON instead of a summary")
+
+
+def _vec(v: Vector3) -> list[float]:
+    return [v.x, v.y, v.z]
+
+
+def result_document(result: GraspCandidates) -> dict[str, Any]:
+    """The JSON document of a plan: the pipe, the candidates (positions in metres, cloud frame), the note."""
+    pipe = result.pipe.model_dump(mode="json")
+    for key in ("axis_point", "axis_direction", "center_of_mass"):
+        pipe[key] = _vec(getattr(result.pipe, key))
+    pipe["ends"] = [_vec(e) for e in result.pipe.ends]
+    candidates = [
+        {
+            "id": c.id,
+            "position": _vec(c.T_frame_grasp.position),
+            "orientation_xyzw": c.T_frame_grasp.orientation.to_xyzw().tolist(),
+            "approach": _vec(c.approach),
+            "closing": _vec(c.closing),
+            "pregrasp_position": _vec(c.T_frame_pregrasp.position),
+            "axial": c.axial,
+            "angle": c.angle,
+            "width": c.width,
+            "score": c.scores.total,
+            "scores": c.scores.model_dump(),
+        }
+        for c in result.candidates
+    ]
+    return {
+        "frame_id": result.frame_id,
+        "pipe": pipe,
+        "candidates": candidates,
+        "note": result.note,
+        "seconds": result.seconds,
+    }
+
+
+def _summary(result: GraspCandidates, segment_line: str) -> str:
+    p = result.pipe
+    lines = [segment_line] if segment_line else []
+    lines.append(
+        f"shape {p.shape.value} ({p.method}): radius {1000 * p.radius:.1f} mm, length {p.length:.3f} m, "
+        f"residual {1000 * p.residual:.2f} mm, inliers {100 * p.inlier_ratio:.0f}% of {p.point_count}, "
+        f"visible arc {np.degrees(p.visible_arc):.0f} deg"
+    )
+    a, d = p.axis_point.to_numpy(), p.axis_direction.to_numpy()
+    lines.append(f"axis through ({a[0]:.3f}, {a[1]:.3f}, {a[2]:.3f}) along ({d[0]:.3f}, {d[1]:.3f}, {d[2]:.3f})")
+    if p.note:
+        lines.append(f"note: {p.note}")
+    if result.candidates:
+        best = sorted(result.candidates, key=lambda c: -c.scores.total)[:5]
+        lines.append(f"{len(result.candidates)} candidates in {1000 * result.seconds:.1f} ms; best:")
+        for c in best:
+            x = c.T_frame_grasp.position
+            lines.append(
+                f"  id {c.id:6d}  axial {c.axial:6.3f} m  angle {np.degrees(c.angle):6.1f} deg  "
+                f"at ({x.x:.3f}, {x.y:.3f}, {x.z:.3f})  score {c.scores.total:.2f}"
+            )
+    else:
+        lines.append(result.note or "no candidates")
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    from services.planner.config import PlannerConfig
+    from services.planner.errors import PlannerError
+    from services.planner.plan import plan
+
+    try:
+        config = PlannerConfig.load(args.config) if args.config else PlannerConfig()
+    except PlannerError as exc:
+        print(f"twingrasp plan: {exc}", file=sys.stderr)
+        return 2
+    from services.perception.cloud_io import load_cloud_file
+    from services.perception.errors import PerceptionError
+
+    viewpoint = np.asarray(args.viewpoint, dtype=float) if args.viewpoint is not None else None
+    segment_doc: dict[str, Any] | None = None
+    segment_line = ""
+    try:
+        xyz, rgb = load_cloud_file(args.cloud)
+        if args.segment:
+            from services.perception.config import PerceptionConfig, load_config
+            from services.perception.pipeline import segment
+
+            pcfg = load_config(args.perception_config) if args.perception_config else PerceptionConfig()
+            seg = segment(xyz, rgb, pcfg)
+            segment_doc = {
+                "found": seg.found,
+                "reason": seg.reason,
+                "points_in": int(xyz.shape[0]),
+                "pipe_points": int(seg.points.shape[0]),
+                "has_colour": rgb is not None,
+                "stages": [s.model_dump() for s in seg.stages],
+            }
+            segment_line = (
+                f"segmented {seg.points.shape[0]} pipe points of {xyz.shape[0]} "
+                f"({'with' if rgb is not None else 'without'} colour)"
+            )
+            if not seg.found:
+                if args.json:
+                    print(json.dumps({"segment": segment_doc, "pipe": None, "candidates": []}, indent=2))
+                else:
+                    print(f"{segment_line}\nno pipe: {seg.reason}")
+                return 1
+            xyz = seg.points
+            if viewpoint is None:
+                viewpoint = np.zeros(3)
+        result = plan(xyz, config, method=args.method, frame_id=args.frame_id, viewpoint=viewpoint)
+    except (PerceptionError, PlannerError) as exc:
+        print(f"twingrasp plan: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        doc = result_document(result)
+        if segment_doc is not None:
+            doc["segment"] = segment_doc
+        print(json.dumps(doc, indent=2))
+    else:
+        print(_summary(result, segment_line))
+    return 0 if result.candidates else 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Stand-alone entry (``python -m services.planner.cli``); the lead's ``twingrasp plan`` calls ``run``."""
+    parser = argparse.ArgumentParser(prog="twingrasp plan")
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

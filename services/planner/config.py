@@ -1,0 +1,138 @@
+"""Planner settings: one frozen model, loadable from TOML or JSON.
+
+Every length is metres, every angle degrees (named ``*_deg``) in the file and in the model, converted where
+used. Defaults follow ``reference/vehicle_facts.md`` (Bravo 7 jaw closes on objects up to about 80-90 mm
+across) and the thesis' section 3.5 (30 nearest neighbours for the surface projection).
+"""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from pathlib import Path
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from services.planner.errors import ConfigError
+
+
+class PlannerConfig(BaseModel):
+    """Cylinder fit and grasp-candidate settings. Frozen; unknown keys are an error."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+    # ----------------------------------------------------------------------------------------- input
+    min_points: int = Field(default=50, ge=10, description="fewer valid points than this: 'too few points'")
+    seed: int = Field(default=0, description="seed of the RANSAC sampler; equal inputs give equal outputs")
+
+    # ------------------------------------------------------------------------------------ cylinder fit
+    pool_size: int = Field(
+        default=3000, ge=50, description="random points that every subset below is taken from (a prefix)"
+    )
+    sample_size: int = Field(default=600, ge=50, description="points of the shape tests and the visible arc")
+    ransac_points: int = Field(default=500, ge=20, description="points given normals; RANSAC pairs come from them")
+    normal_neighbours: int = Field(default=20, ge=5, description="k of the kNN-PCA normal estimate")
+    ransac_hypotheses: int = Field(default=128, ge=8, description="axis hypotheses from point-normal pairs")
+    ransac_score_points: int = Field(default=300, ge=50, description="points each hypothesis is scored on")
+    inlier_threshold: float = Field(default=0.01, gt=0, description="|distance to surface| of an inlier [m]")
+    normal_threshold_deg: float = Field(
+        default=35.0,
+        gt=0,
+        le=90,
+        description="max angle between a point normal and the radial direction [deg]",
+    )
+    min_radius: float = Field(default=0.01, gt=0, description="smallest pipe radius considered [m]")
+    max_radius: float = Field(default=0.5, gt=0, description="largest pipe radius considered [m]")
+    refine_iterations: int = Field(default=10, ge=1, description="Gauss-Newton iterations of the refinement")
+    refine_points: int = Field(default=2000, ge=100, description="random points whose inliers the refinement uses")
+    extent_gap: float = Field(
+        default=0.8,
+        gt=0,
+        description="axial gap that splits the points into pieces [m]; wide, because two vehicles see the two "
+        "halves of a pipe with its middle unseen, and a post or bar may hide a stretch of it",
+    )
+    arc_bin_deg: float = Field(default=10.0, gt=0, le=90, description="angular bin of the visible-arc count [deg]")
+
+    # ------------------------------------------------------------------------------ shape decision
+    min_inlier_ratio: float = Field(default=0.6, ge=0, le=1, description="cylinder needs this inlier share")
+    max_residual: float = Field(default=0.008, gt=0, description="cylinder needs an inlier RMS below this [m]")
+    simpler_model_margin: float = Field(
+        default=1.25,
+        ge=1,
+        description="a plane or sphere wins when its RMS <= this x the cylinder's, with as many inliers",
+    )
+    box_plane_share: float = Field(
+        default=0.85, ge=0, le=1, description="2-3 near-perpendicular planes covering this share: a box"
+    )
+    com_fraction: float = Field(
+        default=0.5,
+        ge=0,
+        le=1,
+        description="centre of mass along the extent from ends[0] (0.5 = uniform pipe)",
+    )
+    axis_reference: tuple[float, float, float] = Field(
+        default=(1.0, 0.0, 0.0),
+        description="axis_direction points along this (then y, then z, when within 6 deg of perpendicular)",
+    )
+
+    # ------------------------------------------------------------------------------- candidates
+    axial_spacing: float = Field(default=0.05, gt=0, description="spacing of grasp stations along the axis [m]")
+    end_margin: float = Field(default=0.10, ge=0, description="no station closer than this to an end [m]")
+    angle_step_deg: float = Field(default=15.0, gt=0, le=180, description="approach angle step about the axis")
+    reach_window_deg: float = Field(
+        default=180.0,
+        gt=0,
+        le=360,
+        description="full width of the reachable window of gripper directions, centred on the reference",
+    )
+    up: tuple[float, float, float] = Field(
+        default=(0.0, 0.0, -1.0),
+        description="'up' in the cloud's frame (NED world: -z); reference side when no viewpoint is given",
+    )
+    jaw_max_opening: float = Field(
+        default=0.09, gt=0, description="widest jaw opening [m] (Bravo 7: objects up to about 80-90 mm across)"
+    )
+    jaw_clearance: float = Field(
+        default=0.005, ge=0, description="opening needed beyond the pipe diameter [m]; diameter + this <= max"
+    )
+    finger_width: float = Field(default=0.04, gt=0, description="axial width of the jaw's footprint [m]")
+    footprint_half_angle_deg: float = Field(
+        default=30.0, gt=0, le=90, description="half angle of the footprint around the approach [deg]"
+    )
+    standoff: float = Field(default=0.15, ge=0, description="pre-grasp distance along -approach [m]")
+    surface_neighbours: int = Field(default=30, ge=3, description="k of the thesis' surface projection")
+    fit_tolerance: float = Field(default=0.01, gt=0, description="local RMS at which the fit score is 0 [m]")
+    min_support: float = Field(default=0.25, ge=0, le=1, description="candidates with less support are dropped")
+    weight_support: float = Field(default=0.4, ge=0, description="weight of support in the total score")
+    weight_fit: float = Field(default=0.2, ge=0, description="weight of the local fit in the total score")
+    weight_com: float = Field(default=0.2, ge=0, description="weight of the centre-of-mass term")
+    weight_normal: float = Field(default=0.2, ge=0, description="weight of normal agreement")
+
+    @classmethod
+    def load(cls, path: str | Path) -> PlannerConfig:
+        """Read a ``.toml`` or ``.json`` file; a TOML file may keep the settings under ``[planner]``."""
+        p = Path(path)
+        try:
+            text = p.read_text(encoding="utf-8")
+        except OSError as exc:
+            raise ConfigError(f"cannot read planner config {p}: {exc}") from exc
+        try:
+            if p.suffix.lower() == ".toml":
+                data = tomllib.loads(text)
+            elif p.suffix.lower() == ".json":
+                data = json.loads(text)
+            else:
+                raise ConfigError(f"planner config {p} must end in .toml or .json")
+        except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
+            raise ConfigError(f"planner config {p} is not valid {p.suffix[1:]}: {exc}") from exc
+        if isinstance(data, dict) and isinstance(data.get("planner"), dict):
+            data = data["planner"]
+        try:
+            return cls.model_validate(data)
+        except ValidationError as exc:
+            raise ConfigError(f"planner config {p} is invalid: {exc}") from exc
+
+
+def load_config(path: str | Path) -> PlannerConfig:
+    """:meth:`PlannerConfig.load` as a function (the same name the perception area uses)."""
+    return PlannerConfig.load(path)

@@ -1,0 +1,284 @@
+"""Fit a pipe model to segmented points: the thesis' PCA baseline and a robust cylinder fit.
+
+``method="pca"`` is the baseline of the thesis (section 3.5): the principal axis of the points through their
+centroid, radius the mean distance of the points from that axis. On a pipe seen from one side the centroid
+lies 0.64-0.79 R off the true axis towards the camera (``reference/vehicle_facts.md``): a biased axis.
+
+``method="fit"``: PCA, then RANSAC hypotheses from point-normal pairs (kNN-PCA normals) on a random subset,
+plus a circle fit about the PCA axis; a short local refinement of the best few (LO-RANSAC); geometric least
+squares (Gauss-Newton, Huber weights) on the inliers of a larger random subset; then a comparison with plane,
+sphere and box models (:mod:`services.planner.shapes`). Only ``shape == cylinder`` is planned on. Extent,
+residual and inlier ratio are measured on every point. Subsets are prefixes of one seeded random draw
+(:func:`draw_pool`), so the same input always gives the same model.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from schemas.geometry import Vector3
+from schemas.messages import PipeModel, ShapeKind
+from services.planner import shapes
+from services.planner.config import PlannerConfig
+from services.planner.cylinder import (
+    Cylinder,
+    basis_perpendicular,
+    circle_hypothesis,
+    knn_normals,
+    msac_cost,
+    radial_distance,
+    ransac_cylinder,
+    refine_cylinder,
+)
+from services.planner.errors import PointArrayError
+
+Method = Literal["fit", "pca"]
+_DEGENERATE = 1e-4  # [m] spread below which a direction of the cloud counts as absent
+_FAR = 1e6  # [m] coordinates this large are treated like NaN (their squares would overflow the fit)
+
+
+def clean_points(points: np.ndarray) -> tuple[np.ndarray, int]:
+    """(N, 3) finite float64 rows of ``points`` and the number of rows dropped as NaN/inf (or beyond 1e6 m)."""
+    try:
+        arr = np.asarray(points, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise PointArrayError(f"points must be an (N, 3) array of numbers: {exc}") from exc
+    if arr.size == 0:
+        return np.zeros((0, 3)), 0
+    if arr.ndim != 2 or arr.shape[1] != 3:
+        raise PointArrayError(f"points must have shape (N, 3), got {arr.shape}")
+    with np.errstate(invalid="ignore"):
+        if float(np.abs(arr).max()) < _FAR:  # fast path: every row is usable (NaN fails the comparison)
+            return arr, 0
+        finite = (np.abs(arr) < _FAR).all(axis=1)  # False for NaN and inf too
+    return arr[finite], int((~finite).sum())
+
+
+def pca_axes(p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Centroid (3,), eigenvalues (3,) descending and eigenvectors (3, 3) as columns, of (N, 3) points."""
+    centroid = p.mean(axis=0)
+    cov = (p - centroid).T @ (p - centroid) / p.shape[0]
+    vals, vecs = np.linalg.eigh(cov)
+    return centroid, vals[::-1].clip(min=0.0), vecs[:, ::-1]
+
+
+def axial_extent(t: np.ndarray, gap: float, bin_size: float = 0.01) -> tuple[float, float]:
+    """(lo, hi) of the densest run of axial coordinates, bridging empty stretches shorter than ``gap``.
+
+    Bins holding fewer than a tenth of the typical bin count (sparse outliers beyond the ends) are ignored.
+    """
+    lo0 = float(t.min())
+    bins = np.floor((t - lo0) / bin_size).astype(np.int64)
+    counts = np.bincount(bins)
+    occupied = np.flatnonzero(counts >= max(2.0, 0.1 * float(np.median(counts[counts > 0]))))
+    if occupied.size == 0:
+        return lo0, float(t.max())
+    splits = np.flatnonzero(np.diff(occupied) > max(1, round(gap / bin_size))) + 1
+    runs = np.split(occupied, splits)
+    best = max(runs, key=lambda run: int(counts[run].sum()))
+    keep = (bins >= best[0]) & (bins <= best[-1])
+    return float(t[keep].min()), float(t[keep].max())
+
+
+def visible_arc(p: np.ndarray, cyl: Cylinder, bin_deg: float) -> float:
+    """Angle of the circumference covered by (N, 3) surface points [rad], counted in bins of ``bin_deg``."""
+    e1, e2 = basis_perpendicular(cyl.d)
+    w = p - cyl.c
+    phi = np.arctan2(w @ e2, w @ e1)
+    nbins = max(1, round(360.0 / bin_deg))
+    counts = np.bincount(((phi + np.pi) / (2 * np.pi) * nbins).astype(np.int64) % nbins, minlength=nbins)
+    if counts.max() == 0:
+        return 0.0
+    covered = counts >= max(1.0, 0.1 * float(np.median(counts[counts > 0])))
+    return float(covered.sum() * 2 * np.pi / nbins)
+
+
+def _signed(d: np.ndarray, reference: tuple[float, float, float]) -> np.ndarray:
+    """d signed to point along the first of (reference, y, z) that it is not nearly perpendicular to."""
+    for ref in (np.asarray(reference, dtype=float), np.eye(3)[1], np.eye(3)[2]):
+        s = float(d @ ref) / max(float(np.linalg.norm(ref)), 1e-12)
+        if abs(s) > 0.1:
+            return d if s > 0 else -d
+    return d
+
+
+def _model(
+    kind: ShapeKind,
+    method: Method,
+    cyl: Cylinder,
+    extent: tuple[float, float],
+    config: PlannerConfig,
+    *,
+    arc: float = 0.0,
+    residual: float = 0.0,
+    inlier_ratio: float = 0.0,
+    count: int = 0,
+    note: str = "",
+) -> PipeModel:
+    d = _signed(cyl.d / np.linalg.norm(cyl.d), config.axis_reference)
+    t0, t1 = (extent[0], extent[1]) if d @ cyl.d > 0 else (-extent[1], -extent[0])
+    ends = (cyl.c + t0 * d, cyl.c + t1 * d)
+    return PipeModel(
+        shape=kind,
+        method=method,
+        axis_point=Vector3.of(0.5 * (ends[0] + ends[1])),
+        axis_direction=Vector3.of(d),
+        radius=float(cyl.r),
+        length=float(t1 - t0),
+        ends=(Vector3.of(ends[0]), Vector3.of(ends[1])),
+        center_of_mass=Vector3.of(ends[0] + config.com_fraction * (ends[1] - ends[0])),
+        visible_arc=float(min(arc, 2 * np.pi)),
+        residual=float(residual),
+        inlier_ratio=float(np.clip(inlier_ratio, 0.0, 1.0)),
+        point_count=count,
+        note=note,
+    )
+
+
+def _empty(method: Method, config: PlannerConfig, count: int, note: str, p: np.ndarray | None = None) -> PipeModel:
+    c = p.mean(axis=0) if p is not None and p.size else np.zeros(3)
+    cyl = Cylinder(c, np.array([1.0, 0.0, 0.0]), 0.0)
+    return _model(ShapeKind.UNKNOWN, method, cyl, (0.0, 0.0), config, count=count, note=note)
+
+
+def draw_pool(p: np.ndarray, config: PlannerConfig, rng: np.random.Generator) -> np.ndarray:
+    """Up to ``pool_size`` of the (N, 3) points in random order: every subset the fit uses is a prefix of it."""
+    n = p.shape[0]
+    return p[rng.choice(n, size=config.pool_size, replace=False)] if n > config.pool_size else p[rng.permutation(n)]
+
+
+@dataclass(frozen=True)
+class FitDetail:
+    """What the fit computed on the way, reused by the candidate generator inside :func:`plan`."""
+
+    points: np.ndarray  # (N, 3) the finite input points
+    residuals: np.ndarray  # (N,) signed distance to the fitted surface [m]
+    pool: np.ndarray  # (M, 3) random subset (see draw_pool), the neighbours of normals and projections
+    tree: cKDTree  # over the pool
+
+
+def _surface_model(
+    kind: ShapeKind, method: Method, p: np.ndarray, along: np.ndarray, e: np.ndarray, cyl: Cylinder,
+    arc_points: np.ndarray, config: PlannerConfig, note: str,
+) -> PipeModel:  # fmt: skip
+    """The PipeModel of cylinder ``cyl`` on all points ``p`` (axial coordinates ``along``, residuals ``e``):
+    inliers, extent, arc."""
+    inl = np.abs(e) < config.inlier_threshold
+    extent = axial_extent(along[inl] if inl.sum() >= 2 else along, config.extent_gap)
+    rms = float(np.sqrt(np.mean(e[inl] ** 2))) if inl.any() else float(np.sqrt(np.mean(e**2)))
+    arc_e = cyl.residuals(arc_points)
+    arc_pts = arc_points[np.abs(arc_e) < config.inlier_threshold]
+    arc = visible_arc(arc_pts if arc_pts.shape[0] >= 2 else arc_points, cyl, config.arc_bin_deg)
+    return _model(
+        kind, method, cyl, extent, config, arc=arc, residual=rms, inlier_ratio=float(inl.mean()),
+        count=p.shape[0], note=note,
+    )  # fmt: skip
+
+
+def _robust_cylinder(
+    pool: np.ndarray, tree: cKDTree, config: PlannerConfig, rng: np.random.Generator
+) -> Cylinder | None:
+    """RANSAC on pool points with kNN normals (point-normal pairs plus a PCA-axis circle fit), a short local
+    refinement of the best few hypotheses, then two rounds of least squares on a larger prefix of the pool."""
+    thr = config.inlier_threshold
+    sample = pool[: config.ransac_points]
+    normals = knn_normals(sample, config.normal_neighbours, pool, tree)
+    _, _, vecs = pca_axes(sample)
+    pca = circle_hypothesis(sample, vecs[:, 0], thr)
+    tops = ransac_cylinder(
+        sample, normals, rng, config.ransac_hypotheses, config.ransac_score_points, thr,
+        float(np.cos(np.radians(config.normal_threshold_deg))), (config.min_radius, config.max_radius),
+        extra=() if pca is None else (pca,),
+    )  # fmt: skip
+    if pca is not None and all(x is not pca for x in tops):
+        tops.append(pca)  # long thin pipes: the PCA axis is often better than every sampled pair
+    if not tops:
+        return None
+    local = pool[: config.ransac_points]
+    refined = []
+    for cyl in tops:  # locally optimised RANSAC: refine each of the best few before choosing
+        inl = local[np.abs(cyl.residuals(local)) < thr]
+        new = refine_cylinder(inl, cyl, 4, huber=0.5 * thr) if inl.shape[0] >= 6 else cyl
+        refined.append(new if _valid(new, config) else cyl)
+    costs = msac_cost(
+        local, np.array([x.c for x in refined]), np.array([x.d for x in refined]),
+        np.array([x.r for x in refined]), thr,
+    )  # fmt: skip
+    cyl = refined[int(np.argmin(costs))]
+    subset = pool[: config.refine_points]
+    for iterations in (config.refine_iterations, max(3, config.refine_iterations // 3)):
+        inl = subset[np.abs(cyl.residuals(subset)) < thr]
+        if inl.shape[0] < 6:
+            break
+        new = refine_cylinder(inl, cyl, iterations, huber=0.5 * thr)
+        if not _valid(new, config):
+            break
+        cyl = new
+    return cyl
+
+
+def _valid(cyl: Cylinder, config: PlannerConfig) -> bool:
+    finite = bool(np.isfinite(cyl.c).all() and np.isfinite(cyl.d).all() and np.isfinite(cyl.r))
+    return finite and config.min_radius <= cyl.r <= config.max_radius
+
+
+def fit_detailed(
+    points: np.ndarray, config: PlannerConfig, method: Method = "fit"
+) -> tuple[PipeModel, FitDetail | None]:
+    """:func:`fit_pipe` plus the intermediate arrays (None when the cloud is empty or degenerate)."""
+    if method not in ("fit", "pca"):
+        raise PointArrayError(f"method must be 'fit' or 'pca', got {method!r}")
+    p, dropped = clean_points(points)
+    n = p.shape[0]
+    if n < config.min_points:
+        why = "empty cloud" if n == 0 and dropped == 0 else f"too few points: {n} valid"
+        extra = f" ({dropped} NaN/inf rows dropped)" if dropped else ""
+        return _empty(method, config, n, f"{why}{extra}; need at least {config.min_points}", p), None
+    rng = np.random.default_rng(config.seed)
+    pool = draw_pool(p, config, rng)
+    sample = pool[: config.sample_size]
+    centroid, vals, vecs = pca_axes(p if method == "pca" else sample)
+    spread = np.sqrt(vals)
+    if spread[0] < _DEGENERATE or spread[1] < _DEGENERATE:
+        what = "coincide" if spread[0] < _DEGENERATE else "are collinear"
+        note = f"points {what}: spread {1000 * spread[0]:.3f} / {1000 * spread[1]:.3f} mm on the main axes"
+        return _empty(method, config, n, note, p), None
+    tree = cKDTree(pool)
+    if method == "pca":
+        d = vecs[:, 0]
+        cyl: Cylinder | None = Cylinder(centroid, d, float(radial_distance(p, centroid, d).mean()))
+        kind, note = (
+            ShapeKind.CYLINDER,
+            "thesis PCA baseline: axis through the centroid, radius = mean distance",
+        )
+    else:
+        cyl = _robust_cylinder(pool, tree, config, rng)
+        stats = None
+        if cyl is not None:
+            es = cyl.residuals(sample)
+            inl = np.abs(es) < config.inlier_threshold
+            stats = shapes.ModelStats(float(inl.mean()), float(np.sqrt(np.mean(es[inl] ** 2))) if inl.any() else 1.0)
+        kind, note = shapes.classify(
+            sample, stats, rng, config.inlier_threshold, config.min_inlier_ratio, config.max_residual,
+            config.simpler_model_margin, config.box_plane_share,
+        )  # fmt: skip
+        note = "" if kind == ShapeKind.CYLINDER else note
+    if cyl is None:
+        cyl = Cylinder(centroid, vecs[:, 0], float(radial_distance(sample, centroid, vecs[:, 0]).mean()))
+    along, e = cyl.coordinates(p)
+    pipe = _surface_model(kind, method, p, along, e, cyl, sample, config, note)
+    return pipe, FitDetail(p, e, pool, tree)
+
+
+def fit_pipe(points: np.ndarray, config: PlannerConfig, method: Method = "fit") -> PipeModel:
+    """Fit the pipe to (N, 3) points [m, any frame]; raises only for a malformed array, not for bad geometry.
+
+    Empty, too few, coincident or collinear points give ``shape=unknown`` with the reason in ``note``; a
+    plane, sphere or box gives that shape with the fit numbers in ``note``. NaN/inf rows are dropped.
+    Raises :class:`~services.planner.errors.PointArrayError` for an array that is not (N, 3) numbers.
+    """
+    return fit_detailed(points, config, method)[0]

@@ -1,0 +1,288 @@
+"""Grasp candidates: pose conventions, surface accuracy against ground truth, reach window, jaw limit, ids,
+the plan() contract on bad input, and the ``plan`` CLI (including ``--segment`` on a simulated table scan)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
+
+from schemas.codec import decode, encode
+from schemas.messages import GraspCandidates, ShapeKind
+from services.planner import PlannerConfig, PointArrayError, candidate_set, fit_pipe, generate_candidates, plan
+from services.planner import cli as plan_cli
+from services.planner.candidates import ID_OFFSET, contact_points, reference_frame, surface_projection
+from services.planner.fit import fit_detailed
+from services.planner.synthetic import half_visible_pipe, table_scan, visible_box, write_organised_pcd
+
+CONFIG = PlannerConfig()
+WIDE_JAW = PlannerConfig(jaw_max_opening=0.2)  # lets the larger radii through to check their geometry
+
+
+@pytest.fixture(scope="module")
+def pipe_plan():
+    truth = half_visible_pipe(0.04, 2.0, n_points=20000, seed=21)
+    return truth, plan(truth.points, CONFIG, viewpoint=truth.camera)
+
+
+def test_grasp_frame_follows_the_documented_convention(pipe_plan) -> None:
+    _, res = pipe_plan
+    d = res.pipe.axis_direction.to_numpy()
+    c0 = res.pipe.ends[0].to_numpy()
+    assert len(res.candidates) >= 200
+    for cand in res.candidates:
+        T = cand.T_frame_grasp.to_matrix()
+        R, o = T[:3, :3], T[:3, 3]
+        assert np.allclose(R.T @ R, np.eye(3), atol=1e-9) and np.linalg.det(R) == pytest.approx(1.0)
+        assert np.allclose(R[:, 0], d, atol=1e-9)  # x parallel to the axis
+        assert np.allclose(R[:, 2], cand.approach.to_numpy(), atol=1e-9)  # z = approach
+        assert np.allclose(R[:, 1], cand.closing.to_numpy(), atol=1e-9)  # y = closing
+        w = o - c0  # origin on the axis, at ``axial`` from ends[0]
+        assert np.linalg.norm(w - (w @ d) * d) < 1e-9 and w @ d == pytest.approx(cand.axial)
+        P = cand.T_frame_pregrasp.to_matrix()
+        assert np.allclose(P[:3, 3], o - CONFIG.standoff * R[:, 2], atol=1e-9)
+        assert np.allclose(P[:3, :3], R, atol=1e-9)
+        assert cand.width == pytest.approx(2 * res.pipe.radius + CONFIG.jaw_clearance)
+        s = cand.scores
+        for v in (s.support, s.fit, s.com, s.normal, s.total):
+            assert 0.0 <= v <= 1.0
+        assert s.support >= CONFIG.min_support
+
+
+def test_stations_are_spaced_centred_and_clear_of_the_ends(pipe_plan) -> None:
+    _, res = pipe_plan
+    axial = np.unique(np.round([c.axial for c in res.candidates], 9))
+    assert np.allclose(np.diff(axial), CONFIG.axial_spacing)
+    assert axial.min() >= CONFIG.end_margin - 1e-9 and axial.max() <= res.pipe.length - CONFIG.end_margin + 1e-9
+    assert axial.min() + axial.max() == pytest.approx(res.pipe.length)  # symmetric about the middle
+    angles = np.unique(np.round([np.degrees(c.angle) for c in res.candidates], 6))
+    assert np.allclose(np.diff(angles) % CONFIG.angle_step_deg, 0, atol=1e-6)
+
+
+def test_approaches_come_from_the_viewpoint_half_space(pipe_plan) -> None:
+    truth, res = pipe_plan
+    d = res.pipe.axis_direction.to_numpy()
+    v = truth.camera - res.pipe.axis_point.to_numpy()
+    v -= (v @ d) * d
+    v /= np.linalg.norm(v)
+    sides = np.array([-c.approach.to_numpy() for c in res.candidates])
+    assert (sides @ v >= -1e-9).all()  # gripper never on the far side
+    assert (sides @ v).max() > 0.99  # and the window is centred on the camera side
+
+
+def test_narrow_reach_window_and_up_default() -> None:
+    truth = half_visible_pipe(0.035, 1.5, n_points=8000, seed=5, axis_direction=np.array([1.0, 0.2, 0.0]))
+    cfg = PlannerConfig(reach_window_deg=60.0, min_support=0.0)
+    pipe = fit_pipe(truth.points, cfg)
+    cands = generate_candidates(truth.points, pipe, cfg)  # no viewpoint: the window faces 'up'
+    up = np.array(cfg.up)
+    sides = np.array([-c.approach.to_numpy() for c in cands])
+    d = pipe.axis_direction.to_numpy()
+    up_perp = (up - (up @ d) * d) / np.linalg.norm(up - (up @ d) * d)
+    assert (sides @ up_perp >= np.cos(np.radians(30)) - 1e-9).all()
+    assert len({round(c.angle, 9) for c in cands}) == 5  # -30, -15, 0, 15, 30 deg
+
+
+@pytest.mark.parametrize("radius", [0.03, 0.04, 0.05, 0.06])
+@pytest.mark.parametrize("length", [1.0, 3.0])
+def test_every_candidate_touches_the_true_surface(radius: float, length: float) -> None:
+    """Within 5 mm, defined as: for every candidate, its palm point (origin - R_fit z) and both finger contacts
+    (origin +- R_fit y) lie within 5 mm of the true cylinder surface, the origin lies between the true ends,
+    and the thesis' 30-NN projected surface point under the jaw lies within 5 mm of the true surface."""
+    truth = half_visible_pipe(radius, length, n_points=20000, noise_sigma=0.003, outlier_share=0.05, seed=9)
+    pipe, detail = fit_detailed(truth.points, WIDE_JAW)
+    cands, note = candidate_set(truth.points, pipe, WIDE_JAW, truth.camera, detail)
+    assert cands, note
+    cp = contact_points(cands, pipe.radius)
+    assert truth.surface_distance(cp.reshape(-1, 3)).max() <= 0.005
+    origins = np.array([c.T_frame_grasp.position.to_numpy() for c in cands])
+    s = (origins - truth.ends[0]) @ truth.axis_direction
+    assert (s > 0).all() and (s < length).all()
+    sides = np.array([-c.approach.to_numpy() for c in cands])
+    assert detail is not None
+    projected, *_ = surface_projection(detail.tree, detail.pool, pipe, origins, sides, 30, 0.01)
+    assert truth.surface_distance(projected).max() <= 0.005
+
+
+def test_pipe_wider_than_the_jaw_gets_no_candidates_and_a_note() -> None:
+    truth = half_visible_pipe(0.05, 1.5, n_points=8000, seed=3)
+    res = plan(truth.points, CONFIG)
+    assert res.pipe.shape == ShapeKind.CYLINDER
+    assert res.candidates == ()
+    assert "exceeds the jaw's maximum opening 90.0 mm" in res.note
+    m = re.search(r"pipe diameter ([0-9.]+) mm", res.note)
+    assert m is not None and float(m.group(1)) == pytest.approx(100.0, abs=2.0)
+
+
+def test_ids_are_stable_across_scans_of_the_same_pipe() -> None:
+    """Two scans (different noise, outliers, a slightly different visible extent) give the same id to the
+    same station and angle."""
+    a = half_visible_pipe(0.04, 2.0, n_points=15000, seed=30)
+    b = half_visible_pipe(
+        0.04, 2.0, n_points=15000, seed=31, axis_direction=a.axis_direction, axis_point=a.axis_point,
+        camera=a.camera,
+    )  # fmt: skip
+    cfg = PlannerConfig(up=(0.0, 0.0, 1.0))
+    ra, rb = plan(a.points, cfg, viewpoint=a.camera), plan(b.points, cfg, viewpoint=a.camera)
+    ids_a = {c.id: c for c in ra.candidates}
+    common = [c for c in rb.candidates if c.id in ids_a]
+    assert len(common) >= 0.8 * min(len(ra.candidates), len(rb.candidates))
+    for cb in common:
+        ca = ids_a[cb.id]
+        pa, pb = ca.T_frame_grasp.position.to_numpy(), cb.T_frame_grasp.position.to_numpy()
+        assert np.linalg.norm(pa - pb) < 0.02 and ca.angle == pytest.approx(cb.angle)
+    assert len({c.id for c in ra.candidates}) == len(ra.candidates)
+    n_bins = round(360 / cfg.angle_step_deg)
+    assert min(c.id for c in ra.candidates) // n_bins < ID_OFFSET < max(c.id for c in ra.candidates) // n_bins
+
+
+def test_scores_prefer_the_centre_and_the_camera_side(pipe_plan) -> None:
+    _, res = pipe_plan
+    by_axial = sorted(res.candidates, key=lambda c: abs(c.axial - res.pipe.length / 2))
+    assert by_axial[0].scores.com > 0.95 and by_axial[-1].scores.com < 0.15
+    facing = max(res.candidates, key=lambda c: c.scores.normal)
+    grazing = min(res.candidates, key=lambda c: c.scores.normal)
+    assert facing.scores.normal > grazing.scores.normal + 0.2
+
+
+def test_reference_frame_is_right_handed_even_for_a_vertical_axis() -> None:
+    truth = half_visible_pipe(0.04, 1.0, n_points=6000, seed=2, axis_direction=np.array([0.0, 0.0, 1.0]))
+    pipe = fit_pipe(truth.points, CONFIG)
+    d, e_ref, e2 = reference_frame(pipe, CONFIG)
+    assert np.allclose(np.cross(d, e_ref), e2) and abs(d @ e_ref) < 1e-9
+    assert plan(truth.points, CONFIG, viewpoint=truth.camera).candidates
+
+
+# ------------------------------------------------------------------------------------- plan() on bad input
+
+
+@pytest.mark.parametrize(
+    ("points", "words"),
+    [
+        (np.zeros((0, 3)), "empty cloud"),
+        (np.random.default_rng(0).normal(size=(10, 3)), "too few points"),
+        (np.outer(np.linspace(0, 1, 300), [1.0, 1.0, 0.0]), "collinear"),
+        (np.full((500, 3), np.nan), "NaN/inf"),
+        (visible_box((0.3, 0.2, 0.15), seed=1), "box"),
+    ],
+)
+def test_plan_answers_bad_clouds_with_a_note(points: np.ndarray, words: str) -> None:
+    res = plan(points, CONFIG, frame_id="alpha/camera", stamp=5, seq=2, pipe_stamp=4)
+    assert isinstance(res, GraspCandidates) and res.candidates == ()
+    assert res.note.startswith("not a pipe") and words in res.note
+    assert (res.frame_id, res.stamp, res.seq, res.pipe_stamp) == ("alpha/camera", 5, 2, 4)
+    assert decode(encode(res), GraspCandidates) == res  # it travels like any other message
+
+
+@settings(max_examples=40, deadline=None, derandomize=True)
+@given(
+    st.integers(0, 300).flatmap(
+        lambda n: hnp.arrays(
+            np.float64,
+            (n, 3),
+            elements=st.one_of(
+                st.floats(-2.0, 2.0),
+                st.sampled_from([np.nan, np.inf, -np.inf, 1e300, 0.0]),
+            ),
+        )
+    )
+)
+def test_plan_never_raises_on_any_finite_shaped_cloud(points: np.ndarray) -> None:
+    res = plan(points, CONFIG)
+    assert isinstance(res, GraspCandidates)
+    assert res.candidates == () or res.pipe.shape == ShapeKind.CYLINDER
+    if not res.candidates:
+        assert res.note
+
+
+def test_plan_round_trips_through_the_codec(pipe_plan) -> None:
+    _, res = pipe_plan
+    assert decode(encode(res), GraspCandidates) == res
+
+
+def test_plan_raises_only_for_malformed_arrays() -> None:
+    with pytest.raises(PointArrayError):
+        plan(np.zeros((5, 4)), CONFIG)
+
+
+# ------------------------------------------------------------------------------------------------------ CLI
+
+
+def _run_cli(argv: list[str], capsys) -> tuple[int, str]:
+    parser = argparse.ArgumentParser()
+    plan_cli.add_arguments(parser)
+    code = plan_cli.run(parser.parse_args(argv))
+    return code, capsys.readouterr().out
+
+
+def test_cli_plans_a_pipe_cloud_file_as_json(tmp_path, capsys) -> None:
+    truth = half_visible_pipe(0.04, 1.5, n_points=8000, seed=12)
+    path = tmp_path / "pipe.pcd"
+    write_organised_pcd(str(path), truth.points.reshape(1, -1, 3))
+    code, out = _run_cli([str(path), "--json", "--viewpoint", *map(str, truth.camera)], capsys)
+    assert code == 0
+    doc = json.loads(out)
+    pipe = doc["pipe"]
+    for key in ("axis_point", "axis_direction", "radius", "length", "ends", "residual", "shape", "visible_arc"):
+        assert key in pipe
+    assert pipe["radius"] == pytest.approx(0.04, abs=0.002)
+    c = doc["candidates"][0]
+    for key in ("id", "position", "orientation_xyzw", "approach", "pregrasp_position", "width", "score"):
+        assert key in c
+    assert len(c["position"]) == 3 and len(c["orientation_xyzw"]) == 4
+    code, text = _run_cli([str(path), "--method", "pca"], capsys)
+    assert code == 0 and "(pca)" in text and "candidates" in text
+
+
+def test_cli_bad_input_exit_codes(tmp_path, capsys) -> None:
+    assert _run_cli([str(tmp_path / "missing.pcd")], capsys)[0] == 2
+    bad_cfg = tmp_path / "planner.toml"
+    bad_cfg.write_text("standoff = -3\n")
+    assert _run_cli([str(tmp_path / "missing.pcd"), "--config", str(bad_cfg)], capsys)[0] == 2
+    box = tmp_path / "box.pcd"
+    write_organised_pcd(str(box), visible_box((0.3, 0.2, 0.15), seed=2).reshape(1, -1, 3))
+    code, out = _run_cli([str(box)], capsys)
+    assert code == 1 and "box" in out
+
+
+def test_cli_segment_on_a_simulated_organised_table_scan(tmp_path, capsys) -> None:
+    """SIMULATED data (no real scan was found in a package): a 0.5 m pipe section (R 40 mm) standing on a
+    table, a floor below; 640x480 organised stereo-like scan without colour, range-dependent depth noise,
+    dropouts."""
+    scan = table_scan(seed=3)
+    path = tmp_path / "table_scan.pcd"
+    write_organised_pcd(str(path), scan.xyz)
+    code, out = _run_cli([str(path), "--segment", "--json"], capsys)
+    assert code == 0, out
+    doc = json.loads(out)
+    assert doc["segment"]["found"] and not doc["segment"]["has_colour"]
+    assert {s["name"] for s in doc["segment"]["stages"]} >= {"planes", "cluster"}
+    pipe = doc["pipe"]
+    d = np.array(pipe["axis_direction"])
+    assert np.degrees(np.arccos(abs(d @ scan.axis_direction))) < 1.0
+    w = np.array(pipe["axis_point"]) - scan.axis_point
+    assert np.linalg.norm(w - (w @ scan.axis_direction) * scan.axis_direction) < 0.003
+    assert pipe["radius"] == pytest.approx(scan.radius, abs=0.002)
+    top = max((np.array(e) - scan.ends[1]) @ scan.axis_direction for e in pipe["ends"])
+    assert abs(top) < 0.02  # the top end is seen; the bottom goes with the table plane
+    assert len(doc["candidates"]) > 20
+    to_camera = -np.array(pipe["axis_point"])  # the viewpoint defaults to the sensor origin with --segment
+    to_camera -= (to_camera @ d) * d
+    sides = -np.array([c["approach"] for c in doc["candidates"]])
+    assert (sides @ to_camera >= -1e-9).all()
+
+
+def test_cli_segment_without_a_pipe_in_view_exits_1(tmp_path, capsys) -> None:
+    scan = table_scan(height=0.08, seed=4)  # a short stub: no pipe-like cluster
+    path = tmp_path / "stub.pcd"
+    write_organised_pcd(str(path), scan.xyz)
+    code, out = _run_cli([str(path), "--segment", "--json"], capsys)
+    doc = json.loads(out)
+    assert code == 1 and doc["pipe"] is None and doc["candidates"] == []
+    assert not doc["segment"]["found"] and doc["segment"]["reason"]
