@@ -147,7 +147,8 @@ def draw_png(watch: Watch, path: Path) -> None:
         ax.set_aspect("equal")
         if invert:
             ax.invert_yaxis()
-    axes[0].legend(loc="upper right", fontsize=8)
+    if axes[0].get_legend_handles_labels()[0]:
+        axes[0].legend(loc="upper right", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -123,6 +123,7 @@ def run_regression(args: argparse.Namespace) -> int:
     workdir.mkdir(parents=True, exist_ok=True)
     children = Children(endpoint, prefix, workdir)
     got = Collected()
+    new_final: GraspAssignment | None = None
     settings = BusSettings(mode="router", listen=(endpoint,), prefix=prefix)
     with Service("regression", settings) as svc:
         svc.subscribe(topics.PIPE.key(prefix), PipeCloud, lambda k, m: got.add(got.pipes, m))
@@ -161,9 +162,11 @@ def run_regression(args: argparse.Namespace) -> int:
                         f"plan {plan.status.value if plan else '-'}",
                         file=sys.stderr,
                     )
+            new_final = got.plans[-1] if got.plans else None  # the plan of the last cloud, before teardown
         finally:
+            for name in (*reversed(SERVICES), *vehicles):  # services first: no plan is withdrawn at the end
+                children.stop(name)
             children.stop_all()
-    new_final = _final(got.plans)
     old_final = _final(recorded)
     print(
         f"replayed {len(clouds)} clouds through {', '.join(SERVICES)} and {', '.join(vehicles)}: "

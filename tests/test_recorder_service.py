@@ -41,8 +41,10 @@ def test_recorder_keeps_every_message_byte_for_byte(tmp_path, router, prefix, se
     assert rec.stop() == 0, rec.stderr
     data_keys = {k for k, _ in expected}
     got = [(m.topic, m.data) for m in mcapfile.read_messages(out) if m.topic in data_keys]
-    assert [k for k, _ in got] == [k for k, _ in expected]
-    assert got == expected
+    # Byte for byte, nothing missing or extra, and in order on every key. Zenoh orders each publisher's
+    # stream; across keys a 5 MB cloud and a small status may arrive either way round.
+    assert _per_key(got) == _per_key(expected)
+    assert len(got) == len(expected)
     d = mcapfile.info(out)
     assert d["metadata"]["twingrasp.mission"]["prefix"] == prefix
     assert {c["schema"] for c in d["channels"] if c["topic"] in data_keys} == {
@@ -50,6 +52,13 @@ def test_recorder_keeps_every_message_byte_for_byte(tmp_path, router, prefix, se
         "ServiceStatus",
         "CameraCloud",
     }
+
+
+def _per_key(messages: list[tuple[str, bytes]]) -> dict[str, list[bytes]]:
+    out: dict[str, list[bytes]] = {}
+    for key, data in messages:
+        out.setdefault(key, []).append(data)
+    return out
 
 
 def _wait_recorded(session: object, prefix: str, n: int, timeout: float = 60.0) -> None:
@@ -93,7 +102,7 @@ def test_kill_9_then_recover_keeps_everything_up_to_the_last_flush(tmp_path, rou
     report = mcapfile.recover(out, fixed)
     data_keys = {k for k, _ in expected}
     got = [(m.topic, m.data) for m in mcapfile.read_messages(fixed) if m.topic in data_keys]
-    assert got == expected
+    assert _per_key(got) == _per_key(expected)
     assert report.messages >= len(expected)
     assert mcapfile.info(fixed)["messages"] == report.messages
 
@@ -167,16 +176,22 @@ def test_record_replay_record_keeps_order_and_timing(tmp_path, router, prefix, s
     assert rec2.stop() == 0
     a = [m for m in mcapfile.read_messages(first) if m.topic in data_keys]
     b = [m for m in mcapfile.read_messages(second) if m.topic in data_keys]
-    assert [(m.topic, m.data) for m in a] == [(m.topic, m.data) for m in b]
+    assert _per_key([(m.topic, m.data) for m in a]) == _per_key([(m.topic, m.data) for m in b])
+    assert len(a) == len(b)
     span_a = (a[-1].log_time - a[0].log_time) / 1e9
     span_b = (b[-1].log_time - b[0].log_time) / 1e9
     assert span_a > 1.0
     assert abs(span_b - span_a) <= 0.1 * span_a, (span_a, span_b)
-    # relative timing of every message within 10% of the span
-    for ma, mb in zip(a, b, strict=True):
-        da = (ma.log_time - a[0].log_time) / 1e9
-        db = (mb.log_time - b[0].log_time) / 1e9
-        assert abs(da - db) <= 0.1 * span_a
+    # relative timing of every message (paired on its key, in order) within 10% of the span
+    times_a: dict[str, list[int]] = {}
+    times_b: dict[str, list[int]] = {}
+    for m in a:
+        times_a.setdefault(m.topic, []).append(m.log_time - a[0].log_time)
+    for m in b:
+        times_b.setdefault(m.topic, []).append(m.log_time - b[0].log_time)
+    for key, ta in times_a.items():
+        for da, db in zip(ta, times_b[key], strict=True):
+            assert abs(da - db) / 1e9 <= 0.1 * span_a, (key, da / 1e9, db / 1e9)
 
 
 if __name__ == "__main__":
