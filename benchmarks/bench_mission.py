@@ -11,7 +11,6 @@ newest source stamp) minus the frame's publish time, all on this machine's clock
 from __future__ import annotations
 
 import argparse
-import contextlib
 import statistics
 import sys
 import tempfile
@@ -82,6 +81,7 @@ class Rig:
             v: bus.Publisher(self.session, topics.CAMERA.key(PREFIX, vehicle=v), CameraCloud) for v in ("alpha", "beta")
         }
         self.sent: Counter[str] = Counter()
+        self.recorder_drain_s = float("nan")
 
     def _on(self, _k: str, m: object) -> None:
         t = time.time_ns()
@@ -109,8 +109,13 @@ class Rig:
             s.close()
         for p in self.pubs.values():
             p.close()
-        for name in ("assignment", "planner", "perception", "alpha", "beta", "recorder"):
+        for name in ("assignment", "planner", "perception", "alpha", "beta"):
             self.procs[name].stop()
+        t0 = time.monotonic()
+        rc = self.procs["recorder"].stop(timeout=600)  # it keeps everything: let it write its backlog
+        self.recorder_drain_s = time.monotonic() - t0
+        if rc != 0:
+            print(f"recorder exited {rc}: {self.procs['recorder'].stderr[-1500:]}", file=sys.stderr)
         self.session.close()
         self.procs["router"].stop()
 
@@ -194,8 +199,7 @@ def main() -> None:
             lat = latency(rig, clouds, n_frames)
             st = stream(rig, clouds, seconds, a.rate)
         finally:
-            with contextlib.suppress(Exception):
-                rig.close()
+            rig.close()
         counts = Counter(m.topic for m in mcapfile.read_messages(rig.recording))
     print(
         f"frame -> plan latency over {len(lat)} frames (640x480, recorder on): "
@@ -212,7 +216,8 @@ def main() -> None:
     cam_rec = sum(n for t, n in counts.items() if t.endswith("/camera/points"))
     print(
         f"recording: {cam_rec} of {cam_sent} camera frames published; "
-        f"{sum(counts.values())} messages on {len(counts)} channels"
+        f"{sum(counts.values())} messages on {len(counts)} channels; "
+        f"the recorder finished {rig.recorder_drain_s:.1f} s after SIGINT"
     )
 
 

@@ -127,8 +127,10 @@ class _Worker:
             except Exception:  # a handler bug must not kill the worker; it is logged with its traceback
                 log.exception("handler of %s failed", self._thread.name)
 
-    def join(self, timeout: float = 5.0) -> None:
+    def join(self, timeout: float | None = 5.0) -> bool:
+        """Wait for the worker to finish; True when it has."""
         self._thread.join(timeout)
+        return not self._thread.is_alive()
 
 
 class Publisher(Generic[M]):
@@ -210,10 +212,14 @@ class Subscription:
             return
         self._handler(key, message)
 
-    def close(self) -> None:
+    def close(self, drain_timeout: float | None = 5.0) -> None:
+        """Stop receiving, then let the worker handle what is queued (``None``: however long that takes)."""
         self._sub.undeclare()
         self.inbox.close()
-        self._worker.join()
+        if not self._worker.join(drain_timeout):
+            log.warning(
+                "%s: %d samples still queued after %s s; not waiting", self.key_expr, len(self.inbox), drain_timeout
+            )
 
 
 class Queryable(Generic[M]):

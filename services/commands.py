@@ -92,6 +92,7 @@ def run_record(args: argparse.Namespace) -> int:
             }
             svc.counters["recorded"] = sum(n for k, n in recorder.sink.counts.items() if k not in own)
             svc.counters["rejected_recorded"] = sum(recorder.sink.rejected.values())
+            svc.counters["backlog"] = recorder.backlog
             if deadline is not None and time.monotonic() >= deadline:
                 break
     total = sum(recorder.sink.counts.values())

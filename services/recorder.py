@@ -243,13 +243,18 @@ class Recorder:
                 log.exception("recorder flush failed")
 
     @property
+    def backlog(self) -> int:
+        """Messages received but not yet written."""
+        return sum(len(s.inbox) for s in self._subs)
+
+    @property
     def received(self) -> int:
         return sum(s.received for s in self._subs)
 
     def close(self) -> None:
         """Stop listening, write what is queued, finish the file with its summary and index."""
         for sub in self._subs:
-            sub.close()
+            sub.close(drain_timeout=None)  # every received message is written, however long the backlog
         self._stop.set()
         self._flusher.join(5.0)
         self.sink.close()

@@ -32,6 +32,7 @@ from schemas.messages import (
     TaskPhase,
 )
 from services import bus, mcapfile
+from services.planner.synthetic import half_visible_pipe
 from services.settings import BusSettings
 
 pytestmark = [pytest.mark.service, pytest.mark.slow]
@@ -183,6 +184,15 @@ def test_malformed_messages_on_every_topic_leave_services_serving(mission: Missi
     cands = mission.candidates[plan.candidates_seq]  # candidates that did give an optimal plan
     reply = bus.request(s, topics.SOLVE_QUERY.key(PREFIX), SolveRequest(candidates=cands), GraspAssignment, timeout=60)
     assert reply.status == AssignmentStatus.OPTIMAL, reply.reasons
+    scan = half_visible_pipe(0.0375, 2.0, n_points=5000, seed=3)
+    planned = bus.request(
+        s,
+        topics.PLAN_QUERY.key(PREFIX),
+        PlanRequest(points=PackedPoints.from_xyz_rgb(scan.points)),
+        GraspCandidates,
+        timeout=30,
+    )
+    assert planned.candidates and abs(planned.pipe.radius - 0.0375) < 0.002
 
 
 def test_planner_killed_and_restarted_mission_goes_on(mission: Mission):

@@ -1,0 +1,112 @@
+"""The recorder's file side without a bus: splitting, rejected messages, info, replay options."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+from factories import agent_state, service_status
+
+from schemas import codec, topics
+from services import bus, mcapfile
+from services.recorder import REJECTED, McapSink, RecordOptions
+from services.replay import ReplayOptions, remap_topic, replay
+from services.settings import BusSettings
+
+
+def _raw(key: str, payload: bytes, encoding: str, t: int) -> bus.RawSample:
+    return bus.RawSample(key, payload, encoding, t, None)
+
+
+def _write(sink: McapSink, n: int, prefix: str = "p", start: int = 1_000_000_000, step: int = 100_000_000) -> None:
+    for i in range(n):
+        msg = agent_state(i)
+        sink.write(
+            _raw(topics.STATE.key(prefix, vehicle="alpha"), codec.encode(msg), codec.encoding_of(msg), start + i * step)
+        )
+
+
+def test_split_by_size_keeps_every_message_across_files(tmp_path):
+    sink = McapSink(RecordOptions(out=tmp_path / "m.mcap", split_size=8_000, viz=False), "p")
+    _write(sink, 60)
+    sink.close()
+    assert len(sink.files) > 2
+    assert [f.name for f in sink.files][:2] == ["m_0000.mcap", "m_0001.mcap"]
+    seqs = [codec.decode(m.data, type(agent_state(0))).seq for f in sink.files for m in mcapfile.read_messages(f)]
+    assert seqs == list(range(60))
+    for f in sink.files:
+        assert mcapfile.info(f)["metadata"]["twingrasp.mission"]["prefix"] == "p"
+
+
+def test_split_by_duration(tmp_path):
+    sink = McapSink(RecordOptions(out=tmp_path / "d.mcap", split_duration=0.2, viz=False), "p")
+    _write(sink, 3)
+    deadline = time.monotonic() + 0.3
+    while time.monotonic() < deadline:  # the duration of a file is wall time: let it pass
+        time.sleep(0.05)
+    _write(sink, 3, start=2_000_000_000)
+    sink.close()
+    assert len(sink.files) == 2
+    assert [mcapfile.info(f)["messages"] for f in sink.files] == [3, 3]
+
+
+def test_rejected_messages_are_kept_flagged_and_listed(tmp_path):
+    out = tmp_path / "r.mcap"
+    sink = McapSink(RecordOptions(out=out, viz=False), "p")
+    key = topics.STATE.key("p", vehicle="alpha")
+    sink.write(_raw(key, b"{broken", "application/json;AgentState/1", 5))
+    good = agent_state(1)
+    sink.write(_raw(key, codec.encode(good), codec.encoding_of(good), 6))
+    sink.write(_raw("p/somewhere/else", b"\x01\x02", "application/octet-stream", 7))
+    sink.close()
+    msgs = list(mcapfile.read_messages(out))
+    assert [(m.topic, m.rejected) for m in msgs] == [(key, True), (key, False), ("p/somewhere/else", True)]
+    assert msgs[0].data == b"{broken"
+    d = mcapfile.info(out)
+    assert "NotJson" in d["metadata"][REJECTED][key]
+    assert "REJECTED" in mcapfile.format_info(d)
+
+
+def test_info_refuses_a_file_that_is_not_mcap(tmp_path):
+    bad = tmp_path / "x.mcap"
+    bad.write_bytes(b"not an mcap file at all")
+    with pytest.raises(mcapfile.RecordingError):
+        mcapfile.info(bad)
+
+
+def test_remap():
+    assert remap_topic("a/alpha/state", [("a", "b")]) == "b/alpha/state"
+    assert remap_topic("ab/alpha/state", [("a", "b")]) == "ab/alpha/state"
+    assert remap_topic("a/alpha/state", [("a/alpha", "a/gamma")]) == "a/gamma/state"
+
+
+@pytest.mark.service
+def test_replay_rate_offset_topics_and_remap(tmp_path):
+    out = tmp_path / "src.mcap"
+    sink = McapSink(RecordOptions(out=out, viz=False), "p")
+    for i in range(10):  # 10 messages over 0.9 s of recorded time, two keys
+        msg = agent_state(i) if i % 2 == 0 else service_status(i)
+        key = topics.STATE.key("p", vehicle="alpha") if i % 2 == 0 else topics.STATUS.key("p", service="x")
+        sink.write(_raw(key, codec.encode(msg), codec.encoding_of(msg), 1_000_000_000 + i * 100_000_000))
+    sink.close()
+    a = bus.open_session(BusSettings(prefix="q"))
+    got: list[tuple[str, float]] = []
+    done = threading.Event()
+    sub = bus.Subscription(a, "q/**", lambda k, s: (got.append((k, time.monotonic())), done.set()), raw=True)
+    try:
+        t0 = time.monotonic()
+        sent = replay(
+            a, ReplayOptions(path=out, rate=3.0, start_offset=0.3, key_exprs=("p/alpha/**",), remap=(("p", "q"),))
+        )
+        elapsed = time.monotonic() - t0
+        assert done.wait(5)
+        deadline = time.monotonic() + 5
+        while len(got) < sent and time.monotonic() < deadline:
+            time.sleep(0.02)
+    finally:
+        sub.close()
+        a.close()
+    assert sent == 3  # states at 0.4, 0.6, 0.8 s (0.0 and 0.2 are before the offset)
+    assert [k for k, _ in got] == ["q/alpha/state"] * 3
+    assert 0.4 / 3 * 0.8 <= elapsed <= 0.5 / 3 * 1.5 + 0.5  # (0.8 - 0.4) s of recording at rate 3
