@@ -1,0 +1,91 @@
+"""Every benchmark runs in quick mode and prints its table (the speed targets live in benchmarks/RESULTS.md)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def quick(name: str, timeout: float = 120) -> str:
+    """stdout of ``benchmarks/bench_<name>.py --quick``; fails the test with stderr when it does not exit 0."""
+    out = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / f"bench_{name}.py"), "--quick"],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        cwd=ROOT,
+    )
+    assert out.returncode == 0, out.stdout + out.stderr
+    return out.stdout
+
+
+def test_assignment():
+    lines = quick("assignment").splitlines()
+    header = next(i for i, line in enumerate(lines) if "total med" in line and "p95" in line)
+    rows = [line.split() for line in lines[header + 1 :] if line.strip()]
+    assert {(r[0], r[1]) for r in rows} >= {("50", "2"), ("50", "4"), ("200", "2"), ("200", "4")}
+    for r in rows:
+        solved, count = r[3].split("/")
+        assert solved == count, r  # every synthetic instance is solved to optimality
+        assert float(r[4]) > 0
+
+
+def test_perception():
+    lines = quick("perception").splitlines()
+    assert any(line.startswith("scenario") and "median ms" in line and "p95 ms" in line for line in lines)
+    rows = [line.split() for line in lines if line.startswith(("clean ", "no_pipe "))]
+    assert len(rows) == 4
+    clean_hsv = next(r for r in rows if r[0] == "clean" and r[2] == "hsv")
+    assert clean_hsv[4] == "True" and float(clean_hsv[5]) >= 0.99
+
+
+def test_planner():
+    out = quick("planner")
+    assert "accuracy on 12 simulated pipes" in out
+    for row in ("fit ", "pca ", "SIMULATED organised table scan", "plan (fit + candidates)", "candidates per plan"):
+        assert row in out
+    assert "median / p95 / min" in out
+
+
+def _table(name: str, rows: tuple[str, ...]) -> list[str]:
+    lines = quick(name).splitlines()
+    assert lines[0].split()[:3] == ["benchmark", "median", "p95"]
+    names = "\n".join(lines[1:])
+    for row in rows:
+        assert row in names
+    return lines
+
+
+def test_vehicles():
+    lines = _table(
+        "vehicles", ("fk single", "ik round-trip success", "reach map query", "reach_report 200 candidates, map")
+    )
+    success = next(line for line in lines if line.startswith("ik round-trip success")).split()[3]
+    assert float(success) > 0.0
+
+
+def test_viz():
+    lines = _table(
+        "viz", ("to_foxglove PipeCloud 20k points", "to_foxglove GraspCandidates 400", "to_foxglove AgentState")
+    )
+    assert all(float(line.split()[-4]) > 0 for line in lines[1:])
+
+
+def test_recorder():
+    out = quick("recorder", timeout=300)
+    for name in ("none", "lz4", "zstd"):
+        assert f"\n{name:>11} " in out
+    assert "ratio of medians" in out
+
+
+@pytest.mark.service
+@pytest.mark.slow
+def test_mission():
+    out = quick("mission", timeout=400)
+    assert "frame -> plan latency over 6 frames" in out
+    assert "recording:" in out and "camera frames published" in out
