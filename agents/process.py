@@ -24,7 +24,7 @@ import numpy as np
 from agents.body import hull_capsules, link_capsules
 from agents.kinematics import from_reported
 from agents.missions import load_mission
-from agents.reach import ReachError, execute_plan_steps, reach_maps_for, reach_report
+from agents.reach import ReachError, ReachMemory, execute_plan_steps, reach_maps_for, reach_report
 from agents.vehicle import DEFAULT_VEHICLES_FILE, ArmConfig, VehicleConfig, load_vehicles, vehicle_by_name
 from schemas import topics
 from schemas.geometry import Capsule, Pose
@@ -125,6 +125,7 @@ class Agent:
         self.state_seq = 0
         self.camera_seq = 0
         self._reach_cache: dict[tuple[int, int, int], ReachReport] = {}
+        self._memory = ReachMemory()  # warm starts from the last answer per candidate id
 
     # ------------------------------------------------------------------------------------ state, camera
 
@@ -199,7 +200,9 @@ class Agent:
             self.svc.counters["reach_cache_hits"] += 1
             return cached
         try:
-            report = reach_report(self.vehicle, candidates, self.maps, stamp=time.time_ns(), seq=candidates.seq)
+            report = reach_report(
+                self.vehicle, candidates, self.maps, stamp=time.time_ns(), seq=candidates.seq, memory=self._memory
+            )
         except ReachError as exc:
             self.svc.report_error(topics.REACH.key(self.svc.prefix, vehicle=self.vehicle.name), exc)
             raise

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -89,16 +89,27 @@ def solve_arm(
     rmap: ReachMap | None,
     home: np.ndarray,
     opt: IKOptions = REACH_IK,
+    hint: np.ndarray | None = None,
+    skip: np.ndarray | None = None,
 ) -> tuple[list[IKResult | None], np.ndarray]:
-    """IK for (N, 4, 4) grasp poses: map prune, map seed, neighbour seeds, fallback. None where pruned."""
+    """IK for (N, 4, 4) grasp poses: map prune, map seed, neighbour seeds, fallback. None where pruned.
+
+    ``hint`` (N, 6), NaN rows for none: a first seed per pose, e.g. last answer's joints for the same candidate.
+    ``skip`` (N,) bool: poses not to solve (their answer is known); they come back None.
+    """
     n = T_base_tool.shape[0]
     keep = np.ones(n, dtype=bool) if rmap is None else rmap.query(T_base_tool)
+    if skip is not None:
+        keep &= ~skip
     out: list[IKResult | None] = [None] * n
     idx = np.flatnonzero(keep)
     if idx.size == 0:
         return out, keep
     seed0 = rmap.seed(T_base_tool[idx]) if rmap is not None else np.full((idx.size, 6), np.nan)
     seed0 = np.where(np.isnan(seed0), home, seed0)
+    if hint is not None:
+        h = hint[idx]
+        seed0 = np.where(np.isnan(h), seed0, h)
     first = solve_ik_batch(kin, T_base_tool[idx], np.stack([seed0, np.broadcast_to(home, seed0.shape)], 1),
                            replace(opt, random_seeds=0, canned=False))  # fmt: skip
     ok = np.array([r.success for r in first])
@@ -136,6 +147,37 @@ def _self_collision(
     return out
 
 
+@dataclass
+class _Remembered:
+    T_grasp: np.ndarray  # (4, 4) arm base frame
+    T_pregrasp: np.ndarray  # (4, 4) arm base frame
+    result: CandidateReach
+    q_grasp: np.ndarray | None  # URDF joints of a reachable answer
+
+
+@dataclass
+class ReachMemory:
+    """Last answers per arm and candidate id, to warm-start the next query.
+
+    Between two camera frames the same candidate id moves by the fit's noise only. An unreachable answer is
+    reused when both poses moved less than ``same_m`` / ``same_rad``; a reachable one seeds IK, which then
+    converges in a few iterations. Every returned joint solution is still solved for the pose asked.
+    """
+
+    same_m: float = 0.001
+    same_rad: float = float(np.deg2rad(0.5))
+    arms: dict[str, dict[int, _Remembered]] = field(default_factory=dict)
+    reused: int = 0
+    seeded: int = 0
+
+
+def _close(A: np.ndarray, B: np.ndarray, same_m: float, same_rad: float) -> bool:
+    if float(np.linalg.norm(A[:3, 3] - B[:3, 3])) > same_m:
+        return False
+    c = (float(np.trace(A[:3, :3].T @ B[:3, :3])) - 1.0) / 2.0
+    return float(np.arccos(np.clip(c, -1.0, 1.0))) <= same_rad
+
+
 def arm_reach(
     vehicle: VehicleConfig,
     arm: ArmConfig,
@@ -144,8 +186,9 @@ def arm_reach(
     rmap: ReachMap | None,
     opt: IKOptions = REACH_IK,
     self_margin: float = 0.0,
+    memory: ReachMemory | None = None,
 ) -> ArmReach:
-    """One arm's answers for every candidate."""
+    """One arm's answers for every candidate (warm-started from ``memory`` when given)."""
     af = _arm_frames(arm, T_world_vehicle)
     kin = af.kin
     home = kin.clip(np.array(arm.home))
@@ -159,7 +202,24 @@ def arm_reach(
     shoulder = Vector3.of(transform_points(af.T_world_base, centre))
     if not cands:
         return ArmReach(arm=arm.name, shoulder=shoulder, reach=reach, results=())
-    grasp, _ = solve_arm(kin, T_g, rmap, home, opt)
+    known: dict[int, CandidateReach] = {}
+    hint = np.full((len(cands), 6), np.nan)
+    past = memory.arms.get(arm.name, {}) if memory is not None else {}
+    for i, c in enumerate(cands):
+        m = past.get(c.id)
+        if m is None:
+            continue
+        if m.q_grasp is not None:
+            hint[i] = m.q_grasp
+        elif (
+            memory is not None
+            and _close(m.T_grasp, T_g[i], memory.same_m, memory.same_rad)
+            and _close(m.T_pregrasp, T_p[i], memory.same_m, memory.same_rad)
+        ):
+            known[i] = m.result
+    skip = np.zeros(len(cands), dtype=bool)
+    skip[list(known)] = True
+    grasp, _ = solve_arm(kin, T_g, rmap, home, opt, hint=hint, skip=skip)
     pre_ok = np.ones(len(cands), dtype=bool) if rmap is None else rmap.query(T_p)
     solved = np.array([r is not None and r.success for r in grasp])
     want_pre = np.flatnonzero(solved & pre_ok)
@@ -173,6 +233,9 @@ def arm_reach(
     prefix = f"{vehicle.name}/{arm.name}/"
     results = []
     for i, c in enumerate(cands):
+        if i in known:
+            results.append(known[i])
+            continue
         g = grasp[i]
         if g is None:
             results.append(CandidateReach(candidate_id=c.id, reachable=False, reason=_pruned("grasp")))
@@ -205,6 +268,18 @@ def arm_reach(
                 pregrasp_capsules=link_capsules(F[1], af.T_world_base, arm.link_radius, prefix),
             )
         )
+    if memory is not None:
+        memory.reused += len(known)
+        memory.seeded += int(np.isfinite(hint[:, 0]).sum())
+        memory.arms[arm.name] = {
+            c.id: _Remembered(
+                T_g[i],
+                T_p[i],
+                r,
+                np.asarray(grasp[i].joints) if r.reachable and grasp[i] is not None else None,  # type: ignore[union-attr]
+            )
+            for i, (c, r) in enumerate(zip(cands, results, strict=True))
+        }
     return ArmReach(arm=arm.name, shoulder=shoulder, reach=reach, results=tuple(results))
 
 
@@ -226,6 +301,7 @@ def reach_report(
     seq: int = 0,
     opt: IKOptions = REACH_IK,
     self_margin: float = 0.0,
+    memory: ReachMemory | None = None,
 ) -> ReachReport:
     """Answer a reach query. ``T_world_vehicle`` defaults to the configured station; maps are built if missing."""
     t0 = time.perf_counter()
@@ -237,7 +313,8 @@ def reach_report(
     if reach_maps is None:
         reach_maps = reach_maps_for(vehicle)
     arms = tuple(
-        arm_reach(vehicle, arm, candidates, T_wv, reach_maps.get(arm.name), opt, self_margin) for arm in vehicle.arms
+        arm_reach(vehicle, arm, candidates, T_wv, reach_maps.get(arm.name), opt, self_margin, memory)
+        for arm in vehicle.arms
     )
     return ReachReport(
         stamp=stamp,

@@ -275,3 +275,47 @@ def test_cli_writes_reports(tmp_path: Path, rmap: ReachMap, scene_candidates, ca
     path.write_bytes(encode(scene_candidates.model_copy(update={"frame_id": "map"})))
     assert reach_cli.run(args) == 1
     assert isinstance(ArmConfig().kinematics(), Bravo7Kinematics)
+
+
+def test_warm_started_answers_agree_with_cold_ones(scene_candidates, rmap) -> None:  # type: ignore[no-untyped-def]
+    """A ReachMemory answer for a slightly moved candidate set equals the cold answer, and costs less IK."""
+    from agents.reach import ReachMemory
+
+    alpha = default_vehicles()[0]
+    memory = ReachMemory()
+    reach_report(alpha, scene_candidates, {"bravo": rmap}, memory=memory)
+    moved = scene_candidates.model_copy(
+        update={
+            "seq": scene_candidates.seq + 1,
+            "candidates": tuple(
+                c.model_copy(
+                    update={
+                        "T_frame_grasp": _shift(c.T_frame_grasp, 0.0004),
+                        "T_frame_pregrasp": _shift(c.T_frame_pregrasp, 0.0004),
+                    }
+                )
+                for c in scene_candidates.candidates
+            ),
+        }
+    )
+    cold = {r.candidate_id: r for r in reach_report(alpha, moved, {"bravo": rmap}).arms[0].results}
+    warm = {r.candidate_id: r for r in reach_report(alpha, moved, {"bravo": rmap}, memory=memory).arms[0].results}
+    assert {k: r.reachable for k, r in cold.items()} == {k: r.reachable for k, r in warm.items()}
+    assert any(r.reachable for r in warm.values())
+    assert memory.reused > 0 and memory.seeded > 0
+    kin = alpha.arms[0].kinematics()
+    T_base = np.linalg.inv(alpha.T_world_vehicle @ alpha.arms[0].mount.matrix())
+    by_id = {c.id: c for c in moved.candidates}
+    for k, r in warm.items():
+        if r.reachable:  # every warm joint solution solves the pose asked, not the remembered one
+            q = from_reported(np.asarray(r.grasp_joints), alpha.arms[0].zero_offsets, kin)
+            p = (T_base @ by_id[k].T_frame_grasp.to_matrix())[:3, 3]
+            assert np.linalg.norm(kin.fk(q)[:3, 3] - p) < 0.0015
+
+
+def _shift(pose, dx: float):  # type: ignore[no-untyped-def]
+    from schemas.geometry import Pose
+
+    T = pose.to_matrix()
+    T[0, 3] += dx
+    return Pose.of_matrix(T)
