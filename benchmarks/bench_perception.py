@@ -23,18 +23,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from agents.camera import render_scenario
 from agents.scene import SCENARIOS, Label
-from services.perception.config import PerceptionConfig
+from services.perception.config import PLANE_ONLY, PerceptionConfig
 from services.perception.pipeline import precision_recall, segment
 
-PLANE_ONLY = PerceptionConfig.model_validate(
-    {
-        "colour": {"mode": "none"},
-        "planes": {"apply": "always", "remove_distance": 0.03},
-        "outliers": {"enabled": False},
-        "cluster": {"min_points": 1},
-        "shape": {"select": "all"},
-    }
-)
 THESIS_RGB = PerceptionConfig.model_validate({"colour": {"mode": "rgb"}})
 METHODS: dict[str, PerceptionConfig] = {
     "hsv (default)": PerceptionConfig(),

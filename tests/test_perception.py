@@ -18,19 +18,9 @@ from agents.scene import SCENARIOS, Label, camera_pose
 from schemas.messages import CameraCloud
 from services.perception import stages as st
 from services.perception.cloud_io import load_cloud_file, save_cloud_file
-from services.perception.config import ColourConfig, PerceptionConfig, PlanesConfig, load_config
+from services.perception.config import PLANE_ONLY, ColourConfig, PerceptionConfig, PlanesConfig, load_config
 from services.perception.errors import CloudFileError, MalformedCloudError, PerceptionConfigError
 from services.perception.pipeline import perceive_clouds, precision_recall, segment
-
-PLANE_ONLY = PerceptionConfig.model_validate(
-    {
-        "colour": {"mode": "none"},
-        "planes": {"apply": "always", "remove_distance": 0.03},
-        "outliers": {"enabled": False},
-        "cluster": {"min_points": 1},
-        "shape": {"select": "all"},
-    }
-)
 
 
 @cache

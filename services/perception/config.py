@@ -178,6 +178,18 @@ class PerceptionConfig(BaseModel):
         return self
 
 
+# The thesis' plane-only pipeline, kept to measure against: no colour stage, planes always removed, the rest kept.
+PLANE_ONLY = PerceptionConfig.model_validate(
+    {
+        "colour": {"mode": "none"},
+        "planes": {"apply": "always", "remove_distance": 0.03},
+        "outliers": {"enabled": False},
+        "cluster": {"min_points": 1},
+        "shape": {"select": "all"},
+    }
+)
+
+
 def load_config(path: str | Path) -> PerceptionConfig:
     """Read a PerceptionConfig from a .toml or .json file (missing keys take their defaults)."""
     p = Path(path)
