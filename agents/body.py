@@ -71,7 +71,11 @@ def link_capsules(
     frames: np.ndarray, T_world_armbase: np.ndarray, radius: float, prefix: str = ""
 ) -> tuple[Capsule, ...]:
     """One configuration's FK frames (8, 4, 4) -> its link capsules in the world frame."""
-    seg = transform_points(T_world_armbase, link_segments(frames[None])[0])
+    return link_capsules_of(transform_points(T_world_armbase, link_segments(frames[None])[0]), radius, prefix)
+
+
+def link_capsules_of(seg: np.ndarray, radius: float, prefix: str = "") -> tuple[Capsule, ...]:
+    """One configuration's link cores (L, 2, 3), world frame -> its named link capsules."""
     return tuple(
         Capsule(name=f"{prefix}{name}", a=Vector3.of(s[0]), b=Vector3.of(s[1]), radius=radius)
         for (name, _, _), s in zip(LINKS, seg, strict=True)

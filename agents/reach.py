@@ -26,16 +26,16 @@ from agents.body import (
     MOUNTED_LINKS,
     hull_capsules,
     hull_segments,
-    link_capsules,
+    link_capsules_of,
     link_segments,
     segment_distances,
     transform_points,
 )
-from agents.ik import IKOptions, IKResult, max_reach, solve_ik_batch
+from agents.ik import R_FLIP, IKOptions, IKResult, max_reach, pose_errors, solve_ik_batch
 from agents.kinematics import Bravo7Kinematics, from_reported, to_reported
 from agents.reachmap import ReachMap, ReachMapSpec, load_or_build
 from agents.vehicle import ArmConfig, VehicleConfig, VehicleModelError
-from schemas.geometry import Pose, Vector3
+from schemas.geometry import Capsule, Pose, Vector3, pose_matrices
 from schemas.messages import ArmAssignment, ArmReach, CandidateReach, GraspCandidates, ReachReport, TaskPhase
 
 REACH_IK = IKOptions(random_seeds=4, max_iterations=50)
@@ -67,10 +67,6 @@ class _ArmFrames:
 def _arm_frames(arm: ArmConfig, T_world_vehicle: np.ndarray) -> _ArmFrames:
     T_world_base = T_world_vehicle @ arm.mount.matrix()
     return _ArmFrames(arm.kinematics(), T_world_base, np.linalg.inv(T_world_base))
-
-
-def _poses(poses: list[Pose]) -> np.ndarray:
-    return np.array([p.to_matrix() for p in poses]).reshape(-1, 4, 4)
 
 
 def _neighbour_seeds(p: np.ndarray, p_all: np.ndarray, solved: np.ndarray, q: np.ndarray, k: int = 3) -> np.ndarray:
@@ -105,13 +101,12 @@ def solve_arm(
     idx = np.flatnonzero(keep)
     if idx.size == 0:
         return out, keep
-    seed0 = rmap.seed(T_base_tool[idx]) if rmap is not None else np.full((idx.size, 6), np.nan)
-    seed0 = np.where(np.isnan(seed0), home, seed0)
-    if hint is not None:
-        h = hint[idx]
-        seed0 = np.where(np.isnan(h), seed0, h)
-    first = solve_ik_batch(kin, T_base_tool[idx], np.stack([seed0, np.broadcast_to(home, seed0.shape)], 1),
-                           replace(opt, random_seeds=0, canned=False))  # fmt: skip
+    map_seed = rmap.seed(T_base_tool[idx]) if rmap is not None else np.full((idx.size, 6), np.nan)
+    seed0 = np.where(np.isnan(map_seed), home, map_seed)
+    h = np.full((idx.size, 6), np.nan) if hint is None else hint[idx]
+    seed0 = np.where(np.isnan(h), seed0, h)
+    in_turn = np.stack([h, map_seed, np.broadcast_to(home, seed0.shape)], axis=1)
+    first = solve_in_turn(kin, T_base_tool[idx], in_turn, opt, fallback=False)
     ok = np.array([r.success for r in first])
     q = np.array([r.best_joints for r in first])
     todo = np.flatnonzero(~ok)
@@ -123,6 +118,42 @@ def solve_arm(
     for i, r in zip(idx, first, strict=True):
         out[i] = r
     return out, keep
+
+
+def solve_in_turn(
+    kin: Bravo7Kinematics, T: np.ndarray, seeds: np.ndarray, opt: IKOptions, fallback: bool = True
+) -> list[IKResult]:
+    """IK for (N, 4, 4) poses trying seeds (N, S, 6) one at a time, each only where the ones before failed
+    (NaN seed rows are skipped); then, with ``fallback``, ``opt``'s canned and random seeds for what is left.
+    The first success wins; a pose nothing solves keeps its closest attempt.
+
+    A good first seed (last frame's answer, the grasp joints for its pre-grasp) converges in a few iterations,
+    so the other seeds run only for the poses it missed.
+    """
+    n = T.shape[0]
+    out: list[IKResult | None] = [None] * n
+    quick = replace(opt, random_seeds=0, canned=False)
+
+    def attempt(rows: list[int], seed: np.ndarray, o: IKOptions) -> None:
+        for i, r in zip(rows, solve_ik_batch(kin, T[rows], seed[:, None], o), strict=True):
+            old = out[i]
+            if old is None or r.success or r.position_error < old.position_error:
+                out[i] = r
+
+    def unsolved() -> list[int]:
+        return [i for i in range(n) if out[i] is None or not out[i].success]  # type: ignore[union-attr]
+
+    for s in range(seeds.shape[1]):
+        rows = [i for i in unsolved() if np.isfinite(seeds[i, s, 0])]
+        if rows:
+            attempt(rows, seeds[rows, s], quick)
+    if any(r is None for r in out):
+        raise ValueError("every pose needs at least one finite seed")
+    rows = unsolved()
+    if fallback and rows and (opt.random_seeds or opt.canned):
+        first = np.array([seeds[i, np.flatnonzero(np.isfinite(seeds[i, :, 0]))[0]] for i in rows])
+        attempt(rows, first, opt)
+    return out  # type: ignore[return-value]
 
 
 def _self_collision(
@@ -153,29 +184,79 @@ class _Remembered:
     T_pregrasp: np.ndarray  # (4, 4) arm base frame
     result: CandidateReach
     q_grasp: np.ndarray | None  # URDF joints of a reachable answer
+    q_pregrasp: np.ndarray | None
+    T_world_base: np.ndarray  # (4, 4) where the arm base was (the capsules are in the world frame)
 
 
 @dataclass
 class ReachMemory:
     """Last answers per arm and candidate id, to warm-start the next query.
 
-    Between two camera frames the same candidate id moves by the fit's noise only. An unreachable answer is
-    reused when both poses moved less than ``same_m`` / ``same_rad``; a reachable one seeds IK, which then
-    converges in a few iterations. Every returned joint solution is still solved for the pose asked.
+    Between two camera frames the same candidate id moves by the fit's noise only (0.76-0.86 mm in the clean
+    tank, nearly all of it along the axis as the fitted end moves). For a reachable answer the remembered
+    joints are checked by forward kinematics against the poses asked now: when they solve grasp and pre-grasp
+    within ``keep_fraction`` of IK's success tolerances (1 mm, 0.5 deg by default) they are kept, with the
+    residual measured now, since they meet the same test a fresh IK answer must pass; otherwise they seed IK
+    (which stops at a fifth of the tolerance). An unreachable answer is reused when both poses moved less than
+    ``same_m`` / ``same_rad``. Every returned joint solution solves the pose asked, within tolerance.
     """
 
+    keep_fraction: float = 1.0
     same_m: float = 0.001
     same_rad: float = float(np.deg2rad(0.5))
     arms: dict[str, dict[int, _Remembered]] = field(default_factory=dict)
-    reused: int = 0
-    seeded: int = 0
+    reused: int = 0  # unreachable answers reused
+    verified: int = 0  # reachable answers kept after the FK check
+    seeded: int = 0  # reachable answers that seeded IK
 
 
-def _close(A: np.ndarray, B: np.ndarray, same_m: float, same_rad: float) -> bool:
-    if float(np.linalg.norm(A[:3, 3] - B[:3, 3])) > same_m:
-        return False
-    c = (float(np.trace(A[:3, :3].T @ B[:3, :3])) - 1.0) / 2.0
-    return float(np.arccos(np.clip(c, -1.0, 1.0))) <= same_rad
+def _angles(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) x (N, 3, 3) -> rotation angle between them (N,) [rad]."""
+    c = (np.einsum("nij,nij->n", A, B) - 1.0) / 2.0
+    return np.arccos(np.clip(c, -1.0, 1.0))
+
+
+def _moved_less(A: np.ndarray, B: np.ndarray, same_m: float, same_rad: float) -> np.ndarray:
+    """(N, 4, 4) x (N, 4, 4) -> (N,) bool: within same_m and same_rad of each other."""
+    dp = np.linalg.norm(A[:, :3, 3] - B[:, :3, 3], axis=1)
+    return (dp <= same_m) & (_angles(A[:, :3, :3], B[:, :3, :3]) <= same_rad)
+
+
+def _fk_errors(kin: Bravo7Kinematics, q: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """FK of (N, 6) joints against (N, 4, 4) targets, either jaw orientation -> position, orientation errors."""
+    F = kin.fk_batch(q)
+    pe, oe = pose_errors(T, F)
+    pe_f, oe_f = pose_errors(T @ R_FLIP, F)
+    flip = pe_f + oe_f < pe + oe
+    return np.where(flip, pe_f, pe), np.where(flip, oe_f, oe)
+
+
+def _still_solves(
+    kin: Bravo7Kinematics,
+    q_g: np.ndarray,
+    q_p: np.ndarray,
+    T_g: np.ndarray,
+    T_p: np.ndarray,
+    opt: IKOptions,
+    fraction: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Remembered joints (N, 6) x2 against the poses asked: (N,) bool within ``fraction`` of IK's success
+    tolerances at both, and the grasp position errors (N,) [m]."""
+    pe_g, oe_g = _fk_errors(kin, q_g, T_g)
+    pe_p, oe_p = _fk_errors(kin, q_p, T_p)
+    tp, to = fraction * opt.position_tolerance, fraction * opt.orientation_tolerance
+    return (pe_g < tp) & (oe_g < to) & (pe_p < tp) & (oe_p < to), pe_g
+
+
+@dataclass
+class _Solved:
+    """A reachable answer before its capsules: grasp and pre-grasp joints (URDF) and figures at the grasp."""
+
+    q_grasp: np.ndarray
+    q_pregrasp: np.ndarray
+    manipulability: float
+    position_error: float
+    capsules: tuple[tuple[Capsule, ...], tuple[Capsule, ...]] | None = None  # kept from memory when unmoved
 
 
 def arm_reach(
@@ -193,8 +274,6 @@ def arm_reach(
     kin = af.kin
     home = kin.clip(np.array(arm.home))
     cands = candidates.candidates
-    T_g = af.T_base_world @ _poses([c.T_frame_grasp for c in cands])
-    T_p = af.T_base_world @ _poses([c.T_frame_pregrasp for c in cands])
     centre, _ = kin.yaw_axis()
     centre = centre.copy()
     centre[2] = kin.shoulder()[2]
@@ -202,81 +281,126 @@ def arm_reach(
     shoulder = Vector3.of(transform_points(af.T_world_base, centre))
     if not cands:
         return ArmReach(arm=arm.name, shoulder=shoulder, reach=reach, results=())
+    n = len(cands)
+    T_g = af.T_base_world @ pose_matrices([c.T_frame_grasp for c in cands])
+    T_p = af.T_base_world @ pose_matrices([c.T_frame_pregrasp for c in cands])
+
+    # ---- what the last answer tells: kept unreachable answers, FK-checked reachable ones, IK hints
     known: dict[int, CandidateReach] = {}
-    hint = np.full((len(cands), 6), np.nan)
+    solved: dict[int, _Solved] = {}
+    hint = np.full((n, 6), np.nan)
     past = memory.arms.get(arm.name, {}) if memory is not None else {}
-    for i, c in enumerate(cands):
-        m = past.get(c.id)
-        if m is None:
-            continue
-        if m.q_grasp is not None:
-            hint[i] = m.q_grasp
-        elif (
-            memory is not None
-            and _close(m.T_grasp, T_g[i], memory.same_m, memory.same_rad)
-            and _close(m.T_pregrasp, T_p[i], memory.same_m, memory.same_rad)
-        ):
-            known[i] = m.result
-    skip = np.zeros(len(cands), dtype=bool)
-    skip[list(known)] = True
+    have = [(i, m) for i, c in enumerate(cands) if (m := past.get(c.id)) is not None]
+    if memory is not None and have:
+        rows = np.array([i for i, _ in have])
+        moved_less = _moved_less(np.array([m.T_grasp for _, m in have]), T_g[rows], memory.same_m, memory.same_rad)
+        moved_less &= _moved_less(np.array([m.T_pregrasp for _, m in have]), T_p[rows], memory.same_m, memory.same_rad)
+        for k, (i, m) in enumerate(have):
+            if m.q_grasp is None and moved_less[k]:
+                known[i] = m.result
+        ok_rows = [(k, i, m) for k, (i, m) in enumerate(have) if m.q_grasp is not None and m.q_pregrasp is not None]
+        if ok_rows:
+            q_g = np.array([m.q_grasp for _, _, m in ok_rows])
+            q_p = np.array([m.q_pregrasp for _, _, m in ok_rows])
+            idx = np.array([i for _, i, _ in ok_rows])
+            still, pe = _still_solves(kin, q_g, q_p, T_g[idx], T_p[idx], opt, memory.keep_fraction)
+            for j, (_, i, m) in enumerate(ok_rows):
+                if still[j]:
+                    unmoved = np.array_equal(m.T_world_base, af.T_world_base)
+                    caps = (m.result.capsules, m.result.pregrasp_capsules) if unmoved else None
+                    solved[i] = _Solved(q_g[j], q_p[j], m.result.manipulability, float(pe[j]), caps)
+                else:
+                    hint[i] = q_g[j]
+        memory.reused += len(known)
+        memory.verified += len(solved)
+        memory.seeded += int(np.isfinite(hint[:, 0]).sum())
+
+    # ---- IK for the rest: grasp, then pre-grasp seeded from the grasp
+    skip = np.zeros(n, dtype=bool)
+    skip[list(known) + list(solved)] = True
     grasp, _ = solve_arm(kin, T_g, rmap, home, opt, hint=hint, skip=skip)
-    pre_ok = np.ones(len(cands), dtype=bool) if rmap is None else rmap.query(T_p)
-    solved = np.array([r is not None and r.success for r in grasp])
-    want_pre = np.flatnonzero(solved & pre_ok)
+    pre_ok = np.ones(n, dtype=bool) if rmap is None else rmap.query(T_p)
+    fresh = np.array([r is not None and r.success for r in grasp])
+    want_pre = np.flatnonzero(fresh & pre_ok)
     pre: dict[int, IKResult] = {}
     if want_pre.size:
         qg = np.array([grasp[i].joints for i in want_pre])  # type: ignore[union-attr]
         map_seed = rmap.seed(T_p[want_pre]) if rmap is not None else np.full_like(qg, np.nan)
-        seeds = np.stack([qg, np.where(np.isnan(map_seed), qg, map_seed)], axis=1)
-        pre = dict(zip(want_pre.tolist(), solve_ik_batch(kin, T_p[want_pre], seeds, opt), strict=True))
-    T_vb = arm.mount.matrix()
-    prefix = f"{vehicle.name}/{arm.name}/"
+        seeds = np.stack([qg, map_seed], axis=1)  # the grasp joints first: the pre-grasp is a short way back
+        pre = dict(zip(want_pre.tolist(), solve_in_turn(kin, T_p[want_pre], seeds, opt), strict=True))
+    failed: dict[int, CandidateReach] = {}
+    for i, c in enumerate(cands):
+        g = grasp[i]
+        if i in known or i in solved:
+            continue
+        if g is None:
+            failed[i] = CandidateReach(candidate_id=c.id, reachable=False, reason=_pruned("grasp"))
+        elif not g.success:
+            failed[i] = _fail(c.id, g, f"grasp: {g.reason}")
+        elif not pre_ok[i]:
+            failed[i] = _fail(c.id, g, _pruned("pre-grasp"))
+        elif not pre[i].success:
+            failed[i] = _fail(c.id, g, f"pre-grasp: {pre[i].reason}")
+        else:
+            solved[i] = _Solved(g.joints, pre[i].joints, g.manipulability, g.position_error)  # type: ignore[arg-type]
+
+    # ---- the arm's body at every solution, in one batch: own-hull clearance and link capsules
+    order = sorted(solved)
+    if order:
+        q_all = np.concatenate([[solved[i].q_grasp for i in order], [solved[i].q_pregrasp for i in order]])
+        F = kin.frames_batch(q_all)
+        hits = _self_collision(vehicle, arm, arm.mount.matrix(), F, self_margin)
+        world = transform_points(af.T_world_base, link_segments(F))  # (2M, L, 2, 3)
+        half = len(order)
+        for k, i in enumerate(order):
+            hit_g, hit_p = hits[k], hits[half + k]
+            if hit_g or hit_p:
+                where = "grasp" if hit_g else "pre-grasp"
+                g_res = grasp[i]
+                reason = f"{where}: self-collision, {hit_g or hit_p}"
+                failed[i] = (
+                    _fail(cands[i].id, g_res, reason)
+                    if g_res is not None
+                    else CandidateReach(candidate_id=cands[i].id, reachable=False, reason=reason)
+                )
+                del solved[i]
+                continue
+            if solved[i].capsules is None:
+                prefix = f"{vehicle.name}/{arm.name}/"
+                solved[i].capsules = (
+                    link_capsules_of(world[k], arm.link_radius, prefix),
+                    link_capsules_of(world[half + k], arm.link_radius, prefix),
+                )
     results = []
     for i, c in enumerate(cands):
         if i in known:
             results.append(known[i])
-            continue
-        g = grasp[i]
-        if g is None:
-            results.append(CandidateReach(candidate_id=c.id, reachable=False, reason=_pruned("grasp")))
-            continue
-        if not g.success:
-            results.append(_fail(c.id, g, f"grasp: {g.reason}"))
-            continue
-        if not pre_ok[i]:
-            results.append(_fail(c.id, g, _pruned("pre-grasp")))
-            continue
-        p = pre[i]
-        if not p.success:
-            results.append(_fail(c.id, g, f"pre-grasp: {p.reason}"))
-            continue
-        F = kin.frames_batch(np.stack([g.joints, p.joints]))  # type: ignore[list-item]
-        hits = _self_collision(vehicle, arm, T_vb, F, self_margin)
-        if any(hits):
-            where = "grasp" if hits[0] else "pre-grasp"
-            results.append(_fail(c.id, g, f"{where}: self-collision, {hits[0] or hits[1]}"))
-            continue
-        results.append(
-            CandidateReach(
-                candidate_id=c.id,
-                reachable=True,
-                grasp_joints=tuple(to_reported(g.joints, arm.zero_offsets).tolist()),  # type: ignore[arg-type]
-                pregrasp_joints=tuple(to_reported(p.joints, arm.zero_offsets).tolist()),  # type: ignore[arg-type]
-                manipulability=g.manipulability,
-                position_error=g.position_error,
-                capsules=link_capsules(F[0], af.T_world_base, arm.link_radius, prefix),
-                pregrasp_capsules=link_capsules(F[1], af.T_world_base, arm.link_radius, prefix),
+        elif i in failed:
+            results.append(failed[i])
+        else:
+            s_i = solved[i]
+            assert s_i.capsules is not None
+            results.append(
+                CandidateReach(
+                    candidate_id=c.id,
+                    reachable=True,
+                    grasp_joints=tuple(to_reported(s_i.q_grasp, arm.zero_offsets).tolist()),  # type: ignore[arg-type]
+                    pregrasp_joints=tuple(to_reported(s_i.q_pregrasp, arm.zero_offsets).tolist()),  # type: ignore[arg-type]
+                    manipulability=s_i.manipulability,
+                    position_error=s_i.position_error,
+                    capsules=s_i.capsules[0],
+                    pregrasp_capsules=s_i.capsules[1],
+                )
             )
-        )
     if memory is not None:
-        memory.reused += len(known)
-        memory.seeded += int(np.isfinite(hint[:, 0]).sum())
         memory.arms[arm.name] = {
             c.id: _Remembered(
                 T_g[i],
                 T_p[i],
                 r,
-                np.asarray(grasp[i].joints) if r.reachable and grasp[i] is not None else None,  # type: ignore[union-attr]
+                np.asarray(solved[i].q_grasp) if r.reachable else None,
+                np.asarray(solved[i].q_pregrasp) if r.reachable else None,
+                af.T_world_base,
             )
             for i, (c, r) in enumerate(zip(cands, results, strict=True))
         }

@@ -11,6 +11,7 @@ newest source stamp) minus the frame's publish time, all on this machine's clock
 from __future__ import annotations
 
 import argparse
+import re
 import statistics
 import sys
 import tempfile
@@ -27,12 +28,26 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 from procs import Proc, free_port, wait_alive, wait_port  # noqa: E402
 
-from schemas import topics  # noqa: E402
+from schemas import codec, topics  # noqa: E402
 from schemas.messages import CameraCloud, GraspAssignment, GraspCandidates, PipeCloud  # noqa: E402
 from services import bus, mcapfile  # noqa: E402
 from services.settings import BusSettings  # noqa: E402
 
 PREFIX = "bench"
+_HEAD = re.compile(rb'"(stamp|seq|pipe_stamp)":(\d+)')
+
+
+def _top_level_ints(payload: bytes) -> dict[str, int]:
+    """stamp, seq (and pipe_stamp) of a PipeCloud or GraspCandidates without decoding it: the message's own
+    fields come before its nested ones in the JSON, so the first match of each is the top-level one."""
+    out: dict[str, int] = {}
+    for m in _HEAD.finditer(payload, 0, 4096):
+        out.setdefault(m.group(1).decode(), int(m.group(2)))
+    if "pipe_stamp" not in out:  # candidates: pipe_stamp follows the candidate list
+        m = re.search(rb'"pipe_stamp":(\d+)', payload[-4096:])
+        if m:
+            out["pipe_stamp"] = int(m.group(1))
+    return out
 
 
 def frames(n: int) -> dict[str, list[CameraCloud]]:
@@ -69,12 +84,16 @@ class Rig:
             self.procs[name] = Proc([*a, *common], tmp, name)
         wait_alive(self.session, PREFIX, *args, timeout=120)
         self.lock = threading.Condition()
-        self.pipes: dict[int, PipeCloud] = {}
-        self.cands: dict[int, GraspCandidates] = {}
+        # Pipes and candidates are kept raw (only their linking integers read) and decoded after the run: the
+        # observer should not add two decodes per frame to the machine it measures.
+        self.pipes: dict[int, bytes] = {}  # stamp -> payload
+        self.cands: dict[int, bytes] = {}  # seq -> payload
+        self.pipe_stamp_of: dict[int, int] = {}  # candidates seq -> the pipe stamp it was planned on
+        self.received: dict[tuple[str, int], int] = {}  # (what, stamp or seq) -> receive time [ns]
         self.plans: list[tuple[int, GraspAssignment]] = []
         self.subs = [
-            bus.Subscription(self.session, topics.PIPE.key(PREFIX), self._on, model=PipeCloud),
-            bus.Subscription(self.session, topics.CANDIDATES.key(PREFIX), self._on, model=GraspCandidates),
+            bus.Subscription(self.session, topics.PIPE.key(PREFIX), self._on_raw, raw=True),
+            bus.Subscription(self.session, topics.CANDIDATES.key(PREFIX), self._on_raw, raw=True),
             bus.Subscription(self.session, topics.PLAN.key(PREFIX), self._on, model=GraspAssignment),
         ]
         self.pubs = {
@@ -83,15 +102,23 @@ class Rig:
         self.sent: Counter[str] = Counter()
         self.recorder_drain_s = float("nan")
 
-    def _on(self, _k: str, m: object) -> None:
+    def _on(self, _k: str, m: GraspAssignment) -> None:
         t = time.time_ns()
         with self.lock:
-            if isinstance(m, PipeCloud):
-                self.pipes[m.stamp] = m
-            elif isinstance(m, GraspCandidates):
-                self.cands[m.seq] = m
-            elif isinstance(m, GraspAssignment):
-                self.plans.append((t, m))
+            self.plans.append((t, m))
+            self.lock.notify_all()
+
+    def _on_raw(self, key: str, sample: bus.RawSample) -> None:
+        t = time.time_ns()
+        head = _top_level_ints(sample.payload)
+        with self.lock:
+            if key == topics.PIPE.key(PREFIX):
+                self.pipes[head["stamp"]] = sample.payload
+                self.received[("pipe", head["stamp"])] = t
+            else:
+                self.cands[head["seq"]] = sample.payload
+                self.pipe_stamp_of[head["seq"]] = head["pipe_stamp"]
+                self.received[("candidates", head["seq"])] = t
             self.lock.notify_all()
 
     def publish(self, cloud: CameraCloud) -> int:
@@ -101,8 +128,7 @@ class Rig:
         return stamp
 
     def source_of(self, plan: GraspAssignment) -> int | None:
-        c = self.cands.get(plan.candidates_seq)
-        return None if c is None else c.pipe_stamp
+        return self.pipe_stamp_of.get(plan.candidates_seq)
 
     def close(self) -> None:
         for s in self.subs:
@@ -120,14 +146,16 @@ class Rig:
         self.procs["router"].stop()
 
 
-def latency(rig: Rig, clouds: dict[str, list[CameraCloud]], n: int) -> list[float]:
-    """Publish one frame at a time (vehicles alternating) and wait for its plan; seconds per frame."""
+def latency(rig: Rig, clouds: dict[str, list[CameraCloud]], n: int) -> tuple[list[float], set[int]]:
+    """Publish one frame at a time (vehicles alternating) and wait for its plan; seconds per frame, stamps."""
     out = []
+    stamps = set()
     for i in range(n):
         v = ("alpha", "beta")[i % 2]
         with rig.lock:
             n_plans = len(rig.plans)
         stamp = rig.publish(clouds[v][i % len(clouds[v])])
+        stamps.add(stamp)
         with rig.lock:
             ok = rig.lock.wait_for(lambda s=stamp, k=n_plans: any(rig.source_of(p) == s for _, p in rig.plans[k:]), 30)
             if not ok:
@@ -135,7 +163,7 @@ def latency(rig: Rig, clouds: dict[str, list[CameraCloud]], n: int) -> list[floa
                 continue
             t_plan = next(t for t, p in rig.plans[n_plans:] if rig.source_of(p) == stamp)
         out.append((t_plan - stamp) / 1e9)
-    return out
+    return out, stamps
 
 
 def stream(rig: Rig, clouds: dict[str, list[CameraCloud]], seconds: float, rate: float) -> dict[str, float]:
@@ -168,19 +196,42 @@ def stream(rig: Rig, clouds: dict[str, list[CameraCloud]], seconds: float, rate:
     }
 
 
-def breakdown(rig: Rig) -> dict[str, float]:
-    """Medians over the optimal plans: perception stages, planning, reach queries, MILP."""
+def breakdown(rig: Rig, frames_sent: set[int]) -> dict[str, float]:
+    """Medians over the optimal plans of the latency frames: where the time goes along the chain.
+
+    Hops are timed by this process's receive times (so each includes the transport and decoding that come
+    with it); within them, the services' own figures: perception stages, planning, reach queries, the MILP.
+    """
     rows = []
-    for _, p in rig.plans:
-        c = rig.cands.get(p.candidates_seq)
-        pipe = rig.pipes.get(c.pipe_stamp) if c is not None else None
-        if c is None or pipe is None or p.status.value != "optimal":
+    for t_plan, p in rig.plans:
+        src = rig.source_of(p)
+        if src not in frames_sent or p.status.value != "optimal" or src not in rig.pipes:
             continue
-        perception = sum(s.seconds for s in pipe.stages)
-        rows.append((perception, c.seconds, p.total_seconds - p.solve_seconds, p.solve_seconds))
+        c = codec.decode(rig.cands[p.candidates_seq], GraspCandidates)
+        pipe = codec.decode(rig.pipes[src], PipeCloud)
+        t_pipe, t_cand = rig.received[("pipe", pipe.stamp)], rig.received[("candidates", c.seq)]
+        rows.append(
+            (
+                (t_pipe - pipe.stamp) / 1e9,
+                sum(s.seconds for s in pipe.stages),
+                (t_cand - t_pipe) / 1e9,
+                c.seconds,
+                (t_plan - t_cand) / 1e9,
+                p.total_seconds - p.solve_seconds,
+                p.solve_seconds,
+            )
+        )
     if not rows:
         return {}
-    names = ("perception stages", "planner", "reach queries", "assignment solve")
+    names = (
+        "frame -> pipe received",
+        "  perception stages",
+        "pipe -> candidates received",
+        "  planning",
+        "candidates -> plan received",
+        "  reach queries",
+        "  assignment solve",
+    )
     return {n: statistics.median(r[i] for r in rows) for i, n in enumerate(names)}
 
 
@@ -196,7 +247,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         rig = Rig(Path(tmp))
         try:
-            lat = latency(rig, clouds, n_frames)
+            lat, sent = latency(rig, clouds, n_frames)
             st = stream(rig, clouds, seconds, a.rate)
         finally:
             rig.close()
@@ -210,8 +261,9 @@ def main() -> None:
         f"plan lag median first quarter {st['lag_first_quarter_median'] * 1e3:.0f} ms, "
         f"last quarter {st['lag_last_quarter_median'] * 1e3:.0f} ms"
     )
-    parts = breakdown(rig)
-    print("median per stage: " + ", ".join(f"{k} {v * 1e3:.0f} ms" for k, v in parts.items()))
+    print("median per hop (latency frames):")
+    for k, v in breakdown(rig, sent).items():
+        print(f"  {k:<32} {v * 1e3:6.1f} ms")
     cam_sent = sum(rig.sent.values())
     cam_rec = sum(n for t, n in counts.items() if t.endswith("/camera/points"))
     print(

@@ -2,17 +2,19 @@
 
 A record of ``point_stride`` bytes per point; each field names its byte offset and numeric type
 (the numbering of ``foxglove.NumericType``). All values are little-endian. pydantic's own base64 type uses the
-URL-safe alphabet, so the data here is a plain string encoded and decoded with :mod:`base64`'s standard one.
+URL-safe alphabet, so the data here is a plain string in the standard one, encoded and decoded with pybase64
+(the same alphabet and strictness as :mod:`base64`, about 7x faster on a 6.6 MB camera cloud; see
+benchmarks/RESULTS.md). A model decodes its data once and keeps the read-only records.
 """
 
 from __future__ import annotations
 
-import base64
 import binascii
 from enum import IntEnum
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+import pybase64
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, model_validator
 
 
 class NumericType(IntEnum):
@@ -50,6 +52,21 @@ class PackedField(BaseModel):
     type: NumericType = Field(description="numeric type (foxglove.NumericType numbering)")
 
 
+class _DecodeCache:
+    """The decoded records of one model's data; not part of the model's value (any two compare equal)."""
+
+    __slots__ = ("records", "source")
+
+    def __init__(self) -> None:
+        self.records: np.ndarray | None = None
+        self.source: tuple[object, ...] = ()  # (data, fields, stride) decoded; a copy may change them
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, _DecodeCache)
+
+    __hash__ = None  # type: ignore[assignment]
+
+
 class PackedPoints(BaseModel):
     """Points as little-endian packed records, base64 (standard alphabet) in ``data``."""
 
@@ -58,6 +75,7 @@ class PackedPoints(BaseModel):
     point_stride: int = Field(gt=0, description="bytes per point record [bytes]")
     fields: tuple[PackedField, ...] = Field(description="layout of one record")
     data: str = Field(description="standard base64 of count * point_stride bytes")
+    _decoded: _DecodeCache = PrivateAttr(default_factory=_DecodeCache)
 
     @model_validator(mode="after")
     def _check_layout(self) -> PackedPoints:
@@ -83,9 +101,16 @@ class PackedPoints(BaseModel):
         return tuple(f.name for f in self.fields)
 
     def to_records(self) -> np.ndarray:
-        """A structured numpy array, one record per point (a read-only view of the decoded bytes)."""
+        """A structured numpy array, one record per point (a read-only view of the decoded bytes, decoded once)."""
+        cache = self._decoded
+        if (
+            cache.records is not None
+            and cache.source[0] is self.data
+            and cache.source[1:] == (self.fields, self.point_stride)
+        ):
+            return cache.records
         try:
-            raw = base64.b64decode(self.data, validate=True)
+            raw = pybase64.b64decode(self.data, validate=True)
         except (binascii.Error, ValueError) as exc:
             raise ValueError(f"array data is not standard base64: {exc}") from exc
         dtype = np.dtype(
@@ -96,7 +121,9 @@ class PackedPoints(BaseModel):
                 "itemsize": self.point_stride,
             }
         )
-        return np.frombuffer(raw, dtype=dtype)
+        records = np.frombuffer(raw, dtype=dtype)
+        cache.records, cache.source = records, (self.data, self.fields, self.point_stride)
+        return records
 
     def column(self, *names: str, dtype: type = np.float64) -> np.ndarray:
         """(N, len(names)) array of the named fields, cast to ``dtype``."""
@@ -145,4 +172,4 @@ class PackedPoints(BaseModel):
                 PackedField(name="blue", offset=14, type=NumericType.UINT8),
                 PackedField(name="alpha", offset=15, type=NumericType.UINT8),
             ]
-        return cls(point_stride=stride, fields=tuple(fields), data=base64.b64encode(buf).decode("ascii"))
+        return cls(point_stride=stride, fields=tuple(fields), data=pybase64.b64encode(buf).decode("ascii"))

@@ -6,6 +6,8 @@ stored ``x, y, z, w``; lengths are metres. The world frame ``world`` is NED, veh
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -109,15 +111,28 @@ class Capsule(BaseModel):
 
 
 def xyzw_to_matrix(q_xyzw: np.ndarray) -> np.ndarray:
-    """(4,) quaternion x y z w -> (3, 3) rotation matrix."""
-    x, y, z, w = np.asarray(q_xyzw, dtype=float) / np.linalg.norm(q_xyzw)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
+    """Quaternions x y z w (4,) or (..., 4) -> rotation matrices (3, 3) or (..., 3, 3)."""
+    q = np.asarray(q_xyzw, dtype=float)
+    x, y, z, w = np.moveaxis(q / np.linalg.norm(q, axis=-1, keepdims=True), -1, 0)
+    R = np.empty((*q.shape[:-1], 3, 3))
+    R[..., 0, 0], R[..., 0, 1], R[..., 0, 2] = 1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)
+    R[..., 1, 0], R[..., 1, 1], R[..., 1, 2] = 2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)
+    R[..., 2, 0], R[..., 2, 1], R[..., 2, 2] = 2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)
+    return R
+
+
+def pose_matrices(poses: Sequence[Pose]) -> np.ndarray:
+    """Poses -> (N, 4, 4) homogeneous transforms, converted in one vectorised step."""
+    a = np.array(
+        [(p.position.x, p.position.y, p.position.z, p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w)
+         for p in poses],
+        dtype=float,
+    ).reshape(-1, 7)  # fmt: skip
+    T = np.zeros((a.shape[0], 4, 4))
+    T[:, :3, :3] = xyzw_to_matrix(a[:, 3:])
+    T[:, :3, 3] = a[:, :3]
+    T[:, 3, 3] = 1.0
+    return T
 
 
 def matrix_to_xyzw(R: np.ndarray) -> np.ndarray:

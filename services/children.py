@@ -53,5 +53,3 @@ class Children:
     def stop_all(self) -> None:
         for name in reversed(list(self.procs)):
             self.stop(name)
-
-

@@ -182,7 +182,7 @@ class McapSink:
             self._writer.add_message(
                 channel_id=channel_id,
                 log_time=sample.recv_ns,
-                data=json.dumps(vm.payload).encode(),
+                data=vm.encode(),
                 publish_time=message.stamp,
                 sequence=message.seq % 2**32,
             )

@@ -63,7 +63,9 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     """The flags every twingrasp command shares."""
     group = parser.add_argument_group("Zenoh network")
     group.add_argument(
-        "--mode", choices=("peer", "client", "router"), default=None,
+        "--mode",
+        choices=("peer", "client", "router"),
+        default=None,
         help="Zenoh mode (default: client with --connect, else peer)",
     )
     group.add_argument(

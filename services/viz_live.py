@@ -71,7 +71,7 @@ class LiveView:
     def handle(self, key: str, message: Message) -> None:
         """Log what ``message`` draws, and the message itself when it is one of ``RAW_TOPICS``."""
         for vm in to_foxglove(key, message, self.prefix):
-            self._log(vm.topic, vm.schema_name, FOXGLOVE_SCHEMAS[vm.schema_name], json.dumps(vm.payload).encode())
+            self._log(vm.topic, vm.schema_name, FOXGLOVE_SCHEMAS[vm.schema_name], vm.encode())
         if self.raw:
             topic = topics.topic_for_key(key, self.prefix)
             if topic in RAW_TOPICS and isinstance(message, topic.model):

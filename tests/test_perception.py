@@ -15,12 +15,13 @@ from hypothesis.extra import numpy as hnp
 
 from agents.camera import Frame, camera_cloud_message, render_scenario
 from agents.scene import SCENARIOS, Label, camera_pose
+from schemas.geometry import Pose
 from schemas.messages import CameraCloud
 from services.perception import stages as st
 from services.perception.cloud_io import load_cloud_file, save_cloud_file
 from services.perception.config import PLANE_ONLY, ColourConfig, PerceptionConfig, PlanesConfig, load_config
 from services.perception.errors import CloudFileError, MalformedCloudError, PerceptionConfigError
-from services.perception.pipeline import perceive_clouds, precision_recall, segment
+from services.perception.pipeline import SelectionMemo, perceive_clouds, precision_recall, segment
 
 
 @cache
@@ -176,6 +177,24 @@ def test_two_vehicle_clouds_fuse_in_world():
     alone = perceive_clouds(clouds[:1]).points.count
     assert p.shape[0] > alone * 1.1
     assert {"alpha:colour", "beta:colour", "shape"} <= {s.name for s in pc.stages}
+
+
+def test_a_remembered_cloud_is_not_filtered_again_and_gives_the_same_pipe():
+    beta_pose = camera_pose((2.0, -2.3, 1.0), yaw=np.pi / 2, pitch=np.deg2rad(20))
+    alpha, beta = cloud("clean", "alpha", stamp=5), cloud("clean", "beta", beta_pose, stamp=7)
+    memo = SelectionMemo()
+    first = perceive_clouds([alpha, beta], memo=memo)
+    beta_next = beta.model_copy(update={"stamp": 9, "seq": 1})  # a new frame of beta, alpha's is unchanged
+    again = perceive_clouds([alpha, beta_next], memo=memo)
+    cold = perceive_clouds([alpha, beta_next])
+    assert memo.reused == 1
+    assert np.array_equal(again.points.xyz(), cold.points.xyz()) and again.points.count == first.points.count
+    reused = [s for s in again.stages if s.name.startswith("alpha:")]
+    assert reused and all(s.seconds == 0.0 and "reused" in s.note for s in reused)
+    assert all("reused" not in s.note for s in again.stages if s.name.startswith("beta:"))
+    moved = alpha.model_copy(update={"T_world_camera": Pose.of_matrix(beta_pose)})  # same stamp, other pose
+    perceive_clouds([moved, beta_next], memo=memo)
+    assert memo.reused == 2  # beta_next reused, the moved alpha filtered again
 
 
 def test_bad_cloud_next_to_a_good_one_is_reported_not_fatal():

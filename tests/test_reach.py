@@ -277,8 +277,14 @@ def test_cli_writes_reports(tmp_path: Path, rmap: ReachMap, scene_candidates, ca
     assert isinstance(ArmConfig().kinematics(), Bravo7Kinematics)
 
 
-def test_warm_started_answers_agree_with_cold_ones(scene_candidates, rmap) -> None:  # type: ignore[no-untyped-def]
-    """A ReachMemory answer for a slightly moved candidate set equals the cold answer, and costs less IK."""
+@pytest.mark.parametrize("shift", [0.0008, 0.0015])
+def test_warm_started_answers_agree_with_cold_ones(scene_candidates, rmap, shift: float) -> None:  # type: ignore[no-untyped-def]
+    """A ReachMemory answer for a slightly moved candidate set equals the cold answer, and costs less IK.
+
+    0.8 mm (what the clean tank's fits move between frames): the remembered joints still solve the poses within
+    the IK tolerance and are kept (FK-checked), unreachable answers are reused; 1.5 mm: the joints seed IK
+    and every unreachable candidate is solved again.
+    """
     from agents.reach import ReachMemory
 
     alpha = default_vehicles()[0]
@@ -290,8 +296,8 @@ def test_warm_started_answers_agree_with_cold_ones(scene_candidates, rmap) -> No
             "candidates": tuple(
                 c.model_copy(
                     update={
-                        "T_frame_grasp": _shift(c.T_frame_grasp, 0.0004),
-                        "T_frame_pregrasp": _shift(c.T_frame_pregrasp, 0.0004),
+                        "T_frame_grasp": _shift(c.T_frame_grasp, shift),
+                        "T_frame_pregrasp": _shift(c.T_frame_pregrasp, shift),
                     }
                 )
                 for c in scene_candidates.candidates
@@ -302,7 +308,10 @@ def test_warm_started_answers_agree_with_cold_ones(scene_candidates, rmap) -> No
     warm = {r.candidate_id: r for r in reach_report(alpha, moved, {"bravo": rmap}, memory=memory).arms[0].results}
     assert {k: r.reachable for k, r in cold.items()} == {k: r.reachable for k, r in warm.items()}
     assert any(r.reachable for r in warm.values())
-    assert memory.reused > 0 and memory.seeded > 0
+    near = shift < 0.001
+    assert (memory.reused > 0, memory.verified > 0, memory.seeded > 0) == (
+        (True, True, False) if near else (False, False, True)
+    )
     kin = alpha.arms[0].kinematics()
     T_base = np.linalg.inv(alpha.T_world_vehicle @ alpha.arms[0].mount.matrix())
     by_id = {c.id: c for c in moved.candidates}
@@ -310,7 +319,8 @@ def test_warm_started_answers_agree_with_cold_ones(scene_candidates, rmap) -> No
         if r.reachable:  # every warm joint solution solves the pose asked, not the remembered one
             q = from_reported(np.asarray(r.grasp_joints), alpha.arms[0].zero_offsets, kin)
             p = (T_base @ by_id[k].T_frame_grasp.to_matrix())[:3, 3]
-            assert np.linalg.norm(kin.fk(q)[:3, 3] - p) < 0.0015
+            err = float(np.linalg.norm(kin.fk(q)[:3, 3] - p))
+            assert err <= 0.001 and abs(err - r.position_error) < 5e-5  # within tolerance, and reported as it is
 
 
 def _shift(pose, dx: float):  # type: ignore[no-untyped-def]

@@ -34,6 +34,8 @@ class AssignmentNode:
         self.newest: GraspCandidates | None = None
         self.plan: GraspAssignment | None = None
         self.planned_vehicles: set[str] = set()  # vehicles of the last optimal plan, kept after a withdrawal
+        self.last_optimal: GraspAssignment | None = None
+        self.withdrawn_seq: int | None = None  # the optimal plan last withdrawn
         self._lock = threading.Lock()
         self._wake = threading.Event()
         self.alive = svc.liveliness(self.on_liveliness)
@@ -67,20 +69,25 @@ class AssignmentNode:
             self._wake.set()  # plan again with the newest candidates
 
     def _withdraw(self, name: str) -> None:
+        """Publish a withdrawal naming ``name`` when the newest optimal plan needs it and nothing has withdrawn
+        it yet, even if a non-optimal plan came after it (a reach query that raced the loss), so everyone who
+        acts on the optimal plan hears that it is void."""
         with self._lock:
-            if self.plan is None or self.plan.status != AssignmentStatus.OPTIMAL:
+            last = self.last_optimal
+            if last is None or name not in {a.vehicle for a in last.arms} or self.withdrawn_seq == last.seq:
                 return
             withdrawn = GraspAssignment(
                 stamp=time.time_ns(),
                 seq=self._next_seq(),
                 status=AssignmentStatus.WITHDRAWN,
-                reasons=(f"vehicle {name} lost its liveliness: plan {self.plan.seq} withdrawn",),
-                candidates_seq=self.plan.candidates_seq,
-                candidates_stamp=self.plan.candidates_stamp,
-                vehicles=tuple(v for v in self.plan.vehicles if v != name),
+                reasons=(f"vehicle {name} lost its liveliness: plan {last.seq} withdrawn",),
+                candidates_seq=last.candidates_seq,
+                candidates_stamp=last.candidates_stamp,
+                vehicles=tuple(v for v in last.vehicles if v != name),
                 missing=(name,),
             )
             self.plan = withdrawn
+            self.withdrawn_seq = last.seq
         self.pub.put(withdrawn)
         self.svc.counters["withdrawn"] += 1
         self.svc.detail = f"plan withdrawn: vehicle {name} missing"
@@ -137,6 +144,7 @@ class AssignmentNode:
                 self.plan = result
                 if result.status == AssignmentStatus.OPTIMAL:
                     self.planned_vehicles = {a.vehicle for a in result.arms}
+                    self.last_optimal = result
             self.pub.put(result)
             self.svc.detail = f"plan {result.seq}: {result.status.value}" + (
                 f" ({'; '.join(result.reasons)})" if result.reasons else ""

@@ -333,27 +333,94 @@ def _cloud_arrays(cloud: object) -> tuple[np.ndarray, np.ndarray | None]:
         raise MalformedCloudError(f"cloud from {cloud.vehicle!r} has unreadable points: {exc}") from exc
 
 
-def perceive_clouds(clouds: list[CameraCloud], config: PerceptionConfig | None = None) -> PipeCloud:
+@dataclass
+class _Selected:
+    """One cloud's per-point pass: its surviving points in the world frame, or why none."""
+
+    key: tuple[object, ...]  # see _memo_key
+    colour_used: bool
+    xyz_world: np.ndarray  # (M, 3)
+    rgb: np.ndarray  # (M, 3) uint8 (zeros without colours)
+    why: str
+    stages: list[StageReport]
+    warnings: list[str]
+
+
+@dataclass
+class SelectionMemo:
+    """Each vehicle's last per-point pass, so a cloud fused again with a newer one is not filtered twice.
+
+    Keyed by the very message (its points' data object), stamp, seq, pose and the colour decision; a reused
+    pass reports its stages with 0 s and says so in the note.
+    """
+
+    by_vehicle: dict[str, _Selected] = field(default_factory=dict)
+    reused: int = 0
+
+
+def _memo_key(cloud: CameraCloud) -> tuple[object, ...]:
+    return (cloud.points.data, cloud.stamp, cloud.seq, cloud.T_world_camera)
+
+
+def _same_cloud(a: tuple[object, ...], b: tuple[object, ...]) -> bool:
+    """The same message: the very same data object (no string comparison of 6 MB), same stamp, seq and pose."""
+    return len(a) == len(b) and a[0] is b[0] and a[1:] == b[1:]
+
+
+def _select_world(cloud: CameraCloud, xyz_cam: np.ndarray, rgb: np.ndarray | None, colour_used: bool,
+                  cfg: PerceptionConfig) -> _Selected:  # fmt: skip
+    log = _Log(prefix=f"{cloud.vehicle}:")
+    idx, why = _select(xyz_cam, rgb if colour_used else None, cfg, log)
+    T = cloud.T_world_camera.to_matrix()
+    xyz = xyz_cam[idx] @ T[:3, :3].T + T[:3, 3] if not why else np.zeros((0, 3))
+    colours = rgb[idx] if colour_used and rgb is not None and not why else np.zeros((xyz.shape[0], 3), np.uint8)
+    return _Selected((), colour_used, xyz, colours, why, log.stages, log.warnings)
+
+
+def perceive_clouds(
+    clouds: list[CameraCloud], config: PerceptionConfig | None = None, memo: SelectionMemo | None = None
+) -> PipeCloud:
     """Fuse organised camera clouds in the world frame and segment the pipe (see the module doc for what
     raises). Per-point stages run on each cloud in its own camera frame; the survivors are moved by the
     cloud's ``T_world_camera`` and fused for the geometric stages. Stamp: the newest source stamp; seq 0
-    (the publisher sets its own). Points of the result are world-frame float32 with colours when known."""
+    (the publisher sets its own). Points of the result are world-frame float32 with colours when known.
+    With ``memo`` (one per stream of clouds and config), a cloud's per-point pass is done once."""
     cfg = config or PerceptionConfig()
-    arrays = [_cloud_arrays(c) for c in clouds]  # raises before any work on a malformed message
+    memo_hits: dict[int, _Selected] = {}
+    for i, cloud in enumerate(clouds):
+        last = memo.by_vehicle.get(cloud.vehicle) if memo is not None and isinstance(cloud, CameraCloud) else None
+        if last is not None and _same_cloud(last.key, _memo_key(cloud)):
+            memo_hits[i] = last
+    # decoded before any work, so a malformed message raises first (a remembered cloud was read before)
+    arrays = {i: _cloud_arrays(c) for i, c in enumerate(clouds) if i not in memo_hits}
+    has_rgb = [{"red", "green", "blue"} <= set(c.points.field_names()) for c in clouds]
     log = _Log()
     parts_xyz, parts_rgb, reasons = [], [], []
-    colour_used = bool(arrays) and all(rgb is not None for _, rgb in arrays) and cfg.colour.mode != "none"
-    if arrays and not colour_used and any(rgb is not None for _, rgb in arrays):
+    colour_used = bool(clouds) and all(has_rgb) and cfg.colour.mode != "none"
+    if clouds and not colour_used and any(has_rgb):
         log.warnings.append("some clouds have no colours: colours of all clouds ignored")
-    for cloud, (xyz_cam, rgb) in zip(clouds, arrays, strict=True):
-        log.prefix = f"{cloud.vehicle}:"
-        idx, why = _select(xyz_cam, rgb if colour_used else None, cfg, log)
-        if why:
-            reasons.append(f"{cloud.vehicle}: {why}")
+    for i, cloud in enumerate(clouds):
+        part = memo_hits.get(i)
+        if part is not None and part.colour_used == colour_used:
+            assert memo is not None
+            memo.reused += 1
+            log.stages.extend(
+                s.model_copy(update={"seconds": 0.0, "note": f"{s.note}; reused from this cloud's earlier pass"})
+                for s in part.stages
+            )
+        else:
+            xyz_cam, rgb = arrays[i] if i in arrays else _cloud_arrays(cloud)
+            part = _select_world(cloud, xyz_cam, rgb, colour_used, cfg)
+            part.key, part.colour_used = _memo_key(cloud), colour_used
+            log.stages.extend(part.stages)
+            if memo is not None:
+                memo.by_vehicle[cloud.vehicle] = part
+        log.warnings.extend(part.warnings)
+        if part.why:
+            reasons.append(f"{cloud.vehicle}: {part.why}")
             continue
-        T = cloud.T_world_camera.to_matrix()
-        parts_xyz.append(xyz_cam[idx] @ T[:3, :3].T + T[:3, 3])
-        parts_rgb.append(rgb[idx] if colour_used and rgb is not None else np.zeros((idx.size, 3), np.uint8))
+        parts_xyz.append(part.xyz_world)
+        parts_rgb.append(part.rgb)
     log.prefix = ""
     if not clouds:
         reasons.append("no camera clouds to fuse")

@@ -17,7 +17,7 @@ from schemas import topics
 from schemas.messages import CameraCloud, PipeCloud
 from services.perception.config import PerceptionConfig, load_config
 from services.perception.errors import PerceptionError
-from services.perception.pipeline import perceive_clouds
+from services.perception.pipeline import SelectionMemo, perceive_clouds
 from services.runtime import Service
 from services.settings import BusSettings, add_bus_arguments, settings_from_args
 
@@ -32,6 +32,7 @@ class PerceptionNode:
         self.config = config
         self.fresh_ns = int(fresh_s * 1e9)
         self.latest: dict[str, CameraCloud] = {}
+        self.memo = SelectionMemo()  # a cloud fused again with the other vehicle's next one is not re-filtered
         self.seq = 0
         self._lock = threading.Lock()
         self.pub = svc.publisher(topics.PIPE.key(svc.prefix), PipeCloud)
@@ -42,7 +43,7 @@ class PerceptionNode:
             clouds = [c for c in self.latest.values() if abs(cloud.stamp - c.stamp) <= self.fresh_ns]
         t0 = time.perf_counter()
         try:
-            pipe = perceive_clouds(sorted(clouds, key=lambda c: c.vehicle), self.config)
+            pipe = perceive_clouds(sorted(clouds, key=lambda c: c.vehicle), self.config, self.memo)
         except PerceptionError as exc:
             self.svc.report_error(key, exc)
             self.svc.degraded_reasons.add("last frame malformed")
