@@ -217,7 +217,8 @@ def breakdown(rig: Rig, frames_sent: set[int]) -> dict[str, float]:
                 (t_cand - t_pipe) / 1e9,
                 c.seconds,
                 (t_plan - t_cand) / 1e9,
-                p.total_seconds - p.solve_seconds,
+                p.reach_seconds,
+                p.total_seconds - p.reach_seconds - p.solve_seconds,
                 p.solve_seconds,
             )
         )
@@ -229,8 +230,9 @@ def breakdown(rig: Rig, frames_sent: set[int]) -> dict[str, float]:
         "pipe -> candidates received",
         "  planning",
         "candidates -> plan received",
-        "  reach queries",
-        "  assignment solve",
+        "  reach queries (both vehicles)",
+        "  assignment: problem and checks",
+        "  assignment: MILP (HiGHS)",
     )
     return {n: statistics.median(r[i] for r in rows) for i, n in enumerate(names)}
 

@@ -353,6 +353,9 @@ class GraspAssignment(Message):
     missing: tuple[str, ...] = Field(default=(), description="expected vehicles that are not alive")
     solver: str = Field(default="", description="solver used")
     solve_seconds: float = Field(default=0.0, ge=0, description="solver wall time [s]")
+    reach_seconds: float = Field(
+        default=0.0, ge=0, description="time spent asking the vehicles for reach (0 when given the reports) [s]"
+    )
     total_seconds: float = Field(default=0.0, ge=0, description="time from request to answer [s]")
 
 

@@ -8,6 +8,7 @@ salvages the rest).
 
 from __future__ import annotations
 
+import collections
 import json
 import logging
 import platform
@@ -15,7 +16,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO
+from typing import IO, cast
 
 from mcap.writer import CompressionType, Writer
 
@@ -52,6 +53,85 @@ class _Channels:
     channels: dict[tuple[str, bool], int] = field(default_factory=dict)  # (key, rejected) -> id
 
 
+class WriteBehindFile:
+    """A binary file whose writes go to the disk from a thread of their own.
+
+    Writing a 6.6 MB camera cloud costs the kernel ~10 ms of CPU on a growing file; done here, outside the
+    GIL, it overlaps with decoding the next message. ``tell`` counts the bytes accepted, ``flush`` returns once
+    everything accepted is in the file (and the OS), ``close`` writes the rest first. At most ``max_pending``
+    bytes wait in memory; a writer beyond that blocks. A write error is raised by the next call.
+    """
+
+    def __init__(self, path: Path, max_pending: int = 64 * 1024 * 1024) -> None:
+        self._file = open(path, "wb")  # noqa: SIM115 - closed in close()
+        self._pending: collections.deque[bytes] = collections.deque()
+        self._pending_bytes = 0
+        self._max_pending = max_pending
+        self._offset = 0
+        self._cond = threading.Condition()
+        self._closing = False
+        self._error: OSError | None = None
+        self._thread = threading.Thread(target=self._run, name="recorder:file", daemon=True)
+        self._thread.start()
+
+    def write(self, data: bytes | bytearray | memoryview) -> int:
+        chunk = data if isinstance(data, bytes) else bytes(data)
+        with self._cond:
+            self._raise_error()
+            while self._pending_bytes > self._max_pending and self._error is None:
+                self._cond.wait()
+            self._pending.append(chunk)
+            self._pending_bytes += len(chunk)
+            self._offset += len(chunk)
+            self._cond.notify_all()
+        return len(chunk)
+
+    def tell(self) -> int:
+        return self._offset
+
+    def flush(self) -> None:
+        with self._cond:
+            while (self._pending or self._busy) and self._error is None:
+                self._cond.wait()
+            self._raise_error()
+        self._file.flush()
+
+    def close(self) -> None:
+        try:
+            self.flush()
+        finally:
+            with self._cond:
+                self._closing = True
+                self._cond.notify_all()
+            self._thread.join()
+            self._file.close()
+
+    _busy = False
+
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                while not self._pending and not self._closing:
+                    self._cond.wait()
+                if not self._pending:
+                    return
+                chunk = self._pending.popleft()
+                self._busy = True
+            try:
+                self._file.write(chunk)
+            except OSError as exc:
+                with self._cond:
+                    self._error = exc
+            with self._cond:
+                self._busy = False
+                self._pending_bytes -= len(chunk)
+                self._cond.notify_all()
+
+    def _raise_error(self) -> None:
+        if self._error is not None:
+            raise self._error
+
+
 class McapSink:
     """Writes raw samples into MCAP file(s), splitting by size or duration."""
 
@@ -65,7 +145,7 @@ class McapSink:
         self.rejected: dict[str, int] = {}
         self.last_rejection: dict[str, str] = {}
         self._lock = threading.Lock()
-        self._stream: IO[bytes] | None = None
+        self._stream: WriteBehindFile | None = None
         self._writer: Writer | None = None
         self._dirty = False
         self._file_start = 0.0
@@ -80,9 +160,11 @@ class McapSink:
     def _open_next(self) -> None:
         path = self._path(len(self.files))
         path.parent.mkdir(parents=True, exist_ok=True)
-        self._stream = open(path, "wb")  # noqa: SIM115 - closed in _finish_file
+        self._stream = WriteBehindFile(path)  # closed in _finish_file
         self._writer = Writer(
-            self._stream, chunk_size=self.options.chunk_size, compression=COMPRESSIONS[self.options.compression]
+            cast(IO[bytes], self._stream),  # the file-like subset the writer uses: write, tell, flush, close
+            chunk_size=self.options.chunk_size,
+            compression=COMPRESSIONS[self.options.compression],
         )
         self._writer.start(profile=PROFILE, library=f"twingrasp {_version('twingrasp')}")
         self._writer.add_metadata("twingrasp.mission", self._metadata(len(self.files)))

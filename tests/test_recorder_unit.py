@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import threading
 import time
 
@@ -10,7 +11,7 @@ from factories import agent_state, service_status
 
 from schemas import codec, topics
 from services import bus, mcapfile
-from services.recorder import REJECTED, McapSink, RecordOptions
+from services.recorder import REJECTED, McapSink, RecordOptions, WriteBehindFile
 from services.replay import ReplayOptions, remap_topic, replay
 from services.settings import BusSettings
 
@@ -110,3 +111,42 @@ def test_replay_rate_offset_topics_and_remap(tmp_path):
     assert sent == 3  # states at 0.4, 0.6, 0.8 s (0.0 and 0.2 are before the offset)
     assert [k for k, _ in got] == ["q/alpha/state"] * 3
     assert 0.4 / 3 * 0.8 <= elapsed <= 0.5 / 3 * 1.5 + 0.5  # (0.8 - 0.4) s of recording at rate 3
+
+
+def test_write_behind_file_keeps_order_and_offsets_and_flushes(tmp_path):
+    path = tmp_path / "f.bin"
+    f = WriteBehindFile(path, max_pending=1000)  # small: writers block and wait for the disk thread
+    parts = [bytes([i]) * (300 + i) for i in range(50)]
+    offsets = []
+    for p in parts[:25]:
+        f.write(p)
+        offsets.append(f.tell())
+    f.flush()
+    assert path.read_bytes() == b"".join(parts[:25])  # flush: everything accepted is in the file
+    for p in parts[25:]:
+        f.write(memoryview(p))
+        offsets.append(f.tell())
+    f.close()
+    assert path.read_bytes() == b"".join(parts)
+    assert offsets == list(itertools.accumulate(len(p) for p in parts))
+
+
+def test_write_behind_file_raises_a_disk_error_on_the_next_call(tmp_path):
+    class Full:
+        def write(self, _b: bytes) -> int:
+            raise OSError(28, "No space left on device")
+
+        def flush(self) -> None: ...
+
+        def close(self) -> None: ...
+
+    f = WriteBehindFile(tmp_path / "f.bin")
+    f._file.close()
+    f._file = Full()  # type: ignore[assignment]
+    f.write(b"x" * 10)
+    with pytest.raises(OSError, match="No space left"):
+        f.flush()
+    with pytest.raises(OSError, match="No space left"):
+        f.write(b"y")
+    with pytest.raises(OSError):
+        f.close()

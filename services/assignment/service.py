@@ -116,10 +116,11 @@ class AssignmentNode:
         t0 = time.perf_counter()
         if reports is None:
             reports = self.reports_for(candidates)
+        t_reach = time.perf_counter() - t0
         with self._lock:
             seq = self._next_seq()
         result = solve(candidates, reports, self.config, seq=seq, stamp=time.time_ns())
-        result = result.model_copy(update={"total_seconds": time.perf_counter() - t0})
+        result = result.model_copy(update={"total_seconds": time.perf_counter() - t0, "reach_seconds": t_reach})
         self.svc.counters[f"plans_{result.status.value}"] += 1
         return result
 

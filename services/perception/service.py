@@ -25,22 +25,63 @@ NAME = "perception"
 
 
 class PerceptionNode:
-    """The state between frames: the newest cloud of each vehicle."""
+    """The state between frames: the newest cloud of each vehicle, fused by a worker at most ``max_rate`` Hz.
 
-    def __init__(self, svc: Service, config: PerceptionConfig, fresh_s: float) -> None:
+    Clouds arriving faster than that (two 10 Hz cameras give 20 clouds a second) are kept as each vehicle's
+    newest and fused on the worker's next turn; the ones in between are counted as ``superseded``. Every
+    cloud still reaches the recorder: the cap bounds perception's CPU, not what is recorded.
+    """
+
+    def __init__(self, svc: Service, config: PerceptionConfig, fresh_s: float, max_rate: float = 10.0) -> None:
         self.svc = svc
         self.config = config
         self.fresh_ns = int(fresh_s * 1e9)
+        self.min_interval = 1.0 / max_rate if max_rate > 0 else 0.0
         self.latest: dict[str, CameraCloud] = {}
         self.memo = SelectionMemo()  # a cloud fused again with the other vehicle's next one is not re-filtered
         self.seq = 0
         self._lock = threading.Lock()
+        self._newest: tuple[str, CameraCloud] | None = None  # the cloud not fused yet, with its key
+        self._wake = threading.Event()
         self.pub = svc.publisher(topics.PIPE.key(svc.prefix), PipeCloud)
+        self._worker = threading.Thread(target=self._loop, name="perception:fuse", daemon=True)
+
+    def start(self) -> None:
+        self._worker.start()
+
+    def close(self) -> None:
+        """Stop fusing (the service's stop event is set) and wait, before the publisher closes."""
+        self._wake.set()
+        if self._worker.is_alive():
+            self._worker.join(30.0)
 
     def on_cloud(self, key: str, cloud: CameraCloud) -> None:
         with self._lock:
             self.latest[cloud.vehicle] = cloud
-            clouds = [c for c in self.latest.values() if abs(cloud.stamp - c.stamp) <= self.fresh_ns]
+            if self._newest is not None:
+                self.svc.counters["superseded"] += 1
+            self._newest = (key, cloud)
+        self._wake.set()
+
+    def _loop(self) -> None:
+        next_start = 0.0
+        while not self.svc.stop_event.is_set():
+            if not self._wake.wait(0.5):
+                continue
+            wait = next_start - time.monotonic()
+            if wait > 0 and self.svc.stop_event.wait(wait):
+                break
+            self._wake.clear()
+            with self._lock:
+                newest, self._newest = self._newest, None
+                if newest is None:
+                    continue
+                key, cloud = newest
+                clouds = [c for c in self.latest.values() if abs(cloud.stamp - c.stamp) <= self.fresh_ns]
+            next_start = time.monotonic() + self.min_interval
+            self.fuse(key, clouds)
+
+    def fuse(self, key: str, clouds: list[CameraCloud]) -> None:
         t0 = time.perf_counter()
         try:
             pipe = perceive_clouds(sorted(clouds, key=lambda c: c.vehicle), self.config, self.memo)
@@ -65,22 +106,28 @@ class PerceptionNode:
             self.svc.degraded_reasons.add("no pipe")
 
 
-def main(settings: BusSettings, config: PerceptionConfig | None = None, fresh_s: float = 1.0) -> None:
+def main(settings: BusSettings, config: PerceptionConfig | None = None, fresh_s: float = 1.0,
+         max_rate: float = 10.0) -> None:  # fmt: skip
     with Service(NAME, settings) as svc:
-        node = PerceptionNode(svc, config or PerceptionConfig(), fresh_s)
+        node = PerceptionNode(svc, config or PerceptionConfig(), fresh_s, max_rate)
         svc.subscribe(topics.CAMERA.wildcard(svc.prefix), CameraCloud, node.on_cloud, per_key=True)
+        svc.own(node)  # closed before its publisher: owned later, closed earlier
+        node.start()
         svc.run_until_stopped()
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--perception-config", type=Path, help="perception config (TOML or JSON)")
     p.add_argument("--fresh", type=float, default=1.0, help="fuse clouds whose stamps are this close [s]")
+    p.add_argument(
+        "--max-rate", type=float, default=10.0, help="fuse at most this often [Hz]; 0: every cloud (default 10)"
+    )
     add_bus_arguments(p)
 
 
 def run(args: argparse.Namespace) -> int:
     config = load_config(args.perception_config) if args.perception_config else PerceptionConfig()
-    main(settings_from_args(args), config, args.fresh)
+    main(settings_from_args(args), config, args.fresh, args.max_rate)
     return 0
 
 
