@@ -34,8 +34,8 @@ from schemas.messages import (
     AssignmentStatus,
     CameraCloud,
     GraspAssignment,
-    GraspCandidates,
     Health,
+    ReachQuery,
     ReachReport,
     TaskPhase,
 )
@@ -190,18 +190,18 @@ class Agent:
 
     # ------------------------------------------------------------------------------------ reach
 
-    def on_reach(self, candidates: GraspCandidates) -> ReachReport:
+    def on_reach(self, query: ReachQuery) -> ReachReport:
         """Answer a reach query; the same candidate set asked again (plan loop and solve queries) is answered
         from a small cache instead of solving IK twice."""
         self.svc.counters["reach_queries"] += 1
-        ident = (candidates.seq, candidates.stamp, len(candidates.candidates))
+        ident = (query.candidates_seq, query.candidates_stamp, query.count)
         cached = self._reach_cache.get(ident)
         if cached is not None:
             self.svc.counters["reach_cache_hits"] += 1
             return cached
         try:
             report = reach_report(
-                self.vehicle, candidates, self.maps, stamp=time.time_ns(), seq=candidates.seq, memory=self._memory
+                self.vehicle, query, self.maps, stamp=time.time_ns(), seq=query.candidates_seq, memory=self._memory
             )
         except ReachError as exc:
             self.svc.report_error(topics.REACH.key(self.svc.prefix, vehicle=self.vehicle.name), exc)
@@ -269,7 +269,7 @@ def main(settings: BusSettings, options: AgentOptions) -> None:
     vehicle = station_in_tank(vehicle, camera.pipe_centre if camera else None)
     with Service(vehicle.name, settings) as svc:
         agent = Agent(svc, vehicle, options, camera)
-        svc.serve(topics.REACH.key(svc.prefix, vehicle=vehicle.name), GraspCandidates, agent.on_reach)
+        svc.serve(topics.REACH.key(svc.prefix, vehicle=vehicle.name), ReachQuery, agent.on_reach)
         svc.subscribe(topics.PLAN.key(svc.prefix), GraspAssignment, agent.on_plan)
         threads = [
             threading.Thread(target=f, daemon=True, name=f"{vehicle.name}:{f.__name__}")

@@ -35,8 +35,16 @@ from agents.ik import R_FLIP, IKOptions, IKResult, max_reach, pose_errors, solve
 from agents.kinematics import Bravo7Kinematics, from_reported, to_reported
 from agents.reachmap import ReachMap, ReachMapSpec, load_or_build
 from agents.vehicle import ArmConfig, VehicleConfig, VehicleModelError
-from schemas.geometry import Capsule, Pose, Vector3, pose_matrices
-from schemas.messages import ArmAssignment, ArmReach, CandidateReach, GraspCandidates, ReachReport, TaskPhase
+from schemas.geometry import Capsule, Pose, Vector3
+from schemas.messages import (
+    ArmAssignment,
+    ArmReach,
+    CandidateReach,
+    GraspCandidates,
+    ReachQuery,
+    ReachReport,
+    TaskPhase,
+)
 
 REACH_IK = IKOptions(random_seeds=4, max_iterations=50)
 
@@ -192,16 +200,16 @@ class _Remembered:
 class ReachMemory:
     """Last answers per arm and candidate id, to warm-start the next query.
 
-    Between two camera frames the same candidate id moves by the fit's noise only (0.76-0.86 mm in the clean
-    tank, nearly all of it along the axis as the fitted end moves). For a reachable answer the remembered
+    Between two camera frames the same candidate id moves by the fit's noise only (0.05-0.35 mm in the clean
+    tank: the planner's stations sit on a fixed lattice along the axis). For a reachable answer the remembered
     joints are checked by forward kinematics against the poses asked now: when they solve grasp and pre-grasp
-    within ``keep_fraction`` of IK's success tolerances (1 mm, 0.5 deg by default) they are kept, with the
-    residual measured now, since they meet the same test a fresh IK answer must pass; otherwise they seed IK
-    (which stops at a fifth of the tolerance). An unreachable answer is reused when both poses moved less than
-    ``same_m`` / ``same_rad``. Every returned joint solution solves the pose asked, within tolerance.
+    within ``keep_fraction`` of IK's success tolerances (0.5 mm and 0.25 deg by default) they are kept, with
+    the residual measured now; otherwise they seed IK (which stops at a fifth of the tolerance). An unreachable
+    answer is reused when both poses moved less than ``same_m`` / ``same_rad``. Every returned joint solution
+    solves the pose asked, within tolerance.
     """
 
-    keep_fraction: float = 1.0
+    keep_fraction: float = 0.5
     same_m: float = 0.001
     same_rad: float = float(np.deg2rad(0.5))
     arms: dict[str, dict[int, _Remembered]] = field(default_factory=dict)
@@ -262,7 +270,7 @@ class _Solved:
 def arm_reach(
     vehicle: VehicleConfig,
     arm: ArmConfig,
-    candidates: GraspCandidates,
+    query: ReachQuery,
     T_world_vehicle: np.ndarray,
     rmap: ReachMap | None,
     opt: IKOptions = REACH_IK,
@@ -273,24 +281,24 @@ def arm_reach(
     af = _arm_frames(arm, T_world_vehicle)
     kin = af.kin
     home = kin.clip(np.array(arm.home))
-    cands = candidates.candidates
+    ids = query.ids().tolist()
     centre, _ = kin.yaw_axis()
     centre = centre.copy()
     centre[2] = kin.shoulder()[2]
     reach = max_reach(kin) + float(np.linalg.norm(kin.shoulder()[:2] - centre[:2]))
     shoulder = Vector3.of(transform_points(af.T_world_base, centre))
-    if not cands:
+    if not ids:
         return ArmReach(arm=arm.name, shoulder=shoulder, reach=reach, results=())
-    n = len(cands)
-    T_g = af.T_base_world @ pose_matrices([c.T_frame_grasp for c in cands])
-    T_p = af.T_base_world @ pose_matrices([c.T_frame_pregrasp for c in cands])
+    n = len(ids)
+    T_g = af.T_base_world @ query.matrices("grasp")
+    T_p = af.T_base_world @ query.matrices("pregrasp")
 
     # ---- what the last answer tells: kept unreachable answers, FK-checked reachable ones, IK hints
     known: dict[int, CandidateReach] = {}
     solved: dict[int, _Solved] = {}
     hint = np.full((n, 6), np.nan)
     past = memory.arms.get(arm.name, {}) if memory is not None else {}
-    have = [(i, m) for i, c in enumerate(cands) if (m := past.get(c.id)) is not None]
+    have = [(i, m) for i, cid in enumerate(ids) if (m := past.get(cid)) is not None]
     if memory is not None and have:
         rows = np.array([i for i, _ in have])
         moved_less = _moved_less(np.array([m.T_grasp for _, m in have]), T_g[rows], memory.same_m, memory.same_rad)
@@ -329,18 +337,18 @@ def arm_reach(
         seeds = np.stack([qg, map_seed], axis=1)  # the grasp joints first: the pre-grasp is a short way back
         pre = dict(zip(want_pre.tolist(), solve_in_turn(kin, T_p[want_pre], seeds, opt), strict=True))
     failed: dict[int, CandidateReach] = {}
-    for i, c in enumerate(cands):
+    for i, cid in enumerate(ids):
         g = grasp[i]
         if i in known or i in solved:
             continue
         if g is None:
-            failed[i] = CandidateReach(candidate_id=c.id, reachable=False, reason=_pruned("grasp"))
+            failed[i] = CandidateReach(candidate_id=cid, reachable=False, reason=_pruned("grasp"))
         elif not g.success:
-            failed[i] = _fail(c.id, g, f"grasp: {g.reason}")
+            failed[i] = _fail(cid, g, f"grasp: {g.reason}")
         elif not pre_ok[i]:
-            failed[i] = _fail(c.id, g, _pruned("pre-grasp"))
+            failed[i] = _fail(cid, g, _pruned("pre-grasp"))
         elif not pre[i].success:
-            failed[i] = _fail(c.id, g, f"pre-grasp: {pre[i].reason}")
+            failed[i] = _fail(cid, g, f"pre-grasp: {pre[i].reason}")
         else:
             solved[i] = _Solved(g.joints, pre[i].joints, g.manipulability, g.position_error)  # type: ignore[arg-type]
 
@@ -359,9 +367,9 @@ def arm_reach(
                 g_res = grasp[i]
                 reason = f"{where}: self-collision, {hit_g or hit_p}"
                 failed[i] = (
-                    _fail(cands[i].id, g_res, reason)
+                    _fail(ids[i], g_res, reason)
                     if g_res is not None
-                    else CandidateReach(candidate_id=cands[i].id, reachable=False, reason=reason)
+                    else CandidateReach(candidate_id=ids[i], reachable=False, reason=reason)
                 )
                 del solved[i]
                 continue
@@ -372,7 +380,7 @@ def arm_reach(
                     link_capsules_of(world[half + k], arm.link_radius, prefix),
                 )
     results = []
-    for i, c in enumerate(cands):
+    for i, cid in enumerate(ids):
         if i in known:
             results.append(known[i])
         elif i in failed:
@@ -382,7 +390,7 @@ def arm_reach(
             assert s_i.capsules is not None
             results.append(
                 CandidateReach(
-                    candidate_id=c.id,
+                    candidate_id=cid,
                     reachable=True,
                     grasp_joints=tuple(to_reported(s_i.q_grasp, arm.zero_offsets).tolist()),  # type: ignore[arg-type]
                     pregrasp_joints=tuple(to_reported(s_i.q_pregrasp, arm.zero_offsets).tolist()),  # type: ignore[arg-type]
@@ -394,7 +402,7 @@ def arm_reach(
             )
     if memory is not None:
         memory.arms[arm.name] = {
-            c.id: _Remembered(
+            cid: _Remembered(
                 T_g[i],
                 T_p[i],
                 r,
@@ -402,7 +410,7 @@ def arm_reach(
                 np.asarray(solved[i].q_pregrasp) if r.reachable else None,
                 af.T_world_base,
             )
-            for i, (c, r) in enumerate(zip(cands, results, strict=True))
+            for i, (cid, r) in enumerate(zip(ids, results, strict=True))
         }
     return ArmReach(arm=arm.name, shoulder=shoulder, reach=reach, results=tuple(results))
 
@@ -417,7 +425,7 @@ def _fail(cid: int, g: IKResult, reason: str) -> CandidateReach:
 
 def reach_report(
     vehicle: VehicleConfig,
-    candidates: GraspCandidates,
+    candidates: ReachQuery | GraspCandidates,
     reach_maps: dict[str, ReachMap] | None = None,
     *,
     T_world_vehicle: np.ndarray | None = None,
@@ -427,24 +435,25 @@ def reach_report(
     self_margin: float = 0.0,
     memory: ReachMemory | None = None,
 ) -> ReachReport:
-    """Answer a reach query. ``T_world_vehicle`` defaults to the configured station; maps are built if missing."""
+    """Answer a reach query (or a candidate set, asked as one). ``T_world_vehicle`` defaults to the configured
+    station; maps are built if missing."""
     t0 = time.perf_counter()
-    if candidates.frame_id != "world":
+    query = candidates if isinstance(candidates, ReachQuery) else ReachQuery.of(candidates)
+    if query.frame_id != "world":
         raise UnsupportedFrameError(
-            f"vehicle {vehicle.name!r} places candidates in 'world' only, got frame_id {candidates.frame_id!r}"
+            f"vehicle {vehicle.name!r} places candidates in 'world' only, got frame_id {query.frame_id!r}"
         )
     T_wv = vehicle.T_world_vehicle if T_world_vehicle is None else np.asarray(T_world_vehicle, dtype=float)
     if reach_maps is None:
         reach_maps = reach_maps_for(vehicle)
     arms = tuple(
-        arm_reach(vehicle, arm, candidates, T_wv, reach_maps.get(arm.name), opt, self_margin, memory)
-        for arm in vehicle.arms
+        arm_reach(vehicle, arm, query, T_wv, reach_maps.get(arm.name), opt, self_margin, memory) for arm in vehicle.arms
     )
     return ReachReport(
         stamp=stamp,
         seq=seq,
         vehicle=vehicle.name,
-        candidates_seq=candidates.seq,
+        candidates_seq=query.candidates_seq,
         T_world_vehicle=Pose.of_matrix(T_wv),
         hull=hull_capsules(vehicle.hull, T_wv, f"{vehicle.name}/"),
         arms=arms,

@@ -145,6 +145,21 @@ class PackedPoints(BaseModel):
         return self.column("red", "green", "blue", dtype=np.uint8)
 
     @classmethod
+    def of_records(cls, records: np.ndarray) -> PackedPoints:
+        """Pack a numpy structured array (fields of the numeric types above, little-endian, any layout)."""
+        names = records.dtype.names or ()
+        fields = []
+        for name in names:
+            dt, offset = records.dtype.fields[name][:2]  # type: ignore[index]
+            kind = next((t for t, code in _DTYPES.items() if np.dtype(code) == dt.newbyteorder("<")), None)
+            if kind is None or dt.shape:
+                raise ValueError(f"field {name!r} has dtype {dt}, which packed points cannot carry")
+            fields.append(PackedField(name=name, offset=offset, type=kind))
+        le = records.astype(records.dtype.newbyteorder("<"), copy=False)
+        data = pybase64.b64encode(np.ascontiguousarray(le).tobytes()).decode("ascii")
+        return cls(point_stride=records.dtype.itemsize, fields=tuple(fields), data=data)
+
+    @classmethod
     def from_xyz_rgb(cls, xyz: np.ndarray, rgb: np.ndarray | None = None) -> PackedPoints:
         """Pack (N, 3) positions (stored float32) and optional (N, 3) uint8 colours."""
         xyz = np.asarray(xyz, dtype="<f4").reshape(-1, 3)

@@ -121,18 +121,27 @@ def xyzw_to_matrix(q_xyzw: np.ndarray) -> np.ndarray:
     return R
 
 
-def pose_matrices(poses: Sequence[Pose]) -> np.ndarray:
-    """Poses -> (N, 4, 4) homogeneous transforms, converted in one vectorised step."""
-    a = np.array(
+def pose_array(poses: Sequence[Pose]) -> np.ndarray:
+    """Poses -> (N, 7) rows x y z qx qy qz qw."""
+    return np.array(
         [(p.position.x, p.position.y, p.position.z, p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w)
          for p in poses],
         dtype=float,
     ).reshape(-1, 7)  # fmt: skip
+
+
+def matrices_of(a: np.ndarray) -> np.ndarray:
+    """(N, 7) rows x y z qx qy qz qw -> (N, 4, 4) homogeneous transforms."""
     T = np.zeros((a.shape[0], 4, 4))
     T[:, :3, :3] = xyzw_to_matrix(a[:, 3:])
     T[:, :3, 3] = a[:, :3]
     T[:, 3, 3] = 1.0
     return T
+
+
+def pose_matrices(poses: Sequence[Pose]) -> np.ndarray:
+    """Poses -> (N, 4, 4) homogeneous transforms, converted in one vectorised step."""
+    return matrices_of(pose_array(poses))
 
 
 def matrix_to_xyzw(R: np.ndarray) -> np.ndarray:

@@ -11,10 +11,11 @@ from __future__ import annotations
 from enum import StrEnum
 from typing import Annotated, Any, ClassVar, Literal
 
+import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from schemas.arrays import PackedPoints
-from schemas.geometry import Capsule, Pose, Vector3
+from schemas.geometry import Capsule, Pose, Vector3, matrices_of, pose_array
 
 SCHEMA_VERSION = 1
 
@@ -245,6 +246,85 @@ class PlanRequest(Message):
 # ------------------------------------------------------------------------------------------------- reach
 
 
+POSE_FIELDS = ("x", "y", "z", "qx", "qy", "qz", "qw")
+REACH_QUERY_DTYPE = np.dtype(
+    [("id", "<u4")] + [(f"grasp_{f}", "<f8") for f in POSE_FIELDS] + [(f"pregrasp_{f}", "<f8") for f in POSE_FIELDS]
+)
+
+
+class ReachQuery(Message):
+    """The ``<vehicle>/reach`` request: each candidate's id with its grasp and pre-grasp poses, packed.
+
+    It is what a vehicle needs of GraspCandidates: a fifth of the bytes, and it decodes without building
+    thousands of small models (0.2 ms instead of ~10 ms for 480 candidates).
+    """
+
+    frame_id: str = Field(default="world", description="frame of every pose")
+    candidates_seq: Seq = Field(description="seq of the GraspCandidates asked about")
+    candidates_stamp: Stamp = Field(description="stamp of the GraspCandidates asked about [ns]")
+    poses: PackedPoints = Field(
+        description="one record per candidate: id (uint32, GraspCandidate.id), grasp_x/y/z [m] and "
+        "grasp_qx/qy/qz/qw (T_frame_grasp), pregrasp_x/.../qw (T_frame_pregrasp), float64"
+    )
+
+    @model_validator(mode="after")
+    def _check_poses(self) -> ReachQuery:
+        rec = self.poses.to_records()
+        missing = [n for n in REACH_QUERY_DTYPE.names or () if n not in (rec.dtype.names or ())]
+        if missing:
+            raise ValueError(f"poses lack the fields {missing}")
+        values = np.column_stack([rec[n].astype(np.float64) for n in REACH_QUERY_DTYPE.names[1:]])  # type: ignore[index]
+        bad = ~np.isfinite(values).all(axis=1)
+        if bad.any():
+            raise ValueError(f"poses of candidates {rec['id'][bad][:5].tolist()} are not finite")
+        for part in ("grasp", "pregrasp"):
+            q = np.column_stack([rec[f"{part}_{f}"] for f in ("qx", "qy", "qz", "qw")])
+            norm = np.linalg.norm(q, axis=1)
+            off = np.abs(norm - 1.0) > 1e-3
+            if off.any():
+                i = int(np.flatnonzero(off)[0])
+                raise ValueError(
+                    f"{part} quaternion of candidate {int(rec['id'][i])} must have unit norm, got norm {norm[i]:.6f}"
+                )
+        if np.unique(rec["id"]).size != rec.size:
+            raise ValueError("candidate ids repeat")
+        return self
+
+    @classmethod
+    def of(cls, candidates: GraspCandidates, *, stamp: int = 0) -> ReachQuery:
+        """The query for a candidate set."""
+        ids = [c.id for c in candidates.candidates]
+        if ids and max(ids) >= 2**32:
+            raise ValueError(f"candidate id {max(ids)} does not fit the query's uint32 ids")
+        rec = np.zeros(len(ids), dtype=REACH_QUERY_DTYPE)
+        rec["id"] = ids
+        for part, attr in (("grasp", "T_frame_grasp"), ("pregrasp", "T_frame_pregrasp")):
+            a = pose_array([getattr(c, attr) for c in candidates.candidates])
+            for k, f in enumerate(POSE_FIELDS):
+                rec[f"{part}_{f}"] = a[:, k]
+        return cls(
+            stamp=stamp,
+            seq=candidates.seq,
+            frame_id=candidates.frame_id,
+            candidates_seq=candidates.seq,
+            candidates_stamp=candidates.stamp,
+            poses=PackedPoints.of_records(rec),
+        )
+
+    @property
+    def count(self) -> int:
+        return self.poses.count
+
+    def ids(self) -> np.ndarray:
+        """(N,) int64 candidate ids."""
+        return self.poses.to_records()["id"].astype(np.int64)
+
+    def matrices(self, part: Literal["grasp", "pregrasp"]) -> np.ndarray:
+        """(N, 4, 4) T_frame_grasp or T_frame_pregrasp of every candidate."""
+        rec = self.poses.to_records()
+        return matrices_of(np.column_stack([rec[f"{part}_{f}"] for f in POSE_FIELDS]))
+
+
 class CandidateReach(BaseModel):
     """Whether one arm reaches one candidate, and the arm's body there."""
 
@@ -403,6 +483,7 @@ MESSAGE_TYPES: tuple[type[Message], ...] = (
     PipeCloud,
     GraspCandidates,
     PlanRequest,
+    ReachQuery,
     ReachReport,
     GraspAssignment,
     SolveRequest,

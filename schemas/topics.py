@@ -18,6 +18,7 @@ from schemas.messages import (
     Message,
     PipeCloud,
     PlanRequest,
+    ReachQuery,
     ReachReport,
     ServiceStatus,
     SolveRequest,
@@ -66,7 +67,7 @@ CANDIDATES = Topic("planner/candidates", GraspCandidates, "fitted pipe model and
 PLAN = Topic("assignment/plan", GraspAssignment, "the cooperative grasp plan, or why there is none")
 STATUS = Topic("{service}/status", ServiceStatus, "service health at 1 Hz")
 ERROR = Topic("{service}/error", ErrorReport, "inputs a service rejected, and why")
-REACH = Topic("{vehicle}/reach", ReachReport, "queryable: which candidates the vehicle's arms reach", GraspCandidates)
+REACH = Topic("{vehicle}/reach", ReachReport, "queryable: which candidates the vehicle's arms reach", ReachQuery)
 PLAN_QUERY = Topic("planner/plan", GraspCandidates, "queryable: plan on a pipe cloud", PlanRequest)
 SOLVE_QUERY = Topic("assignment/solve", GraspAssignment, "queryable: solve an assignment", SolveRequest)
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import base64
 import json
+import re
 
 import numpy as np
 import pytest
@@ -30,6 +31,7 @@ from schemas.messages import (
     PipeCloud,
     PipeModel,
     PlanRequest,
+    ReachQuery,
     ReachReport,
     ShapeKind,
     SolveRequest,
@@ -186,6 +188,7 @@ def pipe_clouds(draw: st.DrawFn) -> PipeCloud:
 
 ANY_MESSAGE = st.one_of(
     grasp_candidates(),
+    grasp_candidates().map(ReachQuery.of),
     reach_reports(),
     assignments(),
     pipe_clouds(),
@@ -212,8 +215,44 @@ def test_solve_request_nests_messages(cands, report):
     assert codec.decode(codec.encode(req), SolveRequest) == req
 
 
+@settings(max_examples=40, deadline=None)
+@given(grasp_candidates())
+def test_reach_query_carries_each_candidates_id_and_poses(cands):
+    q = codec.decode(codec.encode(ReachQuery.of(cands, stamp=7)), ReachQuery)
+    assert q.count == len(cands.candidates) and q.candidates_seq == cands.seq and q.stamp == 7
+    assert q.ids().tolist() == [c.id for c in cands.candidates]
+    for part, attr in (("grasp", "T_frame_grasp"), ("pregrasp", "T_frame_pregrasp")):
+        want = np.array([getattr(c, attr).to_matrix() for c in cands.candidates]).reshape(-1, 4, 4)
+        assert np.allclose(q.matrices(part), want, atol=1e-12)  # type: ignore[arg-type]
+
+
+def _query_with(**columns: object) -> bytes:
+    from schemas.messages import REACH_QUERY_DTYPE
+
+    rec = np.zeros(2, dtype=REACH_QUERY_DTYPE)
+    rec["id"] = [1, 2]
+    rec["grasp_qw"] = rec["pregrasp_qw"] = 1.0
+    for k, v in columns.items():
+        rec[k] = v
+    q = ReachQuery.model_construct(candidates_seq=0, candidates_stamp=0, poses=PackedPoints.of_records(rec))
+    return q.model_dump_json().encode()
+
+
+@pytest.mark.parametrize(
+    ("columns", "problem"),
+    [
+        ({"grasp_qw": [1.0, 0.5]}, "grasp quaternion of candidate 2 must have unit norm, got norm 0.500000"),
+        ({"pregrasp_x": [np.nan, 0.0]}, "poses of candidates [1] are not finite"),
+        ({"id": [3, 3]}, "candidate ids repeat"),
+    ],
+)
+def test_a_bad_reach_query_is_refused_with_the_reason(columns, problem):
+    with pytest.raises(codec.ValidationFailed, match=re.escape(problem)):
+        codec.decode(_query_with(**columns), ReachQuery)
+
+
 def test_every_message_type_is_covered_by_a_strategy():
-    covered = {GraspCandidates, ReachReport, GraspAssignment, PipeCloud, PlanRequest, ErrorReport}
+    covered = {GraspCandidates, ReachQuery, ReachReport, GraspAssignment, PipeCloud, PlanRequest, ErrorReport}
     covered |= {type(agent_state(0)), type(service_status(0)), SolveRequest, type(camera_cloud(0, 4, 3))}
     assert covered == set(MESSAGE_TYPES)
 

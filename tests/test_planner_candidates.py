@@ -55,12 +55,19 @@ def test_grasp_frame_follows_the_documented_convention(pipe_plan) -> None:
         assert s.support >= CONFIG.min_support
 
 
-def test_stations_are_spaced_centred_and_clear_of_the_ends(pipe_plan) -> None:
+def test_stations_are_on_the_axial_lattice_and_clear_of_the_ends(pipe_plan) -> None:
     _, res = pipe_plan
     axial = np.unique(np.round([c.axial for c in res.candidates], 9))
     assert np.allclose(np.diff(axial), CONFIG.axial_spacing)
     assert axial.min() >= CONFIG.end_margin - 1e-9 and axial.max() <= res.pipe.length - CONFIG.end_margin + 1e-9
-    assert axial.min() + axial.max() == pytest.approx(res.pipe.length)  # symmetric about the middle
+    d = res.pipe.axis_direction.to_numpy()
+    k = (axial + res.pipe.ends[0].to_numpy() @ d) / CONFIG.axial_spacing  # lattice index of each station
+    assert np.allclose(k, np.round(k), atol=1e-6)
+    n_bins = round(360 / CONFIG.angle_step_deg)
+    for c in res.candidates:  # the id names the lattice station and the angle bin
+        k_c = (c.axial + res.pipe.ends[0].to_numpy() @ d) / CONFIG.axial_spacing
+        assert c.id // n_bins - ID_OFFSET == round(k_c)
+        assert np.allclose(c.T_frame_grasp.position.to_numpy() @ d, round(k_c) * CONFIG.axial_spacing, atol=1e-6)
     angles = np.unique(np.round([np.degrees(c.angle) for c in res.candidates], 6))
     assert np.allclose(np.diff(angles) % CONFIG.angle_step_deg, 0, atol=1e-6)
 
@@ -136,10 +143,8 @@ def test_ids_are_stable_across_scans_of_the_same_pipe() -> None:
     for cb in common:
         ca = ids_a[cb.id]
         pa, pb = ca.T_frame_grasp.position.to_numpy(), cb.T_frame_grasp.position.to_numpy()
-        assert np.linalg.norm(pa - pb) < 0.02 and ca.angle == pytest.approx(cb.angle)
+        assert np.linalg.norm(pa - pb) < 0.005 and ca.angle == pytest.approx(cb.angle)  # the axis noise only
     assert len({c.id for c in ra.candidates}) == len(ra.candidates)
-    n_bins = round(360 / cfg.angle_step_deg)
-    assert min(c.id for c in ra.candidates) // n_bins < ID_OFFSET < max(c.id for c in ra.candidates) // n_bins
 
 
 def test_scores_prefer_the_centre_and_the_camera_side(pipe_plan) -> None:

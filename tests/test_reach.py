@@ -277,13 +277,13 @@ def test_cli_writes_reports(tmp_path: Path, rmap: ReachMap, scene_candidates, ca
     assert isinstance(ArmConfig().kinematics(), Bravo7Kinematics)
 
 
-@pytest.mark.parametrize("shift", [0.0008, 0.0015])
+@pytest.mark.parametrize("shift", [0.0003, 0.0008, 0.0015])
 def test_warm_started_answers_agree_with_cold_ones(scene_candidates, rmap, shift: float) -> None:  # type: ignore[no-untyped-def]
     """A ReachMemory answer for a slightly moved candidate set equals the cold answer, and costs less IK.
 
-    0.8 mm (what the clean tank's fits move between frames): the remembered joints still solve the poses within
-    the IK tolerance and are kept (FK-checked), unreachable answers are reused; 1.5 mm: the joints seed IK
-    and every unreachable candidate is solved again.
+    0.3 mm (what the clean tank's fits move between frames): the remembered joints still solve the poses within
+    half the IK tolerance and are kept (FK-checked); 0.8 mm: they seed IK; unreachable answers are reused up
+    to 1 mm; 1.5 mm: every candidate is solved again, seeded by the last answers.
     """
     from agents.reach import ReachMemory
 
@@ -308,10 +308,8 @@ def test_warm_started_answers_agree_with_cold_ones(scene_candidates, rmap, shift
     warm = {r.candidate_id: r for r in reach_report(alpha, moved, {"bravo": rmap}, memory=memory).arms[0].results}
     assert {k: r.reachable for k, r in cold.items()} == {k: r.reachable for k, r in warm.items()}
     assert any(r.reachable for r in warm.values())
-    near = shift < 0.001
-    assert (memory.reused > 0, memory.verified > 0, memory.seeded > 0) == (
-        (True, True, False) if near else (False, False, True)
-    )
+    assert (memory.reused > 0) == (shift < 0.001)
+    assert memory.verified > 0 if shift < 0.0005 else memory.seeded > 0  # (a stalled IK answer may still pass)
     kin = alpha.arms[0].kinematics()
     T_base = np.linalg.inv(alpha.T_world_vehicle @ alpha.arms[0].mount.matrix())
     by_id = {c.id: c for c in moved.candidates}

@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 from schemas import topics
-from schemas.messages import AssignmentStatus, GraspAssignment, GraspCandidates, ReachReport, SolveRequest
+from schemas.messages import AssignmentStatus, GraspAssignment, GraspCandidates, ReachQuery, ReachReport, SolveRequest
 from services import bus
 from services.assignment.config import AssignmentConfig, load_config
 from services.assignment.solver import solve
@@ -103,7 +103,7 @@ class AssignmentNode:
         reports, errors = bus.gather(
             self.svc.session,
             topics.REACH.wildcard(self.svc.prefix),
-            candidates,
+            ReachQuery.of(candidates, stamp=time.time_ns()),
             ReachReport,
             timeout=self.reach_timeout,
         )

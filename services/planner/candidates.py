@@ -4,9 +4,12 @@ Grasp frame (``GraspCandidate``): origin on the axis at the tool point, x along 
 (towards the axis), y = z x x the jaw's closing direction. Angles about the axis are measured from
 ``e_ref``, the part of the configured ``up`` perpendicular to the axis (any perpendicular when the axis is
 vertical): at angle theta the gripper sits on the side u = cos(theta) e_ref + sin(theta) (d x e_ref) and
-approaches along -u. Stations are centred on the middle of the visible extent, ``axial_spacing`` apart, at
-least ``end_margin`` from either end; ids are ``(k + 500) * bins + j`` for station k (signed, from the middle)
-and angle bin j, so they stay put when the pipe is seen again a little longer or shorter.
+approaches along -u. Stations lie on a lattice along the axis, ``axial_spacing`` apart and anchored at the
+foot of the frame's origin on the axis (station k sits at axial coordinate ``k * axial_spacing``, the
+coordinate of a point x being ``x . d``), at least ``end_margin`` from either end of the visible extent; ids
+are ``(k + 1_000_000) * bins + j`` for angle bin j. So a station and its id stay put from one fit to the next
+while the axis does: they do not follow the ends, which move with what each frame happens to see (in the
+clean tank the ends move ~0.8 mm a frame, the axis ~0.3 mm), and a pipe seen longer or shorter keeps them.
 
 Reachable side: a gripper direction u is kept when it lies within ``reach_window_deg / 2`` of the reference
 side: the direction from the axis towards the viewpoint (the camera; an arm mounted under its vehicle comes
@@ -36,9 +39,10 @@ from schemas.geometry import Quaternion, Vector3, matrix_to_xyzw
 from schemas.messages import GraspCandidate, PipeModel, ShapeKind
 from services.planner.config import PlannerConfig
 from services.planner.cylinder import basis_perpendicular, smallest_eigenvectors
+from services.planner.errors import PlannerError
 from services.planner.fit import FitDetail, clean_points, draw_pool
 
-ID_OFFSET = 500  # added to the signed station index so that ids are >= 0
+ID_OFFSET = 1_000_000  # added to the signed lattice index so that ids are >= 0 (50 km either side at 5 cm)
 _AXIAL_CELL = 0.01  # [m] footprint cell along the axis
 _ANGLE_CELL = np.radians(7.5)  # [rad] footprint cell around the axis
 
@@ -208,11 +212,22 @@ def candidate_set(
         if np.linalg.norm(v) > 1e-9:
             side = v / np.linalg.norm(v)
     bins = np.flatnonzero(u_b @ side >= np.cos(np.radians(config.reach_window_deg / 2)) - 1e-9)
-    # Stations centred on the middle of the extent.
-    k_max = int(np.floor((pipe.length / 2 - config.end_margin) / config.axial_spacing + 1e-9))
-    K2, J2 = np.meshgrid(np.arange(-k_max, k_max + 1), bins, indexing="ij")
+    # Stations on the lattice k * spacing of axial coordinates x . d, within the margins of the extent.
+    a0 = float(end0 @ d)
+    k_lo = int(np.ceil((a0 + config.end_margin) / config.axial_spacing - 1e-9))
+    k_hi = int(np.floor((a0 + pipe.length - config.end_margin) / config.axial_spacing + 1e-9))
+    if k_hi < k_lo:
+        return [], (
+            f"no candidates: no station {config.end_margin:.2f} m clear of both ends "
+            f"(extent {pipe.length:.3f} m, stations every {config.axial_spacing:.3f} m)"
+        )
+    if k_lo + ID_OFFSET < 0 or k_hi > ID_OFFSET:
+        raise PlannerError(
+            f"the pipe is {abs(a0):.0f} m along its axis from the frame origin: too far for candidate ids"
+        )
+    K2, J2 = np.meshgrid(np.arange(k_lo, k_hi + 1), bins, indexing="ij")
     K, J = K2.ravel(), J2.ravel()
-    S = pipe.length / 2 + K * config.axial_spacing  # (M,) axial position from ends[0]
+    S = K * config.axial_spacing - a0  # (M,) axial position from ends[0]
     centres = end0 + np.outer(S, d)  # (M, 3) grasp origins on the axis
     u = u_b[J]
     # Scores.
@@ -238,7 +253,7 @@ def candidate_set(
     keep = np.flatnonzero(support >= config.min_support)
     if keep.size == 0:
         return [], (
-            f"no candidates: none of {S.size} grasps ({2 * k_max + 1} stations x {bins.size} angles) has "
+            f"no candidates: none of {S.size} grasps ({k_hi - k_lo + 1} stations x {bins.size} angles) has "
             f"support >= {config.min_support:.2f} (best {support.max(initial=0.0):.2f})"
         )
     return _build(pipe, config, d, e_ref, e2, theta_b, u_b, n_bins, K[keep], J[keep], S[keep],
