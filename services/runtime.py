@@ -13,6 +13,7 @@ Every entity the service declares is closed, newest first, when the ``with`` blo
 
 from __future__ import annotations
 
+import gc
 import logging
 import signal
 import threading
@@ -99,8 +100,15 @@ class Service:
         return self._session
 
     def announce(self) -> None:
-        """Declare the liveliness token: call it once every subscriber and queryable is declared."""
+        """Declare the liveliness token: call it once every subscriber and queryable is declared.
+
+        The start-up heap (numpy, scipy, cvxpy, open3d, the models...) is frozen first, out of the cyclic
+        collector's reach: otherwise each full collection, which the thousands of small models of every decoded
+        message trigger, walks those ~140k objects again. Measured in a process with that heap: decoding a
+        480-candidate message took 17.0 ms on average (84 ms at worst), 5.2 ms (6.1 ms) once frozen.
+        """
         if self._token is None:
+            freeze_startup_heap()
             self._token = self.session.liveliness().declare_token(topics.alive_key(self.prefix, self.name))
 
     def run_until_stopped(self, *, install_signals: bool = True) -> None:
@@ -214,6 +222,13 @@ class Service:
             except zenoh.ZError:
                 log.exception("%s: status publish failed", self.name)
             self.stop_event.wait(self._status_period)
+
+
+def freeze_startup_heap() -> None:
+    """Collect what start-up left as garbage, then move every live object to the collector's permanent
+    generation (``gc.freeze``): later collections look only at objects made afterwards."""
+    gc.collect()
+    gc.freeze()
 
 
 def install_stop_signals(event: threading.Event) -> None:
