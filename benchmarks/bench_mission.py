@@ -29,7 +29,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 from procs import Proc, free_port, wait_alive, wait_port  # noqa: E402
 
 from schemas import codec, topics  # noqa: E402
-from schemas.messages import CameraCloud, GraspAssignment, GraspCandidates, PipeCloud  # noqa: E402
+from schemas.messages import CameraCloud, GraspAssignment, GraspCandidates, PipeCloud, ServiceStatus  # noqa: E402
 from services import bus, mcapfile  # noqa: E402
 from services.runtime import freeze_startup_heap  # noqa: E402
 from services.settings import BusSettings  # noqa: E402
@@ -96,7 +96,12 @@ class Rig:
             bus.Subscription(self.session, topics.PIPE.key(PREFIX), self._on_raw, raw=True),
             bus.Subscription(self.session, topics.CANDIDATES.key(PREFIX), self._on_raw, raw=True),
             bus.Subscription(self.session, topics.PLAN.key(PREFIX), self._on, model=GraspAssignment),
+            bus.Subscription(
+                self.session, topics.STATUS.key(PREFIX, service="recorder"), self._on_status, model=ServiceStatus
+            ),
         ]
+        self.got: Counter[str] = Counter()  # messages this process received, per key
+        self.backlog: list[tuple[float, int]] = []  # (monotonic time, the recorder's backlog) from its status
         self.pubs = {
             v: bus.Publisher(self.session, topics.CAMERA.key(PREFIX, vehicle=v), CameraCloud) for v in ("alpha", "beta")
         }
@@ -104,9 +109,10 @@ class Rig:
         self.recorder_drain_s = float("nan")
         freeze_startup_heap()  # the observer's heap, like every service's (services/runtime.py)
 
-    def _on(self, _k: str, m: GraspAssignment) -> None:
+    def _on(self, key: str, m: GraspAssignment) -> None:
         t = time.time_ns()
         with self.lock:
+            self.got[key] += 1
             self.plans.append((t, m))
             self.lock.notify_all()
 
@@ -114,6 +120,7 @@ class Rig:
         t = time.time_ns()
         head = _top_level_ints(sample.payload)
         with self.lock:
+            self.got[key] += 1
             if key == topics.PIPE.key(PREFIX):
                 self.pipes[head["stamp"]] = sample.payload
                 self.received[("pipe", head["stamp"])] = t
@@ -128,6 +135,10 @@ class Rig:
         self.pubs[cloud.vehicle].put(cloud.model_copy(update={"stamp": stamp, "seq": self.sent[cloud.vehicle]}))
         self.sent[cloud.vehicle] += 1
         return stamp
+
+    def _on_status(self, _key: str, m: ServiceStatus) -> None:
+        with self.lock:
+            self.backlog.append((time.monotonic(), int(m.counters.get("backlog", 0))))
 
     def source_of(self, plan: GraspAssignment) -> int | None:
         return self.pipe_stamp_of.get(plan.candidates_seq)
@@ -180,8 +191,10 @@ def stream(rig: Rig, clouds: dict[str, list[CameraCloud]], seconds: float, rate:
         for v in ("alpha", "beta"):
             rig.publish(clouds[v][k % len(clouds[v])])
         k += 1
+    t_end = time.monotonic()
     time.sleep(3.0)  # let the last plans arrive (measurement window, not synchronisation)
     with rig.lock:
+        backlog = [b for t, b in rig.backlog if t0 <= t <= t_end]
         for t, p in rig.plans[start_plans:]:
             src = rig.source_of(p)
             if src is not None:
@@ -190,9 +203,13 @@ def stream(rig: Rig, clouds: dict[str, list[CameraCloud]], seconds: float, rate:
     q = max(1, len(lags) // 4)
     first = [lag for _, lag in lags[:q]]
     last = [lag for _, lag in lags[-q:]]
+    qb = max(1, len(backlog) // 4)
     return {
         "frames": 2 * k,
         "plans": len(lags),
+        "backlog_first_quarter_median": statistics.median(backlog[:qb]) if backlog else float("nan"),
+        "backlog_last_quarter_median": statistics.median(backlog[-qb:]) if backlog else float("nan"),
+        "backlog_max": max(backlog, default=-1),
         "lag_first_quarter_median": statistics.median(first) if first else float("nan"),
         "lag_last_quarter_median": statistics.median(last) if last else float("nan"),
     }
@@ -268,8 +285,15 @@ def main() -> None:
     print("median per hop (latency frames):")
     for k, v in breakdown(rig, sent).items():
         print(f"  {k:<32} {v * 1e3:6.1f} ms")
+    print(
+        f"recorder backlog during the stream (messages, from its 1 Hz status): median first quarter "
+        f"{st['backlog_first_quarter_median']:g}, last quarter {st['backlog_last_quarter_median']:g}, "
+        f"max {st['backlog_max']:g}"
+    )
     cam_sent = sum(rig.sent.values())
     cam_rec = sum(n for t, n in counts.items() if t.endswith("/camera/points"))
+    seen = ", ".join(f"{k.split('/', 1)[1]} {counts[k]}/{n}" for k, n in sorted(rig.got.items()))
+    print(f"recorded/received by this process (the recorder may also hold a plan sent as it closed): {seen}")
     print(
         f"recording: {cam_rec} of {cam_sent} camera frames published; "
         f"{sum(counts.values())} messages on {len(counts)} channels; "
