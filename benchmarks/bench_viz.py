@@ -11,8 +11,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +20,7 @@ sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
 
 from factories import camera_cloud, service_status  # noqa: E402
 from helpers_candidates import pipe_candidates  # noqa: E402
+from timing import Table  # noqa: E402
 
 from schemas import topics  # noqa: E402
 from schemas.arrays import PackedPoints  # noqa: E402
@@ -39,18 +38,7 @@ from schemas.messages import (  # noqa: E402
 from services.viz import to_foxglove  # noqa: E402
 
 PREFIX = "twingrasp"
-ROWS: list[tuple[str, str, str, str]] = []
-
-
-def timed(name: str, fn: Callable[[], object], reps: int) -> None:
-    fn()  # warm-up
-    ts = []
-    for _ in range(reps):
-        t = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t)
-    a = np.array(ts) * 1e6
-    ROWS.append((name, f"{np.median(a):.3g}", f"{np.percentile(a, 95):.3g}", f"us (n={reps})"))
+TABLE = Table()
 
 
 def pipe_cloud(n: int) -> PipeCloud:
@@ -113,19 +101,21 @@ def main() -> int:
         ("AgentState 3 hull + 7 links", topics.STATE.key(PREFIX, vehicle="alpha"), agent_state()),
     ]
     for name, key, msg in cases:
-        timed(f"to_foxglove {name}", lambda k=key, m=msg: to_foxglove(k, m, PREFIX), reps)
+        TABLE.timed(f"to_foxglove {name}", lambda k=key, m=msg: to_foxglove(k, m, PREFIX), reps)
         out = to_foxglove(key, msg, PREFIX)
         if out:
-            timed(
-                f"  + json.dumps ({sum(len(json.dumps(v.payload)) for v in out) / 1e3:.1f} kB)",
+            TABLE.timed(
+                f"  + VizMessage.encode, orjson ({sum(len(v.encode()) for v in out) / 1e3:.1f} kB)",
+                lambda k=key, m=msg: [v.encode() for v in to_foxglove(k, m, PREFIX)],
+                reps,
+            )
+            TABLE.timed(
+                f"  + json.dumps instead ({sum(len(json.dumps(v.payload)) for v in out) / 1e3:.1f} kB)",
                 lambda k=key, m=msg: [json.dumps(v.payload) for v in to_foxglove(k, m, PREFIX)],
                 reps,
             )
 
-    w = max(len(r[0]) for r in ROWS)
-    print(f"{'benchmark':<{w}}  {'median':>10}  {'p95':>10}  unit")
-    for name, med, p95, unit in ROWS:
-        print(f"{name:<{w}}  {med:>10}  {p95:>10}  {unit}")
+    TABLE.print()
     return 0
 
 

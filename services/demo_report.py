@@ -7,7 +7,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from schemas.messages import AssignmentStatus, GraspAssignment, PipeModel
+from schemas.messages import AssignmentStatus, PipeModel
+from services.assignment.report import plan_lines
 
 if TYPE_CHECKING:
     from agents.missions import Mission
@@ -29,32 +30,6 @@ def pipe_errors(
     ends = [e.to_numpy() for e in pipe.ends]
     end_err = max(min(float(np.linalg.norm(e - t)) for t in true_ends) for e in ends)
     return {"axis_deg": ang, "axis_m": pos, "radius_m": abs(pipe.radius - radius), "ends_m": end_err}
-
-
-def _plan_lines(plan: GraspAssignment) -> list[str]:
-    lines = [
-        f"plan #{plan.seq}: {plan.status.value} (solver {plan.solver}, solve {plan.solve_seconds * 1e3:.1f} ms, "
-        f"with reach queries {plan.total_seconds * 1e3:.0f} ms)"
-    ]
-    for a in plan.arms:
-        p = a.T_world_grasp.position
-        lines.append(
-            f"  {a.vehicle}/{a.arm}: candidate {a.candidate_id} at {a.axial:.3f} m along the pipe, "
-            f"({p.x:.3f}, {p.y:.3f}, {p.z:.3f}) m, load {a.load_share * 100:.0f}%, "
-            f"manipulability {a.manipulability:.3f}, score {a.score:.2f}"
-        )
-    if plan.margins:
-        lines.append(
-            "  margins: " + "; ".join(f"{m.constraint} {m.value:.3f} m (>= {m.limit:.3f})" for m in plan.margins)
-        )
-    if plan.objective is not None:
-        o = plan.objective
-        lines.append(
-            f"  objective {o.total:.3f} = quality {o.quality:.3f} + load {o.load_sharing:.3f} "
-            f"+ bending {o.bending:.3f} + manipulability {o.manipulability:.3f}"
-        )
-    lines += [f"  why: {r}" for r in plan.reasons]
-    return lines
 
 
 def summary(
@@ -92,7 +67,7 @@ def summary(
         st = ", ".join(f"{s.name} {s.points_out}/{s.points_in} {s.seconds * 1e3:.0f} ms" for s in pipe_cloud.stages)
         lines.append(f"perception ({', '.join(pipe_cloud.sources)}): {st}")
     if shown is not None:
-        lines += _plan_lines(shown)
+        lines += plan_lines(shown)
     if withdrawn_after is not None:
         withdrawn = next(p for _, p in watch.plans if p.status == AssignmentStatus.WITHDRAWN)
         lines.append(

@@ -16,6 +16,7 @@ import sys
 from pathlib import Path
 
 from schemas.messages import AssignmentStatus, GraspAssignment
+from services.assignment.report import plan_lines
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -61,25 +62,4 @@ def run(args: argparse.Namespace) -> int:
 
 def summary(plan: GraspAssignment) -> str:
     """A few human-readable lines about a plan."""
-    lines = [
-        f"status {plan.status.value}; vehicles {', '.join(plan.vehicles) or '-'}"
-        + (f"; missing {', '.join(plan.missing)}" if plan.missing else "")
-        + f"; {plan.solver} {plan.solve_seconds * 1e3:.1f} ms (total {plan.total_seconds * 1e3:.1f} ms)"
-    ]
-    lines += [f"  why: {r}" for r in plan.reasons]
-    for a in plan.arms:
-        p = a.T_world_grasp.position
-        lines.append(
-            f"  {a.vehicle}/{a.arm}: candidate {a.candidate_id} at {a.axial:.3f} m along the pipe, "
-            f"grasp ({p.x:.3f}, {p.y:.3f}, {p.z:.3f}) m world, load share {a.load_share:.2f}, "
-            f"score {a.score:.2f}, manipulability {a.manipulability:.3f}"
-        )
-    for m in plan.margins:
-        lines.append(f"  margin {m.constraint}: {m.value:.3f} (limit {m.limit:.3f}, slack {m.slack:+.3f})")
-    if plan.objective is not None:
-        o = plan.objective
-        lines.append(
-            f"  objective {o.total:.4f} = quality {o.quality:.4f} + manipulability {o.manipulability:.4f} "
-            f"{o.load_sharing:+.4f} load sharing {o.bending:+.4f} bending"
-        )
-    return "\n".join(lines)
+    return "\n".join(plan_lines(plan))

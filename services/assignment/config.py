@@ -5,15 +5,13 @@ Loadable from TOML (``[assignment]`` table or top level) or JSON; unknown keys a
 
 from __future__ import annotations
 
-import json
-import tomllib
 from pathlib import Path
 from typing import Any
 
-import pydantic
 from pydantic import BaseModel, ConfigDict, Field
 
 from services.assignment import ConfigError
+from services.configfile import read_config, validate_config
 
 
 def _default_highs_options() -> dict[str, bool | int | float | str]:
@@ -82,28 +80,9 @@ class AssignmentConfig(BaseModel):
 
 
 def load_config(path: str | Path) -> AssignmentConfig:
-    """Read a TOML or JSON file (by suffix; TOML otherwise). A TOML ``[assignment]`` table is used if present."""
-    p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError(f"cannot read assignment config {p}: {exc}") from None
-    try:
-        data: Any = json.loads(text) if p.suffix.lower() == ".json" else tomllib.loads(text)
-    except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise ConfigError(f"assignment config {p} is not valid {p.suffix or 'TOML'}: {exc}") from None
-    if isinstance(data, dict) and isinstance(data.get("assignment"), dict):
-        data = data["assignment"]
-    return config_from_mapping(data, source=str(p))
+    """Read a TOML or JSON file; settings may sit under ``[assignment]`` (see services/configfile.py)."""
+    return read_config(path, AssignmentConfig, "assignment", ConfigError)
 
 
 def config_from_mapping(data: Any, source: str = "<mapping>") -> AssignmentConfig:
-    if not isinstance(data, dict):
-        raise ConfigError(f"assignment config {source} must be a table/object, got {type(data).__name__}")
-    try:
-        return AssignmentConfig.model_validate(data)
-    except pydantic.ValidationError as exc:
-        problems = "; ".join(
-            f"{'.'.join(str(x) for x in e['loc']) or '<root>'}: {e['msg']}" for e in exc.errors(include_url=False)
-        )
-        raise ConfigError(f"assignment config {source}: {problems}") from None
+    return validate_config(data, AssignmentConfig, "assignment", ConfigError, source)

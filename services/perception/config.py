@@ -6,13 +6,12 @@ the simulated tank (``agents.scene``) and measured in ``benchmarks/bench_percept
 
 from __future__ import annotations
 
-import json
-import tomllib
 from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from services.configfile import read_config
 from services.perception.errors import PerceptionConfigError
 
 _STRICT = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
@@ -191,17 +190,5 @@ PLANE_ONLY = PerceptionConfig.model_validate(
 
 
 def load_config(path: str | Path) -> PerceptionConfig:
-    """Read a PerceptionConfig from a .toml or .json file (missing keys take their defaults)."""
-    p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise PerceptionConfigError(f"cannot read perception config {p}: {exc}") from exc
-    try:
-        data = json.loads(text) if p.suffix.lower() == ".json" else tomllib.loads(text)
-    except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise PerceptionConfigError(f"perception config {p} does not parse: {exc}") from exc
-    try:
-        return PerceptionConfig.model_validate(data)
-    except ValidationError as exc:
-        raise PerceptionConfigError(f"perception config {p} is invalid: {exc}") from exc
+    """Read a PerceptionConfig from a TOML or JSON file (see services/configfile.py)."""
+    return read_config(path, PerceptionConfig, "perception", PerceptionConfigError)

@@ -7,12 +7,11 @@ across) and the thesis' section 3.5 (30 nearest neighbours for the surface proje
 
 from __future__ import annotations
 
-import json
-import tomllib
 from pathlib import Path
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field
 
+from services.configfile import read_config
 from services.planner.errors import ConfigError
 
 
@@ -110,27 +109,8 @@ class PlannerConfig(BaseModel):
 
     @classmethod
     def load(cls, path: str | Path) -> PlannerConfig:
-        """Read a ``.toml`` or ``.json`` file; a TOML file may keep the settings under ``[planner]``."""
-        p = Path(path)
-        try:
-            text = p.read_text(encoding="utf-8")
-        except OSError as exc:
-            raise ConfigError(f"cannot read planner config {p}: {exc}") from exc
-        try:
-            if p.suffix.lower() == ".toml":
-                data = tomllib.loads(text)
-            elif p.suffix.lower() == ".json":
-                data = json.loads(text)
-            else:
-                raise ConfigError(f"planner config {p} must end in .toml or .json")
-        except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
-            raise ConfigError(f"planner config {p} is not valid {p.suffix[1:]}: {exc}") from exc
-        if isinstance(data, dict) and isinstance(data.get("planner"), dict):
-            data = data["planner"]
-        try:
-            return cls.model_validate(data)
-        except ValidationError as exc:
-            raise ConfigError(f"planner config {p} is invalid: {exc}") from exc
+        """Read a TOML or JSON file; settings may sit under ``[planner]`` (see services/configfile.py)."""
+        return read_config(path, cls, "planner", ConfigError)
 
 
 def load_config(path: str | Path) -> PlannerConfig:
