@@ -116,6 +116,8 @@ def dls_batch(
         big = np.max(np.abs(dq), axis=1, keepdims=True)
         dq *= np.minimum(1.0, opt.max_step / np.maximum(big, 1e-12))
         q[idx] = kin.project(q[idx] + dq)
+    if active.any():  # stopped by max_iterations after a step: measure the joints returned, not the ones before
+        pos_err[active], ori_err[active] = pose_errors(T_target[active], kin.fk_batch(q[active]))
     return q, pos_err, ori_err
 
 

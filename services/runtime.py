@@ -20,7 +20,7 @@ import threading
 import time
 from collections import Counter
 from collections.abc import Callable
-from typing import Any, Protocol, TypeVar
+from typing import Any, Generic, Protocol, TypeVar
 
 import zenoh
 
@@ -31,6 +31,7 @@ from services.settings import BusSettings
 
 log = logging.getLogger(__name__)
 M = TypeVar("M", bound=Message)
+T = TypeVar("T")
 
 
 class _Closable(Protocol):
@@ -222,6 +223,63 @@ class Service:
             except zenoh.ZError:
                 log.exception("%s: status publish failed", self.name)
             self.stop_event.wait(self._status_period)
+
+
+class NewestWorker(Generic[T]):
+    """A thread that works on the newest item handed to it, at most once per ``min_interval`` seconds.
+
+    ``offer`` replaces any item not started yet (the replaced one is counted in ``superseded``), so a slow
+    consumer never builds a backlog; ``kick`` runs again on the last item offered (e.g. when a vehicle returns).
+    ``work`` exceptions are the caller's to handle inside ``work``. Close it before what ``work`` publishes on.
+    """
+
+    def __init__(self, name: str, work: Callable[[T], None], stop: threading.Event, min_interval: float = 0.0):
+        self._work = work
+        self._stop = stop
+        self.min_interval = min_interval
+        self._lock = threading.Lock()
+        self._wake = threading.Event()
+        self._item: T | None = None
+        self._pending = False
+        self.superseded = 0
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def offer(self, item: T) -> None:
+        with self._lock:
+            if self._pending:
+                self.superseded += 1
+            self._item, self._pending = item, True
+        self._wake.set()
+
+    def kick(self) -> None:
+        with self._lock:
+            self._pending = self._item is not None
+        self._wake.set()
+
+    def close(self) -> None:
+        """Stop (the stop event must be set) and wait for the item in hand."""
+        self._wake.set()
+        if self._thread.is_alive():
+            self._thread.join(30.0)
+
+    def _run(self) -> None:
+        next_start = 0.0
+        while not self._stop.is_set():
+            if not self._wake.wait(0.5):
+                continue
+            wait = next_start - time.monotonic()
+            if wait > 0 and self._stop.wait(wait):
+                break
+            self._wake.clear()
+            with self._lock:
+                item, pending, self._pending = self._item, self._pending, False
+            if not pending or item is None:
+                continue
+            next_start = time.monotonic() + self.min_interval
+            self._work(item)
 
 
 def freeze_startup_heap() -> None:

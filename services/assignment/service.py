@@ -18,7 +18,7 @@ from schemas.messages import AssignmentStatus, GraspAssignment, GraspCandidates,
 from services import bus
 from services.assignment.config import AssignmentConfig, load_config
 from services.assignment.solver import solve
-from services.runtime import Service
+from services.runtime import NewestWorker, Service
 from services.settings import BusSettings, add_bus_arguments, settings_from_args
 
 NAME = "assignment"
@@ -31,31 +31,25 @@ class AssignmentNode:
         self.reach_timeout = reach_timeout
         self.pub = svc.publisher(topics.PLAN.key(svc.prefix), GraspAssignment)
         self.seq = 0
-        self.newest: GraspCandidates | None = None
         self.plan: GraspAssignment | None = None
         self.planned_vehicles: set[str] = set()  # vehicles of the last optimal plan, kept after a withdrawal
         self.last_optimal: GraspAssignment | None = None
         self.withdrawn_seq: int | None = None  # the optimal plan last withdrawn
         self._lock = threading.Lock()
-        self._wake = threading.Event()
         self.alive = svc.liveliness(self.on_liveliness)
-        self._worker = threading.Thread(target=self._loop, name="assignment:solve", daemon=True)
+        self.worker: NewestWorker[GraspCandidates] = NewestWorker("assignment:solve", self._plan, svc.stop_event)
 
     def start(self) -> None:
-        self._worker.start()
+        self.worker.start()
 
     def close(self) -> None:
-        """Stop solving (the service's stop event is set) and wait, before the publisher closes."""
-        self._wake.set()
-        if self._worker.is_alive():
-            self._worker.join(30.0)
+        """Stop solving and wait, before the publisher closes."""
+        self.worker.close()
 
     # ----------------------------------------------------------------------------------------- inputs
 
     def on_candidates(self, _key: str, candidates: GraspCandidates) -> None:
-        with self._lock:
-            self.newest = candidates
-        self._wake.set()
+        self.worker.offer(candidates)
 
     def on_liveliness(self, name: str, up: bool) -> None:
         expected = set(self.config.expected_vehicles)
@@ -66,7 +60,7 @@ class AssignmentNode:
             self._withdraw(name)
         elif up and name in expected | planned:
             self.svc.degraded_reasons.discard(f"vehicle {name} missing")
-            self._wake.set()  # plan again with the newest candidates
+            self.worker.kick()  # plan again with the newest candidates
 
     def _withdraw(self, name: str) -> None:
         """Publish a withdrawal naming ``name`` when the newest optimal plan needs it and nothing has withdrawn
@@ -124,32 +118,24 @@ class AssignmentNode:
         self.svc.counters[f"plans_{result.status.value}"] += 1
         return result
 
-    def _loop(self) -> None:
-        while not self.svc.stop_event.is_set():
-            if not self._wake.wait(0.5):
-                continue
-            self._wake.clear()
-            with self._lock:
-                candidates = self.newest
-            if candidates is None:
-                continue
-            try:
-                result = self.solve(candidates)
-            except Exception as exc:  # the service keeps serving; the failure shows in its status
-                self.svc.report_error(topics.CANDIDATES.key(self.svc.prefix), exc)
-                continue
-            gone = {a.vehicle for a in result.arms} - self.alive.alive
-            if gone:  # a vehicle vanished while we solved: do not hand out a plan that needs it
-                continue
-            with self._lock:
-                self.plan = result
-                if result.status == AssignmentStatus.OPTIMAL:
-                    self.planned_vehicles = {a.vehicle for a in result.arms}
-                    self.last_optimal = result
-            self.pub.put(result)
-            self.svc.detail = f"plan {result.seq}: {result.status.value}" + (
-                f" ({'; '.join(result.reasons)})" if result.reasons else ""
-            )
+    def _plan(self, candidates: GraspCandidates) -> None:
+        try:
+            result = self.solve(candidates)
+        except Exception as exc:  # the service keeps serving; the failure shows in its status
+            self.svc.report_error(topics.CANDIDATES.key(self.svc.prefix), exc)
+            return
+        gone = {a.vehicle for a in result.arms} - self.alive.alive
+        if gone:  # a vehicle vanished while we solved: do not hand out a plan that needs it
+            return
+        with self._lock:
+            self.plan = result
+            if result.status == AssignmentStatus.OPTIMAL:
+                self.planned_vehicles = {a.vehicle for a in result.arms}
+                self.last_optimal = result
+        self.pub.put(result)
+        self.svc.detail = f"plan {result.seq}: {result.status.value}" + (
+            f" ({'; '.join(result.reasons)})" if result.reasons else ""
+        )
 
     def on_request(self, request: SolveRequest) -> GraspAssignment:
         self.svc.counters["requests"] += 1

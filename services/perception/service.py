@@ -18,7 +18,7 @@ from schemas.messages import CameraCloud, PipeCloud
 from services.perception.config import PerceptionConfig, load_config
 from services.perception.errors import PerceptionError
 from services.perception.pipeline import SelectionMemo, perceive_clouds
-from services.runtime import Service
+from services.runtime import NewestWorker, Service
 from services.settings import BusSettings, add_bus_arguments, settings_from_args
 
 NAME = "perception"
@@ -36,50 +36,33 @@ class PerceptionNode:
         self.svc = svc
         self.config = config
         self.fresh_ns = int(fresh_s * 1e9)
-        self.min_interval = 1.0 / max_rate if max_rate > 0 else 0.0
         self.latest: dict[str, CameraCloud] = {}
         self.memo = SelectionMemo()  # a cloud fused again with the other vehicle's next one is not re-filtered
         self.seq = 0
         self._lock = threading.Lock()
-        self._newest: tuple[str, CameraCloud] | None = None  # the cloud not fused yet, with its key
-        self._wake = threading.Event()
         self.pub = svc.publisher(topics.PIPE.key(svc.prefix), PipeCloud)
-        self._worker = threading.Thread(target=self._loop, name="perception:fuse", daemon=True)
+        self.worker: NewestWorker[tuple[str, CameraCloud]] = NewestWorker(
+            "perception:fuse", self._fuse_newest, svc.stop_event, 1.0 / max_rate if max_rate > 0 else 0.0
+        )
 
     def start(self) -> None:
-        self._worker.start()
+        self.worker.start()
 
     def close(self) -> None:
-        """Stop fusing (the service's stop event is set) and wait, before the publisher closes."""
-        self._wake.set()
-        if self._worker.is_alive():
-            self._worker.join(30.0)
+        """Stop fusing and wait, before the publisher closes."""
+        self.worker.close()
 
     def on_cloud(self, key: str, cloud: CameraCloud) -> None:
         with self._lock:
             self.latest[cloud.vehicle] = cloud
-            if self._newest is not None:
-                self.svc.counters["superseded"] += 1
-            self._newest = (key, cloud)
-        self._wake.set()
+        self.worker.offer((key, cloud))
+        self.svc.counters["superseded"] = self.worker.superseded
 
-    def _loop(self) -> None:
-        next_start = 0.0
-        while not self.svc.stop_event.is_set():
-            if not self._wake.wait(0.5):
-                continue
-            wait = next_start - time.monotonic()
-            if wait > 0 and self.svc.stop_event.wait(wait):
-                break
-            self._wake.clear()
-            with self._lock:
-                newest, self._newest = self._newest, None
-                if newest is None:
-                    continue
-                key, cloud = newest
-                clouds = [c for c in self.latest.values() if abs(cloud.stamp - c.stamp) <= self.fresh_ns]
-            next_start = time.monotonic() + self.min_interval
-            self.fuse(key, clouds)
+    def _fuse_newest(self, newest: tuple[str, CameraCloud]) -> None:
+        key, cloud = newest
+        with self._lock:
+            clouds = [c for c in self.latest.values() if abs(cloud.stamp - c.stamp) <= self.fresh_ns]
+        self.fuse(key, clouds)
 
     def fuse(self, key: str, clouds: list[CameraCloud]) -> None:
         t0 = time.perf_counter()
