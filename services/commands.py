@@ -62,6 +62,12 @@ def add_record_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--split-duration", type=float, help="start a new file after this many seconds")
     p.add_argument("--duration", type=float, help="stop after this many seconds")
     p.add_argument("--no-viz", action="store_true", help="do not write the Foxglove viz channels")
+    p.add_argument(
+        "--viz-rate",
+        type=float,
+        default=5.0,
+        help="draw each key's Foxglove view at most this often [Hz] (plans: always; 0: every message)",
+    )
     p.add_argument("--metadata", action="append", default=[], metavar="KEY=VALUE", help="mission metadata")
     add_bus_arguments(p)
 
@@ -77,6 +83,7 @@ def run_record(args: argparse.Namespace) -> int:
         split_duration=args.split_duration,
         metadata=tuple(_pair(m) for m in args.metadata),
         viz=not args.no_viz,
+        viz_rate=args.viz_rate,
     )
     with Service("recorder", settings) as svc:
         recorder = Recorder(svc.session, settings, options)
@@ -93,6 +100,7 @@ def run_record(args: argparse.Namespace) -> int:
             svc.counters["recorded"] = sum(n for k, n in recorder.sink.counts.items() if k not in own)
             svc.counters["rejected_recorded"] = sum(recorder.sink.rejected.values())
             svc.counters["backlog"] = recorder.backlog
+            svc.counters["viz_skipped"] = recorder.sink.viz_skipped
             if deadline is not None and time.monotonic() >= deadline:
                 break
     total = sum(recorder.sink.counts.values())

@@ -45,6 +45,7 @@ class RecordOptions:
     split_duration: float | None = None  # seconds
     metadata: tuple[tuple[str, str], ...] = ()  # extra mission metadata, e.g. (("mission", "clean"),)
     viz: bool = True  # also write Foxglove views (services.viz) on <prefix>/viz/... channels
+    viz_rate: float = 5.0  # at most this many views a second per source key (plans: every one); 0: all
 
 
 @dataclass
@@ -144,6 +145,8 @@ class McapSink:
         self.counts: dict[str, int] = {}
         self.rejected: dict[str, int] = {}
         self.last_rejection: dict[str, str] = {}
+        self._viz_last: dict[str, int] = {}  # key -> receive time of its last drawn view [ns]
+        self.viz_skipped = 0
         self._lock = threading.Lock()
         self._stream: WriteBehindFile | None = None
         self._writer: Writer | None = None
@@ -202,7 +205,7 @@ class McapSink:
                 publish_time=publish,
                 sequence=seq % 2**32,
             )
-            if message is not None and self.options.viz:
+            if message is not None and self.options.viz and self._viz_due(sample):
                 self._write_viz(sample, message)
             self._dirty = True
             self._bytes += len(sample.payload)
@@ -244,6 +247,21 @@ class McapSink:
         )
         self._ch.channels[ident] = channel_id
         return channel_id
+
+    def _viz_due(self, sample: bus.RawSample) -> bool:
+        """Views are drawn at most ``viz_rate`` times a second per key, by receive time; every plan is drawn.
+
+        The views only restate recorded messages: a 10 Hz candidate stream drawn 5 times a second looks the
+        same in the 3D panel and spares the recorder ~5 ms of work per skipped message."""
+        rate = self.options.viz_rate
+        if rate <= 0 or sample.key.endswith("/assignment/plan"):
+            return True
+        last = self._viz_last.get(sample.key)
+        if last is not None and sample.recv_ns - last < 1e9 / rate:
+            self.viz_skipped += 1
+            return False
+        self._viz_last[sample.key] = sample.recv_ns
+        return True
 
     def _write_viz(self, sample: bus.RawSample, message: Message) -> None:
         """The Foxglove views of a message, on their own channels (log time: the source's receive time)."""

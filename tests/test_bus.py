@@ -218,6 +218,6 @@ def test_newest_worker_skips_to_the_newest_item_and_keeps_its_rate():
     deadline = time.monotonic() + 5
     while len(done) == len(items) and time.monotonic() < deadline:
         time.sleep(0.01)
-    assert [i for i, _ in done][len(items):] == [29]
+    assert [i for i, _ in done][len(items) :] == [29]
     stop.set()
     w.close()

@@ -55,3 +55,23 @@ def test_recorded_viz_channels_validate(tmp_path):
     sink2.write(_sample(topics.PIPE.key("p"), pipe))
     sink2.close()
     assert [m.topic for m in mcapfile.read_messages(tmp_path / "n.mcap")] == [topics.PIPE.key("p")]
+
+
+def test_views_are_drawn_at_most_viz_rate_per_key_and_every_plan(tmp_path):
+    pipe = PipeCloud(
+        stamp=5, sources=("alpha",), source_stamps=(5,), found=True,
+        points=PackedPoints.from_xyz_rgb(np.zeros((3, 3))), stages=(),
+    )  # fmt: skip
+    out = tmp_path / "r.mcap"
+    sink = McapSink(RecordOptions(out=out, viz_rate=2.0), "p")
+    t0 = 1_000_000_000_000
+    for i in range(10):  # 10 Hz for 1 s, by receive time
+        for key, msg in ((topics.PIPE.key("p"), pipe), (topics.STATE.key("p", vehicle="alpha"), agent_state(i))):
+            raw = _sample(key, msg)
+            sink.write(bus.RawSample(raw.key, raw.payload, raw.encoding, t0 + i * 100_000_000, None))
+    sink.close()
+    msgs = list(mcapfile.read_messages(out))
+    assert sum(1 for m in msgs if m.topic == topics.PIPE.key("p")) == 10  # every message is recorded
+    assert sum(1 for m in msgs if m.topic == "p/viz/pipe_cloud") == 2  # at 0 and 0.5 s
+    assert sum(1 for m in msgs if m.topic == "p/viz/vehicles") == 2
+    assert sink.viz_skipped == 16
