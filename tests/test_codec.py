@@ -370,3 +370,22 @@ def test_messages_are_frozen():
     msg = service_status(1)
     with pytest.raises(Exception, match="frozen"):
         msg.seq = 3  # type: ignore[misc]
+
+
+def test_large_decodes_leave_the_garbage_collector_as_they_found_it():
+    import gc
+
+    big = camera_cloud(0, 160, 120)  # ~400 kB: decoded with the collector paused
+    data = codec.encode(big)
+    assert len(data) >= codec.PAUSE_GC_BYTES
+    assert gc.isenabled()
+    assert codec.decode(data, type(big)) == big and gc.isenabled()
+    with pytest.raises(codec.DecodeError):
+        codec.decode(data.replace(b'"schema_version":1', b'"schema_version":9'), type(big))
+    assert gc.isenabled()
+    gc.disable()
+    try:
+        codec.decode(data, type(big))
+        assert not gc.isenabled()  # paused by someone else: left paused
+    finally:
+        gc.enable()

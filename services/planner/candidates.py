@@ -26,15 +26,13 @@ jaw), so a grasp at the edge of the seen side, where the patch is one-sided and 
 
 from __future__ import annotations
 
-import gc
-from collections.abc import Iterator
-from contextlib import contextmanager
 from functools import cache
 
 import numpy as np
 from pydantic import TypeAdapter
 from scipy.spatial import cKDTree
 
+from schemas.codec import paused_gc
 from schemas.geometry import Quaternion, Vector3, matrix_to_xyzw
 from schemas.messages import GraspCandidate, PipeModel, ShapeKind
 from services.planner.config import PlannerConfig
@@ -258,23 +256,6 @@ def candidate_set(
         )
     return _build(pipe, config, d, e_ref, e2, theta_b, u_b, n_bins, K[keep], J[keep], S[keep],
                   centres[keep], np.column_stack([scores[keep], total[keep]])), ""  # fmt: skip
-
-
-@contextmanager
-def paused_gc() -> Iterator[None]:
-    """Pause the cyclic garbage collector while thousands of small frozen models are built.
-
-    They hold no reference cycles, but their allocation triggers collections that cost a few milliseconds
-    per plan (measured: median candidate time 16.5 -> 13.7 ms, p90 22.7 -> 15.9 ms). The previous state is
-    restored even on error.
-    """
-    was = gc.isenabled()
-    gc.disable()
-    try:
-        yield
-    finally:
-        if was:
-            gc.enable()
 
 
 def _build(

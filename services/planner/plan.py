@@ -6,8 +6,9 @@ import time
 
 import numpy as np
 
+from schemas.codec import paused_gc
 from schemas.messages import GraspCandidate, GraspCandidates, ShapeKind
-from services.planner.candidates import candidate_set, paused_gc
+from services.planner.candidates import candidate_set
 from services.planner.config import PlannerConfig
 from services.planner.fit import Method, fit_detailed
 
