@@ -2,8 +2,9 @@
 
 Log time is the receive time, publish time the message's own stamp. A message that does not decode is still
 written, on a channel of its key flagged ``twingrasp.rejected=true``: nothing received is lost. The writer
-flushes at least once a second, so a recorder killed with -9 loses at most the last second (and ``recover``
-salvages the rest).
+flushes at least once a second, and a flush waits for the file's own writer thread (``WriteBehindFile``) to
+hand everything to the OS, so a recorder killed with -9 loses at most its last second (and ``recover`` salvages
+the rest).
 """
 
 from __future__ import annotations
