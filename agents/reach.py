@@ -267,6 +267,50 @@ class _Solved:
     capsules: tuple[tuple[Capsule, ...], tuple[Capsule, ...]] | None = None  # kept from memory when unmoved
 
 
+def _recall(
+    memory: ReachMemory | None,
+    arm_name: str,
+    ids: list[int],
+    T_g: np.ndarray,
+    T_p: np.ndarray,
+    af: _ArmFrames,
+    opt: IKOptions,
+) -> tuple[dict[int, CandidateReach], dict[int, _Solved], np.ndarray]:
+    """From the last answers: unreachable ones still true (by row), reachable ones whose joints still solve the
+    poses (FK-checked), and IK hints (N, 6; NaN rows for none) for the rest."""
+    n = len(ids)
+    known: dict[int, CandidateReach] = {}
+    solved: dict[int, _Solved] = {}
+    hint = np.full((n, 6), np.nan)
+    past = memory.arms.get(arm_name, {}) if memory is not None else {}
+    have = [(i, m) for i, cid in enumerate(ids) if (m := past.get(cid)) is not None]
+    if memory is None or not have:
+        return known, solved, hint
+    rows = np.array([i for i, _ in have])
+    moved_less = _moved_less(np.array([m.T_grasp for _, m in have]), T_g[rows], memory.same_m, memory.same_rad)
+    moved_less &= _moved_less(np.array([m.T_pregrasp for _, m in have]), T_p[rows], memory.same_m, memory.same_rad)
+    for k, (i, m) in enumerate(have):
+        if m.q_grasp is None and moved_less[k]:
+            known[i] = m.result
+    ok_rows = [(i, m) for i, m in have if m.q_grasp is not None and m.q_pregrasp is not None]
+    if ok_rows:
+        q_g = np.array([m.q_grasp for _, m in ok_rows])
+        q_p = np.array([m.q_pregrasp for _, m in ok_rows])
+        idx = np.array([i for i, _ in ok_rows])
+        still, pe = _still_solves(af.kin, q_g, q_p, T_g[idx], T_p[idx], opt, memory.keep_fraction)
+        for j, (i, m) in enumerate(ok_rows):
+            if still[j]:
+                unmoved = np.array_equal(m.T_world_base, af.T_world_base)
+                caps = (m.result.capsules, m.result.pregrasp_capsules) if unmoved else None
+                solved[i] = _Solved(q_g[j], q_p[j], m.result.manipulability, float(pe[j]), caps)
+            else:
+                hint[i] = q_g[j]
+    memory.reused += len(known)
+    memory.verified += len(solved)
+    memory.seeded += int(np.isfinite(hint[:, 0]).sum())
+    return known, solved, hint
+
+
 def arm_reach(
     vehicle: VehicleConfig,
     arm: ArmConfig,
@@ -294,34 +338,7 @@ def arm_reach(
     T_p = af.T_base_world @ query.matrices("pregrasp")
 
     # ---- what the last answer tells: kept unreachable answers, FK-checked reachable ones, IK hints
-    known: dict[int, CandidateReach] = {}
-    solved: dict[int, _Solved] = {}
-    hint = np.full((n, 6), np.nan)
-    past = memory.arms.get(arm.name, {}) if memory is not None else {}
-    have = [(i, m) for i, cid in enumerate(ids) if (m := past.get(cid)) is not None]
-    if memory is not None and have:
-        rows = np.array([i for i, _ in have])
-        moved_less = _moved_less(np.array([m.T_grasp for _, m in have]), T_g[rows], memory.same_m, memory.same_rad)
-        moved_less &= _moved_less(np.array([m.T_pregrasp for _, m in have]), T_p[rows], memory.same_m, memory.same_rad)
-        for k, (i, m) in enumerate(have):
-            if m.q_grasp is None and moved_less[k]:
-                known[i] = m.result
-        ok_rows = [(k, i, m) for k, (i, m) in enumerate(have) if m.q_grasp is not None and m.q_pregrasp is not None]
-        if ok_rows:
-            q_g = np.array([m.q_grasp for _, _, m in ok_rows])
-            q_p = np.array([m.q_pregrasp for _, _, m in ok_rows])
-            idx = np.array([i for _, i, _ in ok_rows])
-            still, pe = _still_solves(kin, q_g, q_p, T_g[idx], T_p[idx], opt, memory.keep_fraction)
-            for j, (_, i, m) in enumerate(ok_rows):
-                if still[j]:
-                    unmoved = np.array_equal(m.T_world_base, af.T_world_base)
-                    caps = (m.result.capsules, m.result.pregrasp_capsules) if unmoved else None
-                    solved[i] = _Solved(q_g[j], q_p[j], m.result.manipulability, float(pe[j]), caps)
-                else:
-                    hint[i] = q_g[j]
-        memory.reused += len(known)
-        memory.verified += len(solved)
-        memory.seeded += int(np.isfinite(hint[:, 0]).sum())
+    known, solved, hint = _recall(memory, arm.name, ids, T_g, T_p, af, opt)
 
     # ---- IK for the rest: grasp, then pre-grasp seeded from the grasp
     skip = np.zeros(n, dtype=bool)
