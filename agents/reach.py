@@ -26,7 +26,6 @@ from agents.body import (
     MOUNTED_LINKS,
     hull_capsules,
     hull_segments,
-    link_capsules_of,
     link_segments,
     segment_distances,
     transform_points,
@@ -35,8 +34,11 @@ from agents.ik import R_FLIP, IKOptions, IKResult, max_reach, pose_errors, solve
 from agents.kinematics import Bravo7Kinematics, from_reported, to_reported
 from agents.reachmap import ReachMap, ReachMapSpec, load_or_build
 from agents.vehicle import ArmConfig, VehicleConfig, VehicleModelError
-from schemas.geometry import Capsule, Pose, Vector3
+from schemas.arrays import PackedPoints
+from schemas.geometry import Pose, Vector3
 from schemas.messages import (
+    GRASP,
+    PREGRASP,
     ArmAssignment,
     ArmReach,
     CandidateReach,
@@ -44,6 +46,7 @@ from schemas.messages import (
     ReachQuery,
     ReachReport,
     TaskPhase,
+    pack_links,
 )
 
 REACH_IK = IKOptions(random_seeds=4, max_iterations=50)
@@ -194,6 +197,7 @@ class _Remembered:
     q_grasp: np.ndarray | None  # URDF joints of a reachable answer
     q_pregrasp: np.ndarray | None
     T_world_base: np.ndarray  # (4, 4) where the arm base was (the capsules are in the world frame)
+    segments: np.ndarray | None  # (2, L, 2, 3) link cores at grasp and pre-grasp, world, of a reachable answer
 
 
 @dataclass
@@ -264,7 +268,7 @@ class _Solved:
     q_pregrasp: np.ndarray
     manipulability: float
     position_error: float
-    capsules: tuple[tuple[Capsule, ...], tuple[Capsule, ...]] | None = None  # kept from memory when unmoved
+    segments: np.ndarray | None = None  # (2, L, 2, 3) link cores at grasp and pre-grasp, world; kept when unmoved
 
 
 def _recall(
@@ -301,8 +305,8 @@ def _recall(
         for j, (i, m) in enumerate(ok_rows):
             if still[j]:
                 unmoved = np.array_equal(m.T_world_base, af.T_world_base)
-                caps = (m.result.capsules, m.result.pregrasp_capsules) if unmoved else None
-                solved[i] = _Solved(q_g[j], q_p[j], m.result.manipulability, float(pe[j]), caps)
+                segments = m.segments if unmoved else None
+                solved[i] = _Solved(q_g[j], q_p[j], m.result.manipulability, float(pe[j]), segments)
             else:
                 hint[i] = q_g[j]
     memory.reused += len(known)
@@ -390,12 +394,8 @@ def arm_reach(
                 )
                 del solved[i]
                 continue
-            if solved[i].capsules is None:
-                prefix = f"{vehicle.name}/{arm.name}/"
-                solved[i].capsules = (
-                    link_capsules_of(world[k], arm.link_radius, prefix),
-                    link_capsules_of(world[half + k], arm.link_radius, prefix),
-                )
+            if solved[i].segments is None:
+                solved[i].segments = np.stack([world[k], world[half + k]])
     results = []
     for i, cid in enumerate(ids):
         if i in known:
@@ -404,7 +404,6 @@ def arm_reach(
             results.append(failed[i])
         else:
             s_i = solved[i]
-            assert s_i.capsules is not None
             results.append(
                 CandidateReach(
                     candidate_id=cid,
@@ -413,8 +412,6 @@ def arm_reach(
                     pregrasp_joints=tuple(to_reported(s_i.q_pregrasp, arm.zero_offsets).tolist()),  # type: ignore[arg-type]
                     manipulability=s_i.manipulability,
                     position_error=s_i.position_error,
-                    capsules=s_i.capsules[0],
-                    pregrasp_capsules=s_i.capsules[1],
                 )
             )
     if memory is not None:
@@ -426,10 +423,33 @@ def arm_reach(
                 np.asarray(solved[i].q_grasp) if r.reachable else None,
                 np.asarray(solved[i].q_pregrasp) if r.reachable else None,
                 af.T_world_base,
+                solved[i].segments if r.reachable else None,
             )
             for i, (cid, r) in enumerate(zip(ids, results, strict=True))
         }
-    return ArmReach(arm=arm.name, shoulder=shoulder, reach=reach, results=tuple(results))
+    reachable = [i for i, r in enumerate(results) if r.reachable]
+    return ArmReach(
+        arm=arm.name,
+        shoulder=shoulder,
+        reach=reach,
+        results=tuple(results),
+        link_names=tuple(f"{vehicle.name}/{arm.name}/{name}" for name, _, _ in LINKS),
+        links=_links_of([ids[i] for i in reachable], [solved[i].segments for i in reachable], arm.link_radius),
+    )
+
+
+def _links_of(ids: list[int], segments: list[np.ndarray | None], radius: float) -> PackedPoints:
+    """ArmReach.links from each reachable answer's (2, L, 2, 3) link cores."""
+    if not ids:
+        z = np.zeros(0)
+        return pack_links(z, z, z, np.zeros((0, 3)), np.zeros((0, 3)), z)
+    seg = np.stack([s for s in segments if s is not None])  # (M, 2, L, 2, 3)
+    m, _, n_links = seg.shape[:3]
+    cid = np.repeat(np.asarray(ids), 2 * n_links)
+    phase = np.tile(np.repeat([GRASP, PREGRASP], n_links), m)
+    link = np.tile(np.arange(n_links), 2 * m)
+    flat = seg.reshape(-1, 2, 3)
+    return pack_links(cid, phase, link, flat[:, 0], flat[:, 1], np.full(flat.shape[0], radius))
 
 
 def _pruned(what: str) -> str:

@@ -326,7 +326,7 @@ class ReachQuery(Message):
 
 
 class CandidateReach(BaseModel):
-    """Whether one arm reaches one candidate, and the arm's body there."""
+    """Whether one arm reaches one candidate (its body there is in ``ArmReach.links``)."""
 
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
@@ -336,9 +336,24 @@ class CandidateReach(BaseModel):
     pregrasp_joints: tuple[float, ...] = Field(default=(), description="joint solution at the pre-grasp [rad]")
     manipulability: float = Field(default=0.0, ge=0, description="Yoshikawa measure at the grasp solution")
     position_error: float = Field(default=0.0, ge=0, description="IK residual at the grasp [m]")
-    capsules: tuple[Capsule, ...] = Field(default=(), description="arm link capsules at the grasp, world")
-    pregrasp_capsules: tuple[Capsule, ...] = Field(default=(), description="arm link capsules at the pre-grasp")
     reason: str = Field(default="", description="when not reachable: why, with numbers")
+
+
+LINK_DTYPE = np.dtype(
+    [("candidate_id", "<u4"), ("phase", "u1"), ("link", "u1")]
+    + [(f, "<f8") for f in ("ax", "ay", "az", "bx", "by", "bz", "radius")]
+)
+GRASP, PREGRASP = 0, 1  # LINK_DTYPE phase
+
+
+def pack_links(candidate_id: np.ndarray, phase: np.ndarray, link: np.ndarray, a: np.ndarray, b: np.ndarray,
+               radius: np.ndarray) -> PackedPoints:  # fmt: skip
+    """Link capsule records (see ``ArmReach.links``) from columns: ids, phases, link indices (R,), ends (R, 3)."""
+    rec = np.zeros(len(candidate_id), dtype=LINK_DTYPE)
+    rec["candidate_id"], rec["phase"], rec["link"], rec["radius"] = candidate_id, phase, link, radius
+    for k, f in enumerate("xyz"):
+        rec[f"a{f}"], rec[f"b{f}"] = a[:, k], b[:, k]
+    return PackedPoints.of_records(rec)
 
 
 class ArmReach(BaseModel):
@@ -350,6 +365,46 @@ class ArmReach(BaseModel):
     shoulder: Vector3 = Field(description="shoulder joint centre, world [m]")
     reach: float = Field(ge=0, description="largest shoulder-to-tool-point distance [m]")
     results: tuple[CandidateReach, ...] = Field(description="one per candidate asked about")
+    link_names: tuple[str, ...] = Field(default=(), description="names of the arm's link capsules, by index")
+    links: PackedPoints | None = Field(
+        default=None,
+        description="the arm's link capsules at every reachable answer, world frame, one record per capsule: "
+        "candidate_id uint32, phase uint8 (0 at the grasp, 1 at the pre-grasp), link uint8 (index into "
+        "link_names), ax/ay/az and bx/by/bz (ends of the core segment) [m] and radius [m] float64",
+    )
+
+    @model_validator(mode="after")
+    def _check_links(self) -> ArmReach:
+        if self.links is None:
+            return self
+        rec = self.links.to_records()
+        missing = [n for n in LINK_DTYPE.names or () if n not in (rec.dtype.names or ())]
+        if missing:
+            raise ValueError(f"links lack the fields {missing}")
+        values = np.column_stack([rec[f].astype(np.float64) for f in ("ax", "ay", "az", "bx", "by", "bz", "radius")])
+        if not np.isfinite(values).all():
+            raise ValueError(f"link capsules of arm {self.arm!r} are not finite")
+        if (rec["radius"] < 0).any():
+            raise ValueError(f"a link capsule of arm {self.arm!r} has a negative radius")
+        if rec.size and (int(rec["link"].max()) >= len(self.link_names) or int(rec["phase"].max()) > PREGRASP):
+            raise ValueError(f"link records of arm {self.arm!r} name a link or phase it does not have")
+        return self
+
+    def capsules(self, candidate_id: int) -> tuple[tuple[Capsule, ...], tuple[Capsule, ...]]:
+        """The named link capsules of one candidate's answer at the grasp and at the pre-grasp."""
+        out: tuple[list[Capsule], list[Capsule]] = ([], [])
+        if self.links is not None:
+            rec = self.links.to_records()
+            for r in rec[rec["candidate_id"] == candidate_id]:
+                out[int(r["phase"])].append(
+                    Capsule(
+                        name=self.link_names[int(r["link"])],
+                        a=Vector3(x=float(r["ax"]), y=float(r["ay"]), z=float(r["az"])),
+                        b=Vector3(x=float(r["bx"]), y=float(r["by"]), z=float(r["bz"])),
+                        radius=float(r["radius"]),
+                    )
+                )
+        return tuple(out[0]), tuple(out[1])
 
 
 class ReachReport(Message):

@@ -35,6 +35,7 @@ def check_plan(cands: GraspCandidates, reports: list[ReachReport], cfg: Assignme
             gap = abs(by_id[a.candidate_id].axial - by_id[b.candidate_id].axial)
             assert gap >= cfg.min_grasp_separation - 1e-9
     reach = {(r.vehicle, a.arm): {c.candidate_id: c for c in a.results} for r in reports for a in r.arms}
+    arm_reach = {(r.vehicle, a.arm): a for r in reports for a in r.arms}
     body: dict[str, CapsuleArray] = {r.vehicle: CapsuleArray.of(r.hull) for r in reports}
     for a in plan.arms:
         res = reach[(a.vehicle, a.arm)][a.candidate_id]
@@ -42,7 +43,9 @@ def check_plan(cands: GraspCandidates, reports: list[ReachReport], cfg: Assignme
         assert a.grasp_joints == res.grasp_joints and a.pregrasp_joints == res.pregrasp_joints
         assert a.T_world_grasp == by_id[a.candidate_id].T_frame_grasp
         assert a.T_world_pregrasp == by_id[a.candidate_id].T_frame_pregrasp
-        body[a.vehicle] = body[a.vehicle].concat(CapsuleArray.of(res.capsules + res.pregrasp_capsules))
+        at_grasp, at_pregrasp = arm_reach[(a.vehicle, a.arm)].capsules(a.candidate_id)
+        assert at_grasp and at_pregrasp
+        body[a.vehicle] = body[a.vehicle].concat(CapsuleArray.of(at_grasp + at_pregrasp))
     names = list(body)
     for x, v in enumerate(names):
         for w in names[x + 1 :]:
@@ -238,8 +241,8 @@ def test_clearance_best_achievable_is_reported():
         for y in rb.results:
             both = x.reachable and y.reachable and x.candidate_id != y.candidate_id
             if both and abs(p.axial[x.candidate_id] - p.axial[y.candidate_id]) >= 0.2:
-                A = hull_a.concat(CapsuleArray.of(x.capsules + x.pregrasp_capsules))
-                B = hull_b.concat(CapsuleArray.of(y.capsules + y.pregrasp_capsules))
+                A = hull_a.concat(CapsuleArray.of(sum(ra.capsules(x.candidate_id), ())))
+                B = hull_b.concat(CapsuleArray.of(sum(rb.capsules(y.candidate_id), ())))
                 best = max(best, min_distance(A, B))
     assert 0.0 < best < 0.5 and p.hull_hull[0, 1] > 0.5, best
     why = _only(solve(cands, reports, cfg))

@@ -16,7 +16,9 @@ from schemas import codec
 from schemas.arrays import PackedPoints
 from schemas.geometry import Capsule, Pose, Quaternion, Vector3, matrix_to_xyzw, xyzw_to_matrix
 from schemas.messages import (
+    GRASP,
     MESSAGE_TYPES,
+    PREGRASP,
     ArmAssignment,
     ArmReach,
     AssignmentStatus,
@@ -36,6 +38,7 @@ from schemas.messages import (
     ShapeKind,
     SolveRequest,
     StageReport,
+    pack_links,
 )
 
 finite = st.floats(-1e6, 1e6, allow_nan=False, allow_infinity=False)
@@ -129,12 +132,28 @@ def reach_reports(draw: st.DrawFn) -> ReachReport:
             reachable=draw(st.booleans()),
             grasp_joints=tuple(draw(st.lists(finite, max_size=6))),
             manipulability=draw(st.floats(0, 1)),
-            capsules=tuple(draw(st.lists(capsules(), max_size=2))),
             reason=draw(st.text(max_size=20)),
         )
         for i in range(draw(st.integers(0, 3)))
     )
-    arm = ArmReach(arm=draw(names), shoulder=draw(vectors()), reach=draw(st.floats(0, 2)), results=results)
+    caps = [
+        (r.candidate_id, draw(st.sampled_from([GRASP, PREGRASP])), draw(capsules())) for r in results if r.reachable
+    ]
+    arm = ArmReach(
+        arm=draw(names),
+        shoulder=draw(vectors()),
+        reach=draw(st.floats(0, 2)),
+        results=results,
+        link_names=tuple(c.name for _, _, c in caps),
+        links=pack_links(
+            np.array([i for i, _, _ in caps]),
+            np.array([ph for _, ph, _ in caps]),
+            np.arange(len(caps)),
+            np.array([c.a.to_numpy() for _, _, c in caps]).reshape(-1, 3),
+            np.array([c.b.to_numpy() for _, _, c in caps]).reshape(-1, 3),
+            np.array([c.radius for _, _, c in caps]),
+        ),
+    )
     return ReachReport(
         stamp=draw(stamps),
         vehicle=draw(names),
@@ -389,3 +408,30 @@ def test_large_decodes_leave_the_garbage_collector_as_they_found_it():
         assert not gc.isenabled()  # paused by someone else: left paused
     finally:
         gc.enable()
+
+
+@pytest.mark.parametrize(
+    ("change", "problem"),
+    [
+        ({"ax": np.nan}, "link capsules of arm 'bravo' are not finite"),
+        ({"radius": -0.1}, "negative radius"),
+        ({"link": 3}, "name a link or phase it does not have"),
+        ({"phase": 2}, "name a link or phase it does not have"),
+    ],
+)
+def test_bad_link_capsules_in_a_reach_report_are_refused(change, problem):
+    from schemas.messages import ArmReach, ReachReport
+
+    one = np.zeros(1)
+    cols = {"ax": one, "radius": one + 0.05, "link": one.astype(int), "phase": one.astype(int)}
+    cols.update({k: np.array([v]) for k, v in change.items()})
+    a = np.column_stack([cols["ax"], one, one])
+    links = pack_links(np.array([4]), cols["phase"], cols["link"], a, np.ones((1, 3)), cols["radius"])
+    arm = ArmReach.model_construct(
+        arm="bravo", shoulder=Vector3(x=0, y=0, z=0), reach=0.8, results=(), link_names=("a", "b", "c"), links=links
+    )
+    report = ReachReport.model_construct(
+        vehicle="alpha", candidates_seq=0, T_world_vehicle=Pose.identity(), arms=(arm,), hull=()
+    )
+    with pytest.raises(codec.ValidationFailed, match=re.escape(problem)):
+        codec.decode(report.model_dump_json().encode(), ReachReport)

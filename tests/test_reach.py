@@ -165,7 +165,9 @@ def test_default_scene_each_arm_reaches_its_load_sharing_point(rmap: ReachMap, s
         cid = next(c.id for c in scene_candidates.candidates if abs(c.axial - s) < 1e-6 and c.angle == 0.0)
         res = next(r for r in reports[name].arms[0].results if r.candidate_id == cid)
         assert res.reachable, res.reason
-        pick[name] = reports[name].hull + res.capsules + res.pregrasp_capsules
+        at_grasp, at_pregrasp = reports[name].arms[0].capsules(cid)
+        assert len(at_grasp) == len(at_pregrasp) == len(reports[name].arms[0].link_names)
+        pick[name] = reports[name].hull + at_grasp + at_pregrasp
     gap, _, _ = capsule_clearance(pick["alpha"], pick["beta"])
     assert gap >= 0.5
 
@@ -189,7 +191,7 @@ def test_reported_joints_put_the_tool_on_the_grasp(rmap: ReachMap) -> None:
             T = T_world_base @ KIN.fk(q)
             assert np.linalg.norm(T[:3, 3] - pose.position.to_numpy()) < 1e-3
             assert abs(abs(T[:3, 2] @ pose.to_matrix()[:3, 2]) - 1.0) < 1e-4
-        jaw = r.capsules[-1]
+        jaw = report.arms[0].capsules(r.candidate_id)[0][-1]
         assert jaw.name.endswith("link_jaw") and np.allclose(
             jaw.b.to_numpy(), c.T_frame_grasp.position.to_numpy(), atol=1e-3
         )

@@ -13,7 +13,7 @@ from functools import cached_property
 
 import numpy as np
 
-from schemas.messages import CandidateReach, GraspCandidates, ObjectiveTerms, ReachReport
+from schemas.messages import ArmReach, CandidateReach, GraspCandidates, ObjectiveTerms, ReachReport
 from services.assignment import InputError
 from services.assignment.clearance import CapsuleArray, segment_distances, set_distances
 from services.assignment.config import AssignmentConfig
@@ -233,7 +233,7 @@ def build_problem(candidates: GraspCandidates, reports: Sequence[ReachReport], c
                 if ci is not None:
                     row[ci] = res
             results.append(row)
-            links.append(_links(row))
+            links.append(_links(a, row, index))
     k = len(arms)
     reachable = np.array([[r is not None and r.reachable for r in row] for row in results], dtype=bool)
     reachable = reachable.reshape(k, n)
@@ -283,25 +283,22 @@ def _min_pair(A: CapsuleArray, B: CapsuleArray) -> float:
     return float(d.min())
 
 
-def _links(row: list[CandidateReach | None]) -> ArmLinks:
-    """Pack the grasp + pre-grasp link capsules of every reachable candidate into padded arrays."""
-    n = len(row)
-    sets = [(r.capsules + r.pregrasp_capsules) if r is not None and r.reachable else () for r in row]
-    m = max((len(s) for s in sets), default=0)
+def _links(arm: ArmReach, row: list[CandidateReach | None], index: dict[int, int]) -> ArmLinks:
+    """The grasp + pre-grasp link capsules of every reachable candidate as padded (N, 2L) arrays."""
+    n, n_links = len(row), len(arm.link_names)
+    m = 2 * n_links
     a = np.zeros((n, m, 3))
     b = np.zeros((n, m, 3))
     rad = np.zeros((n, m))
     valid = np.zeros((n, m), dtype=bool)
-    flat = [(x.a.x, x.a.y, x.a.z, x.b.x, x.b.y, x.b.z, x.radius) for caps in sets for x in caps]
-    if flat:
-        counts = np.array([len(caps) for caps in sets])
-        rows = np.repeat(np.arange(n), counts)
-        slots = np.arange(len(flat)) - np.repeat(np.cumsum(counts) - counts, counts)
-        v = np.array(flat, dtype=float)
-        a[rows, slots] = v[:, 0:3]
-        b[rows, slots] = v[:, 3:6]
-        rad[rows, slots] = v[:, 6]
+    if arm.links is not None and arm.links.count:
+        rec = arm.links.to_records()
+        ci = np.array([index.get(int(c), -1) for c in rec["candidate_id"]])
+        keep = ci >= 0
+        keep[keep] = [row[c] is not None and row[c].reachable for c in ci[keep]]  # type: ignore[union-attr]
+        rows, slots = ci[keep], (rec["phase"][keep].astype(int) * n_links + rec["link"][keep].astype(int))
+        a[rows, slots] = np.column_stack([rec["ax"][keep], rec["ay"][keep], rec["az"][keep]])
+        b[rows, slots] = np.column_stack([rec["bx"][keep], rec["by"][keep], rec["bz"][keep]])
+        rad[rows, slots] = rec["radius"][keep]
         valid[rows, slots] = True
-    if not (np.isfinite(a).all() and np.isfinite(b).all() and np.isfinite(rad).all()):
-        raise InputError("a reach report holds non-finite capsule coordinates")
     return ArmLinks(a, b, rad, valid)

@@ -15,6 +15,8 @@ import numpy as np
 
 from schemas.geometry import Capsule, Pose, Vector3
 from schemas.messages import (
+    GRASP,
+    PREGRASP,
     ArmReach,
     CandidateReach,
     GraspCandidate,
@@ -23,6 +25,7 @@ from schemas.messages import (
     PipeModel,
     ReachReport,
     ShapeKind,
+    pack_links,
 )
 
 UPPER_ARM = 0.29  # [m] shoulder to elbow
@@ -143,6 +146,7 @@ def make_report(
     for k, off in enumerate(offsets):
         shoulder = p_v + R @ np.array([0.74, off, 0.55])
         results = []
+        links: list[tuple[int, int, int, np.ndarray, np.ndarray, float]] = []
         for c in candidates.candidates:
             g = c.T_frame_grasp.position.to_numpy()
             pg = c.T_frame_pregrasp.position.to_numpy()
@@ -153,16 +157,12 @@ def make_report(
             if at_grasp is None or at_pre is None or dropped:
                 results.append(CandidateReach(candidate_id=c.id, reachable=False, reason="wrist out of reach"))
                 continue
-            caps = []
-            for tag, tool, (elbow, _q2, _) in (("g", g, at_grasp), ("p", pg, at_pre)):
+            for phase, tool, (elbow, _q2, _) in ((GRASP, g, at_grasp), (PREGRASP, pg, at_pre)):
                 wrist = tool - JAW * ap
-                caps.append(
-                    (
-                        _capsule(f"upper_{tag}", shoulder, elbow, link_radius),
-                        _capsule(f"fore_{tag}", elbow, wrist, link_radius),
-                        _capsule(f"jaw_{tag}", wrist, tool, link_radius * 0.8),
-                    )
-                )
+                for link, (a, b, r) in enumerate(
+                    ((shoulder, elbow, link_radius), (elbow, wrist, link_radius), (wrist, tool, link_radius * 0.8))
+                ):
+                    links.append((c.id, phase, link, a, b, r))
             d = g - shoulder
             joints = (float(np.arctan2(d[1], d[0])), 0.5, float(at_grasp[1]), 0.0, 0.3, float(c.angle))
             pre_joints = (joints[0], 0.5, float(at_pre[1]), 0.0, 0.3, float(c.angle))
@@ -174,8 +174,6 @@ def make_report(
                     pregrasp_joints=pre_joints,
                     manipulability=float(UPPER_ARM * FOREARM * abs(np.sin(at_grasp[1]))),
                     position_error=0.0,
-                    capsules=caps[0],
-                    pregrasp_capsules=caps[1],
                 )
             )
         arm_reports.append(
@@ -184,6 +182,15 @@ def make_report(
                 shoulder=Vector3.of(shoulder),
                 reach=UPPER_ARM + FOREARM + JAW,
                 results=tuple(results),
+                link_names=("upper", "fore", "jaw"),
+                links=pack_links(
+                    np.array([x[0] for x in links]),
+                    np.array([x[1] for x in links]),
+                    np.array([x[2] for x in links]),
+                    np.array([x[3] for x in links]).reshape(-1, 3),
+                    np.array([x[4] for x in links]).reshape(-1, 3),
+                    np.array([x[5] for x in links]),
+                ),
             )
         )
     return ReachReport(
