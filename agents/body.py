@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from agents.vehicle import HullConfig
-from schemas.geometry import Capsule, Vector3
+from schemas.geometry import Capsule, Vector3, segment_distances
 
 # (name, start, end): indices into the FK frames (-1: the mount point on the yaw axis at the mounting face)
 LINKS: tuple[tuple[str, int, int], ...] = (
@@ -71,40 +71,11 @@ def link_capsules(
     frames: np.ndarray, T_world_armbase: np.ndarray, radius: float, prefix: str = ""
 ) -> tuple[Capsule, ...]:
     """One configuration's FK frames (8, 4, 4) -> its link capsules in the world frame."""
-    return link_capsules_of(transform_points(T_world_armbase, link_segments(frames[None])[0]), radius, prefix)
-
-
-def link_capsules_of(seg: np.ndarray, radius: float, prefix: str = "") -> tuple[Capsule, ...]:
-    """One configuration's link cores (L, 2, 3), world frame -> its named link capsules."""
+    seg = transform_points(T_world_armbase, link_segments(frames[None])[0])
     return tuple(
         Capsule(name=f"{prefix}{name}", a=Vector3.of(s[0]), b=Vector3.of(s[1]), radius=radius)
         for (name, _, _), s in zip(LINKS, seg, strict=True)
     )
-
-
-def segment_distances(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
-    """Shortest distances between segments p0-p1 and q0-q1, all (..., 3) broadcast -> (...) [m].
-
-    Closest points of two segments as in Ericson, Real-Time Collision Detection, 5.1.9, vectorised.
-    """
-    d1, d2, r = p1 - p0, q1 - q0, p0 - q0
-    a = np.sum(d1 * d1, axis=-1)
-    e = np.sum(d2 * d2, axis=-1)
-    f = np.sum(d2 * r, axis=-1)
-    c = np.sum(d1 * r, axis=-1)
-    b = np.sum(d1 * d2, axis=-1)
-    eps = 1e-12
-    denom = a * e - b * b
-    s = np.where(denom > eps, np.clip((b * f - c * e) / np.maximum(denom, eps), 0.0, 1.0), 0.0)
-    s = np.where(a > eps, s, 0.0)
-    t = np.where(e > eps, (b * s + f) / np.maximum(e, eps), 0.0)
-    # t outside [0, 1]: clamp and recompute s
-    t_c = np.clip(t, 0.0, 1.0)
-    s = np.where((t != t_c) & (a > eps), np.clip((t_c * b - c) / np.maximum(a, eps), 0.0, 1.0), s)
-    t = t_c
-    cp = p0 + d1 * s[..., None]
-    cq = q0 + d2 * t[..., None]
-    return np.linalg.norm(cp - cq, axis=-1)
 
 
 def capsule_array(capsules: tuple[Capsule, ...]) -> tuple[np.ndarray, np.ndarray]:

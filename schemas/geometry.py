@@ -162,3 +162,56 @@ def matrix_to_xyzw(R: np.ndarray) -> np.ndarray:
         q = np.array([(R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s, (R[1, 0] - R[0, 1]) / s])
     q = q / np.linalg.norm(q)
     return q if q[3] >= 0 else -q
+
+
+_POINT_EPS = 1e-18  # squared length below which a segment is a point [m^2]
+
+
+def segment_distances(p1: np.ndarray, q1: np.ndarray, p2: np.ndarray, q2: np.ndarray) -> np.ndarray:
+    """Distance between segments p1-q1 and p2-q2; inputs (..., 3) broadcastable, output (...) float64.
+
+    Closest points of two segments as in Ericson, Real-Time Collision Detection (2005), section 5.1.9,
+    vectorised; (nearly) parallel pairs take the best of the four end-to-segment distances instead."""
+    p1, q1, p2, q2 = (np.asarray(v, dtype=float) for v in (p1, q1, p2, q2))
+    d1 = q1 - p1
+    d2 = q2 - p2
+    r = p1 - p2
+    a = np.einsum("...i,...i->...", d1, d1)
+    e = np.einsum("...i,...i->...", d2, d2)
+    f = np.einsum("...i,...i->...", d2, r)
+    c = np.einsum("...i,...i->...", d1, r)
+    b = np.einsum("...i,...i->...", d1, d2)
+    a, e, f, c, b = np.broadcast_arrays(a, e, f, c, b)
+    a_ok = a > _POINT_EPS
+    e_ok = e > _POINT_EPS
+    safe_a = np.where(a_ok, a, 1.0)
+    safe_e = np.where(e_ok, e, 1.0)
+    denom = a * e - b * b
+    # General case: closest points of the infinite lines, s clamped (parallel lines: s = 0) ...
+    parallel = denom <= 1e-12 * np.maximum(a * e, _POINT_EPS)
+    s = np.clip(np.where(parallel, 0.0, (b * f - c * e) / np.where(parallel, 1.0, denom)), 0.0, 1.0)
+    t = (b * s + f) / safe_e
+    # ... then t out of [0, 1]: clamp t and recompute s for the clamped t.
+    s = np.where(t < 0.0, np.clip(-c / safe_a, 0.0, 1.0), np.where(t > 1.0, np.clip((b - c) / safe_a, 0.0, 1.0), s))
+    t = np.clip(t, 0.0, 1.0)
+    # Degenerate segments (points): first a point, second a point, both points.
+    s = np.where(~a_ok, 0.0, np.where(~e_ok, np.clip(-c / safe_a, 0.0, 1.0), s))
+    t = np.where(~e_ok, 0.0, np.where(~a_ok, np.clip(f / safe_e, 0.0, 1.0), t))
+    c1 = p1 + d1 * s[..., None]
+    c2 = p2 + d2 * t[..., None]
+    dist = np.linalg.norm(c1 - c2, axis=-1)
+    if parallel.any():
+        # (Nearly) parallel: the line solution is ill-conditioned, and s = 0 misses segments that converge on a
+        # shared end. The closest pair then has an end of one segment in it: take the best of the four.
+        ends = np.minimum(
+            np.minimum(_to_segment(p1, p2, d2, safe_e), _to_segment(q1, p2, d2, safe_e)),
+            np.minimum(_to_segment(p2, p1, d1, safe_a), _to_segment(q2, p1, d1, safe_a)),
+        )
+        dist = np.where(parallel & a_ok & e_ok, np.minimum(dist, ends), dist)
+    return dist
+
+
+def _to_segment(x: np.ndarray, p: np.ndarray, d: np.ndarray, dd: np.ndarray) -> np.ndarray:
+    """Distance from points x to the segments p + t d, t in [0, 1] (``dd`` = d . d, nonzero)."""
+    t = np.clip(np.einsum("...i,...i->...", x - p, d) / dd, 0.0, 1.0)
+    return np.linalg.norm(x - (p + d * t[..., None]), axis=-1)

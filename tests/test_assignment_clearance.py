@@ -53,6 +53,10 @@ def test_segment_distance_matches_brute_force(p1, q1, p2, q2, kind):
 def test_known_cases():
     z = np.zeros(3)
     ex, ey, ez = np.eye(3)
+    # nearly parallel segments meeting at an end (found by the property test): 0, either way round
+    tilt = np.array([0.0, 0.0, 1.192092896e-07])
+    assert segment_distances(z, ex, tilt, ex) == 0.0 and segment_distances(tilt, ex, z, ex) == 0.0
+    assert segment_distances(ex, z, tilt, ex) == 0.0
     # parallel, offset 1 along y, overlapping in x
     assert segment_distances(z, ex, ey, ey + ex) == pytest.approx(1.0)
     # crossing at the middle

@@ -13,9 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from schemas.geometry import Capsule
-
-_EPS = 1e-18  # squared length below which a segment is a point [m^2]
+from schemas.geometry import Capsule, segment_distances
 
 
 @dataclass(frozen=True)
@@ -48,38 +46,6 @@ class CapsuleArray:
             np.concatenate([self.b, other.b]),
             np.concatenate([self.r, other.r]),
         )
-
-
-def segment_distances(p1: np.ndarray, q1: np.ndarray, p2: np.ndarray, q2: np.ndarray) -> np.ndarray:
-    """Distance between segments p1-q1 and p2-q2; inputs (..., 3) broadcastable, output (...) float64."""
-    p1, q1, p2, q2 = (np.asarray(v, dtype=float) for v in (p1, q1, p2, q2))
-    d1 = q1 - p1
-    d2 = q2 - p2
-    r = p1 - p2
-    a = np.einsum("...i,...i->...", d1, d1)
-    e = np.einsum("...i,...i->...", d2, d2)
-    f = np.einsum("...i,...i->...", d2, r)
-    c = np.einsum("...i,...i->...", d1, r)
-    b = np.einsum("...i,...i->...", d1, d2)
-    a, e, f, c, b = np.broadcast_arrays(a, e, f, c, b)
-    a_ok = a > _EPS
-    e_ok = e > _EPS
-    safe_a = np.where(a_ok, a, 1.0)
-    safe_e = np.where(e_ok, e, 1.0)
-    denom = a * e - b * b
-    # General case: closest points of the infinite lines, s clamped (parallel lines: s = 0) ...
-    parallel = denom <= 1e-12 * np.maximum(a * e, _EPS)
-    s = np.clip(np.where(parallel, 0.0, (b * f - c * e) / np.where(parallel, 1.0, denom)), 0.0, 1.0)
-    t = (b * s + f) / safe_e
-    # ... then t out of [0, 1]: clamp t and recompute s for the clamped t.
-    s = np.where(t < 0.0, np.clip(-c / safe_a, 0.0, 1.0), np.where(t > 1.0, np.clip((b - c) / safe_a, 0.0, 1.0), s))
-    t = np.clip(t, 0.0, 1.0)
-    # Degenerate segments (points): first a point, second a point, both points.
-    s = np.where(~a_ok, 0.0, np.where(~e_ok, np.clip(-c / safe_a, 0.0, 1.0), s))
-    t = np.where(~e_ok, 0.0, np.where(~a_ok, np.clip(f / safe_e, 0.0, 1.0), t))
-    c1 = p1 + d1 * s[..., None]
-    c2 = p2 + d2 * t[..., None]
-    return np.linalg.norm(c1 - c2, axis=-1)
 
 
 def pairwise_distances(A: CapsuleArray, B: CapsuleArray) -> np.ndarray:
