@@ -222,16 +222,10 @@ class ReachMemory:
     seeded: int = 0  # reachable answers that seeded IK
 
 
-def _angles(A: np.ndarray, B: np.ndarray) -> np.ndarray:
-    """(N, 3, 3) x (N, 3, 3) -> rotation angle between them (N,) [rad]."""
-    c = (np.einsum("nij,nij->n", A, B) - 1.0) / 2.0
-    return np.arccos(np.clip(c, -1.0, 1.0))
-
-
 def _moved_less(A: np.ndarray, B: np.ndarray, same_m: float, same_rad: float) -> np.ndarray:
     """(N, 4, 4) x (N, 4, 4) -> (N,) bool: within same_m and same_rad of each other."""
-    dp = np.linalg.norm(A[:, :3, 3] - B[:, :3, 3], axis=1)
-    return (dp <= same_m) & (_angles(A[:, :3, :3], B[:, :3, :3]) <= same_rad)
+    dp, ang = pose_errors(A, B)
+    return (dp <= same_m) & (ang <= same_rad)
 
 
 def _fk_errors(kin: Bravo7Kinematics, q: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

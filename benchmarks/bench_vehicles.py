@@ -18,7 +18,7 @@ from scipy.spatial.transform import Rotation
 ROOT = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
 
-from helpers_candidates import pipe_candidates  # noqa: E402
+from helpers_candidates import moved_candidates, pipe_candidates  # noqa: E402
 from timing import Table  # noqa: E402
 
 from agents.ik import R_FLIP, pose_errors, solve_ik, solve_ik_batch  # noqa: E402
@@ -26,25 +26,8 @@ from agents.kinematics import Bravo7Kinematics  # noqa: E402
 from agents.reach import ReachMemory, reach_report  # noqa: E402
 from agents.reachmap import ReachMapSpec, build_reach_map  # noqa: E402
 from agents.vehicle import default_vehicles  # noqa: E402
-from schemas.geometry import Pose  # noqa: E402
-from schemas.messages import GraspCandidates  # noqa: E402
 
 TABLE = Table()
-
-
-def _moved(cands: GraspCandidates, dx: float) -> GraspCandidates:
-    """The candidate set with every grasp and pre-grasp moved dx along world x."""
-
-    def shift(p: Pose) -> Pose:
-        T = p.to_matrix()
-        T[0, 3] += dx
-        return Pose.of_matrix(T)
-
-    moved = tuple(
-        c.model_copy(update={"T_frame_grasp": shift(c.T_frame_grasp), "T_frame_pregrasp": shift(c.T_frame_pregrasp)})
-        for c in cands.candidates
-    )
-    return cands.model_copy(update={"candidates": moved, "seq": cands.seq + 1})
 
 
 def main() -> int:
@@ -120,7 +103,7 @@ def main() -> int:
     )
     TABLE.value("reach_report reachable", n_ok, f"of {len(cands.candidates)} (alpha, default scene)")
     # warm: the same candidate ids, moved 0.3 mm each time (as the clean tank's fits move between frames)
-    sets = [cands, _moved(cands, 0.0003)]
+    sets = [cands, moved_candidates(cands, 0.0003)]
     memory = ReachMemory()
     reach_report(alpha, sets[1], maps, memory=memory)
     turn = iter(range(10**9))

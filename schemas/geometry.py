@@ -139,11 +139,6 @@ def matrices_of(a: np.ndarray) -> np.ndarray:
     return T
 
 
-def pose_matrices(poses: Sequence[Pose]) -> np.ndarray:
-    """Poses -> (N, 4, 4) homogeneous transforms, converted in one vectorised step."""
-    return matrices_of(pose_array(poses))
-
-
 def matrix_to_xyzw(R: np.ndarray) -> np.ndarray:
     """(3, 3) rotation matrix -> (4,) quaternion x y z w with w >= 0."""
     R = np.asarray(R, dtype=float)

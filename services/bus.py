@@ -11,7 +11,7 @@ import logging
 import threading
 import time
 from collections import OrderedDict, deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any, Generic, TypeVar
 
@@ -269,24 +269,35 @@ class Queryable(Generic[M]):
         self._worker.join()
 
 
-def request(session: zenoh.Session, key: str, message: Message, reply_model: type[M], *, timeout: float = 5.0) -> M:
-    """Ask the queryable on ``key``; the first good reply, or RequestTimeout / RequestFailed."""
+def _replies(
+    session: zenoh.Session, key_expr: str, message: Message, reply_model: type[M], timeout: float, **get: Any
+) -> Iterator[tuple[M | None, str]]:
+    """Send ``message`` as a query; yield (decoded reply, "") or (None, why) for each reply as it comes."""
     replies = session.get(
-        key,
+        key_expr,
         payload=codec.encode(message),
         encoding=codec.encoding_of(message),
         timeout=timeout,
         congestion_control=zenoh.CongestionControl.BLOCK,
+        **get,
     )
-    errors: list[str] = []
     for reply in replies:
         if reply.ok is not None:
             try:
-                return codec.decode(reply.ok.payload.to_bytes(), reply_model)
+                yield codec.decode(reply.ok.payload.to_bytes(), reply_model), ""
             except codec.DecodeError as exc:
-                errors.append(str(exc))
+                yield None, f"{reply.ok.key_expr}: {exc}"
         elif reply.err is not None:
-            errors.append(reply.err.payload.to_bytes().decode("utf-8", "replace"))
+            yield None, reply.err.payload.to_bytes().decode("utf-8", "replace")
+
+
+def request(session: zenoh.Session, key: str, message: Message, reply_model: type[M], *, timeout: float = 5.0) -> M:
+    """Ask the queryable on ``key``; the first good reply, or RequestTimeout / RequestFailed."""
+    errors: list[str] = []
+    for reply, why in _replies(session, key, message, reply_model, timeout):
+        if reply is not None:
+            return reply
+        errors.append(why)
     if errors:
         raise RequestFailed(f"{key}: {'; '.join(errors)}")
     raise RequestTimeout(f"{key}: no reply within {timeout:.1f} s (is the service running?)")
@@ -296,24 +307,15 @@ def gather(
     session: zenoh.Session, key_expr: str, message: Message, reply_model: type[M], *, timeout: float = 5.0
 ) -> tuple[list[M], list[str]]:
     """Ask every queryable matching ``key_expr``; (good replies, error texts) once all answered or time ran out."""
-    replies = session.get(
-        key_expr,
-        payload=codec.encode(message),
-        encoding=codec.encoding_of(message),
-        timeout=timeout,
-        congestion_control=zenoh.CongestionControl.BLOCK,
-        consolidation=zenoh.ConsolidationMode.NONE,
-    )
     good: list[M] = []
     errors: list[str] = []
-    for reply in replies:
-        if reply.ok is not None:
-            try:
-                good.append(codec.decode(reply.ok.payload.to_bytes(), reply_model))
-            except codec.DecodeError as exc:
-                errors.append(f"{reply.ok.key_expr}: {exc}")
-        elif reply.err is not None:
-            errors.append(reply.err.payload.to_bytes().decode("utf-8", "replace"))
+    for reply, why in _replies(
+        session, key_expr, message, reply_model, timeout, consolidation=zenoh.ConsolidationMode.NONE
+    ):
+        if reply is not None:
+            good.append(reply)
+        else:
+            errors.append(why)
     return good, errors
 
 

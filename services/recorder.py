@@ -72,6 +72,7 @@ class WriteBehindFile:
         self._offset = 0
         self._cond = threading.Condition()
         self._closing = False
+        self._busy = False  # the disk thread holds a chunk it has not written yet
         self._error: OSError | None = None
         self._thread = threading.Thread(target=self._run, name="recorder:file", daemon=True)
         self._thread.start()
@@ -107,8 +108,6 @@ class WriteBehindFile:
                 self._cond.notify_all()
             self._thread.join()
             self._file.close()
-
-    _busy = False
 
     def _run(self) -> None:
         while True:

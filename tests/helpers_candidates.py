@@ -88,3 +88,18 @@ def pipe_candidates(
         point_count=1000,
     )
     return GraspCandidates(frame_id=frame_id, seq=seq, pipe=pipe, candidates=tuple(cands))
+
+
+def moved_candidates(cands: GraspCandidates, dx: float) -> GraspCandidates:
+    """The same candidate ids with every grasp and pre-grasp moved ``dx`` along world x (next seq)."""
+
+    def shift(p: Pose) -> Pose:
+        T = p.to_matrix()
+        T[0, 3] += dx
+        return Pose.of_matrix(T)
+
+    moved = tuple(
+        c.model_copy(update={"T_frame_grasp": shift(c.T_frame_grasp), "T_frame_pregrasp": shift(c.T_frame_pregrasp)})
+        for c in cands.candidates
+    )
+    return cands.model_copy(update={"candidates": moved, "seq": cands.seq + 1})

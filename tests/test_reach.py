@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers_candidates import pipe_candidates
+from helpers_candidates import moved_candidates, pipe_candidates
 from scipy.spatial.transform import Rotation
 
 from agents.body import capsule_clearance, hull_capsules, segment_distances
@@ -292,20 +292,7 @@ def test_warm_started_answers_agree_with_cold_ones(scene_candidates, rmap, shift
     alpha = default_vehicles()[0]
     memory = ReachMemory()
     reach_report(alpha, scene_candidates, {"bravo": rmap}, memory=memory)
-    moved = scene_candidates.model_copy(
-        update={
-            "seq": scene_candidates.seq + 1,
-            "candidates": tuple(
-                c.model_copy(
-                    update={
-                        "T_frame_grasp": _shift(c.T_frame_grasp, shift),
-                        "T_frame_pregrasp": _shift(c.T_frame_pregrasp, shift),
-                    }
-                )
-                for c in scene_candidates.candidates
-            ),
-        }
-    )
+    moved = moved_candidates(scene_candidates, shift)
     cold = {r.candidate_id: r for r in reach_report(alpha, moved, {"bravo": rmap}).arms[0].results}
     warm = {r.candidate_id: r for r in reach_report(alpha, moved, {"bravo": rmap}, memory=memory).arms[0].results}
     assert {k: r.reachable for k, r in cold.items()} == {k: r.reachable for k, r in warm.items()}
@@ -321,11 +308,3 @@ def test_warm_started_answers_agree_with_cold_ones(scene_candidates, rmap, shift
             p = (T_base @ by_id[k].T_frame_grasp.to_matrix())[:3, 3]
             err = float(np.linalg.norm(kin.fk(q)[:3, 3] - p))
             assert err <= 0.001 and abs(err - r.position_error) < 5e-5  # within tolerance, and reported as it is
-
-
-def _shift(pose, dx: float):  # type: ignore[no-untyped-def]
-    from schemas.geometry import Pose
-
-    T = pose.to_matrix()
-    T[0, 3] += dx
-    return Pose.of_matrix(T)
