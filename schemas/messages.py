@@ -154,11 +154,26 @@ class PipeCloud(Message):
     source_stamps: tuple[int, ...] = Field(description="stamps of the fused camera clouds [ns], same order")
     found: bool = Field(description="whether a pipe-like cluster was found")
     reason: str = Field(default="", description="when not found: why, with numbers")
-    points: PackedPoints = Field(description="pipe points x,y,z float32 [m, frame_id], colours when known")
+    points: PackedPoints = Field(
+        description="pipe points x,y,z float32 [m, frame_id], colours when known, and 'source' (uint8): the "
+        "index in sources of the camera that saw each point, when viewpoints are given"
+    )
+    viewpoints: tuple[Vector3, ...] = Field(
+        default=(), description="camera position of each source [m, frame_id], same order as sources"
+    )
     stages: tuple[StageReport, ...] = Field(description="per-stage counts and timings")
     warnings: tuple[str, ...] = Field(
         default=(), description="input problems that did not stop the run (subsampled, refused clouds), with numbers"
     )
+
+    def ray_origins(self) -> np.ndarray | None:
+        """(N, 3) camera position of each point [m, frame_id] (the start of its ray), or None if unknown."""
+        if not self.viewpoints or "source" not in self.points.field_names():
+            return None
+        source = self.points.column("source", dtype=np.int64).reshape(-1)
+        if source.size and (source.min() < 0 or source.max() >= len(self.viewpoints)):
+            raise ValueError(f"point sources {int(source.min())}..{int(source.max())} name no viewpoint")
+        return np.array([v.to_numpy() for v in self.viewpoints])[source]
 
 
 # ------------------------------------------------------------------------------------------------- planner
@@ -189,6 +204,19 @@ class PipeModel(BaseModel):
     residual: float = Field(ge=0, description="RMS distance of inliers to the fitted surface [m]")
     inlier_ratio: float = Field(ge=0, le=1, description="share of points within the inlier threshold")
     point_count: int = Field(ge=0, description="points the fit used")
+    noise_sigma: float = Field(
+        default=0.0, ge=0, description="noise sigma measured in the points, at range noise_range when that is > 0 [m]"
+    )
+    noise_range: float = Field(
+        default=0.0,
+        ge=0,
+        description="range from the camera at which noise_sigma holds (it grows with range squared); 0: the "
+        "noise was taken as the same everywhere (no camera positions known) [m]",
+    )
+    inlier_band: float = Field(default=0.0, ge=0, description="|distance to surface| of an inlier, at noise_range [m]")
+    ray_fit: bool = Field(
+        default=False, description="whether the fit was made along the camera rays (range residuals)"
+    )
     note: str = Field(default="", description="why the shape is not a cylinder, with numbers")
 
 

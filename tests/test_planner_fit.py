@@ -202,3 +202,57 @@ def test_config_loads_from_toml_and_json(tmp_path) -> None:
         PlannerConfig.load(unknown)
     with pytest.raises(ConfigError, match="cannot read"):
         PlannerConfig.load(tmp_path / "missing.toml")
+
+
+# ------------------------------------------------------------------ rendered frames: noise along the camera rays
+
+
+def _rendered_pipe(name: str, seed: int, label: int, T_world_camera: np.ndarray | None = None):
+    from agents.camera import render_scenario
+
+    f = render_scenario(name, seed=seed, T_world_camera=T_world_camera)
+    T = f.T_world_camera
+    xyz = f.xyz.reshape(-1, 3)[f.label.reshape(-1) == label]
+    return xyz @ T[:3, :3].T + T[:3, 3], T[:3, 3]
+
+
+@pytest.mark.parametrize("name", ["clean", "turbid"])
+def test_the_fit_along_the_rays_recovers_the_radius_of_a_rendered_pipe(name: str):
+    """Depth noise along the rays (sigma ~1 cm at 2.2 m) pulls a geometric fit 4-9 mm short; along the rays
+    the radius comes back within 2 mm, on the simulator's own frames (the ground-truth pipe pixels)."""
+    from agents.scene import SCENARIOS, Label
+
+    true_r = SCENARIOS[name].pipe.outer_diameter / 2
+    for seed in (0, 1):
+        pts, cam = _rendered_pipe(name, seed, int(Label.PIPE))
+        ray = fit_pipe(pts, PlannerConfig(), origins=cam)
+        geo = fit_pipe(pts, PlannerConfig())
+        assert ray.shape == ShapeKind.CYLINDER and ray.ray_fit and ray.noise_range > 0
+        assert abs(ray.radius - true_r) <= 0.002, f"{name} seed {seed}: {1000 * ray.radius:.1f} mm"
+        assert geo.radius < true_r - 0.003  # the bias the ray fit removes
+
+
+@pytest.mark.parametrize("pose", [((3.0, 0.2, 3.0), 25, 35), ((3.3, 0.9, 3.2), 0, 40)], ids=["1.5m", "0.9m"])
+def test_a_rendered_box_is_not_a_cylinder(pose):
+    """The clutter scenario's white box seen from 0.9-1.5 m (at 5 m, with 1.5 cm of depth noise, its two faces
+    pass for a 0.3 m cylinder: a known limit)."""
+    from agents.scene import Label, camera_pose
+
+    (position, yaw, pitch) = pose
+    T = camera_pose(position, np.deg2rad(yaw), np.deg2rad(pitch))
+    pts, cam = _rendered_pipe("clutter", 0, int(Label.BOX), T)
+    assert pts.shape[0] > 500
+    for origins in (cam, None):
+        m = fit_pipe(pts, PlannerConfig(), origins=origins)
+        assert m.shape != ShapeKind.CYLINDER, m.note
+
+
+def test_a_quantised_pole_is_a_cylinder_on_its_own_noise_scale():
+    """A lidar-like pole: 6 m long, r 0.1 m, coordinates rounded to 1.6 cm, in a map frame far from the origin."""
+    rng = np.random.default_rng(3)
+    t = rng.uniform(-3, 3, 2000)
+    a = rng.uniform(-2.2, 2.2, 2000)
+    p = np.c_[0.1 * np.cos(a), 0.1 * np.sin(a), t] + np.array([512.0, -230.0, 12.0])
+    q = np.round(p / 0.016) * 0.016
+    m = fit_pipe(q, PlannerConfig(max_radius=0.5))
+    assert m.shape == ShapeKind.CYLINDER and m.inlier_ratio > 0.9 and abs(m.radius - 0.1) < 0.01

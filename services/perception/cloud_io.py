@@ -1,17 +1,20 @@
 """Point clouds and CAD meshes from files, and pipe clouds to files (Open3D readers and writers).
 
-Point clouds: PCD, PLY (without faces), XYZ, PTS. Meshes: STL, OBJ, OFF, GLB/GLTF and PLY with faces, sampled
+Point clouds: PCD, PLY (without faces), XYZ, PTS, in any frame and unit (:func:`load_scan`); depth images
+(PNG, .npy) through :mod:`services.perception.rgbd`. Meshes: STL, OBJ, OFF, GLB/GLTF and PLY with faces, sampled
 to a cloud by Poisson-disk sampling (thesis section 3.3.2; Open3D's ``sample_points_poisson_disk``, the
 sample elimination of Yuksel 2015), which spreads the points evenly over the surface.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from services.perception.errors import CloudFileError
+from services.perception.rgbd import DEPTH_SUFFIXES, Intrinsics, load_depth
 
 CLOUD_SUFFIXES = {".pcd", ".xyz", ".xyzn", ".xyzrgb", ".pts"}
 MESH_SUFFIXES = {".stl", ".obj", ".off", ".gltf", ".glb"}
@@ -91,3 +94,55 @@ def save_cloud_file(path: str | Path, xyz: np.ndarray, rgb: np.ndarray | None = 
         pcd.colors = o3d.utility.Vector3dVector(np.asarray(rgb, dtype=np.float64).reshape(-1, 3) / 255.0)
     if not o3d.io.write_point_cloud(Path(path), pcd):
         raise CloudFileError(f"Open3D could not write {path}")
+
+
+@dataclass(frozen=True)
+class Scan:
+    """A cloud read from a file, with what is known of its frame."""
+
+    xyz: np.ndarray  # (N, 3) float [m]
+    rgb: np.ndarray | None  # (N, 3) uint8
+    sensor_frame: bool  # the sensor sits at the origin (a camera frame), so ranges and rays are known
+    notes: tuple[str, ...]  # what was done on reading (dropped pixels, unit scaling, the frame decision)
+
+
+def load_scan(
+    path: str | Path, *, intrinsics: Intrinsics | None = None, depth_scale: float = 1000.0,
+    rgb_path: str | Path | None = None, frame: str = "auto", scale: float = 1.0, max_range: float = 8.0,
+    mesh_points: int = DEFAULT_MESH_POINTS,
+) -> Scan:  # fmt: skip
+    """Any input file: a depth image (PNG or .npy dict, with ``intrinsics``; a camera frame), a mesh (no
+    sensor), or a PCD/PLY/XYZ cloud in any frame, its coordinates multiplied by ``scale`` (0.001 for a cloud
+    in millimetres). ``frame``: 'sensor', 'map' or 'auto' -- a cloud is taken to be in a sensor frame when
+    at least half its finite points lie within 0.05-``max_range`` m of the origin, else in a map frame
+    (no range window; the working volume comes from the data)."""
+    p = Path(path)
+    if frame not in ("auto", "sensor", "map"):
+        raise CloudFileError(f"frame must be auto, sensor or map, got {frame!r}")
+    if not scale > 0:
+        raise CloudFileError(f"scale must be positive, got {scale}")
+    notes: list[str] = []
+    if p.suffix.lower() in DEPTH_SUFFIXES:
+        d = load_depth(p, intrinsics, depth_scale, rgb_path, max_depth=max_range)
+        failed = ", ".join(f"{n} {why}" for why, n in d.failed.items() if n)
+        dropped = f"dropped {failed}" if failed else "no pixel failed"
+        notes.append(f"depth image {d.shape[1]}x{d.shape[0]}: {dropped}")
+        return Scan(d.xyz, d.rgb, frame != "map", tuple(notes))
+    if rgb_path is not None:
+        raise CloudFileError("--rgb goes with a depth image (PNG); a cloud file carries its own colours")
+    xyz, rgb = load_cloud_file(p, mesh_points)
+    if scale != 1.0:
+        xyz = xyz * scale
+        notes.append(f"coordinates scaled by {scale:g}")
+    if is_mesh_file(p):
+        return Scan(xyz, rgb, frame == "sensor", (*notes, "a mesh: no sensor at its origin"))
+    if frame != "auto":
+        return Scan(xyz, rgb, frame == "sensor", (*notes, f"{frame} frame (as given)"))
+    with np.errstate(invalid="ignore"):
+        r = np.sqrt((xyz.astype(np.float64) ** 2).sum(axis=1))
+    finite = np.isfinite(r)
+    share = float(((r >= 0.05) & (r <= max_range)).sum() / max(int(finite.sum()), 1))
+    sensor = share >= 0.5
+    why = f"{100 * share:.0f}% of the points lie within 0.05-{max_range:g} m of the origin"
+    notes.append(f"{'sensor' if sensor else 'map'} frame ({why}; --frame sets it)")
+    return Scan(xyz, rgb, sensor, tuple(notes))

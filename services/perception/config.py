@@ -64,41 +64,87 @@ class ColourConfig(BaseModel):
     min_points: int = Field(default=50, ge=1, description="fewer colour matches than this: no pipe")
 
 
+class PriorConfig(BaseModel):
+    """What the object looks like: the priors that pick it among the clusters (the configured pipe: 75 mm
+    outer diameter, 2.5 m long; a campaign's pipes are 50-85 mm across and 1-4 m long)."""
+
+    model_config = _STRICT
+
+    radius: tuple[float, float] = Field(default=(0.022, 0.05), description="expected radius, min and max [m]")
+    length: tuple[float, float] = Field(
+        default=(0.3, 6.0), description="expected visible length along the axis, min and max [m]"
+    )
+    colour_weight: float = Field(
+        default=0.5,
+        ge=0,
+        lt=1,
+        description="how much colour scales a cluster's score: by 1 - w when under 20% of its points lie in "
+        "the colour window, 1 + w over 80% (linear between): colour raises or lowers, never picks alone",
+    )
+
+    @model_validator(mode="after")
+    def _ordered(self) -> PriorConfig:
+        for name, (lo, hi) in (("radius", self.radius), ("length", self.length)):
+            if not 0 < lo <= hi:
+                raise ValueError(f"prior.{name} must be 0 < min <= max, got {lo}:{hi}")
+        return self
+
+
 class VoxelConfig(BaseModel):
-    """Voxel grid (thesis 3.3.1): clustering and shape tests run on voxel centroids."""
+    """Voxel grid (thesis 3.3.1): plane removal and clustering run on voxel centroids."""
 
     model_config = _STRICT
 
     enabled: bool = True
-    size: float = Field(default=0.02, gt=0, description="voxel edge [m]")
+    size: float = Field(
+        default=0.02, gt=0, description="largest voxel edge [m]; never more than 0.75 x the smallest expected radius"
+    )
 
 
 class PlanesConfig(BaseModel):
-    """Iterative RANSAC removal of large planes (walls, floor, water surface; thesis 3.4.1)."""
+    """Iterative RANSAC removal of support and background planes (table, tank floor, walls, the water surface;
+    thesis 3.4.1), whatever their fill: a plane is background when it spans ``span_factor`` x the largest
+    expected diameter both ways (no side of the object can)."""
 
     model_config = _STRICT
 
-    apply: Literal["auto", "always", "never"] = Field(
-        default="auto", description="'auto': only on the shape-only path (no colour segmentation)"
-    )
+    apply: Literal["always", "never"] = Field(default="always", description="remove background planes or not")
     max_planes: int = Field(default=6, ge=0)
-    distance: float = Field(default=0.03, gt=0, description="inlier distance to the plane [m]")
-    min_inliers: int = Field(default=200, ge=3, description="smaller planes are kept [voxels]")
-    min_extent: float = Field(
+    distance: float = Field(default=0.02, gt=0, description="RANSAC inlier distance to the plane [m]")
+    min_inliers: int = Field(default=100, ge=3, description="smaller planes are kept [voxels]")
+    big_share: float = Field(
+        default=0.08,
+        ge=0,
+        le=1,
+        description="planes holding this share of all voxels are taken away before the pipe is looked for; "
+        "after them, the pipe is looked for before each smaller plane goes",
+    )
+    min_share: float = Field(
+        default=0.05, ge=0, le=1, description="smaller planes are kept [share of the voxels still in play]"
+    )
+    span_factor: float = Field(default=3.0, gt=1, description="background: spans this x the largest diameter")
+    min_coverage: float = Field(
+        default=0.3,
+        ge=0,
+        le=1,
+        description="background: its inliers touch this share of a coarse 10 x 10 grid over their extent (a "
+        "table with things on it covers most; a plane that only cuts through other surfaces does not)",
+    )
+    min_flat_share: float = Field(
         default=0.5,
+        ge=0,
+        le=1,
+        description="background: this share of its points sit in a locally flat neighbourhood along it",
+    )
+    band_sigmas: float = Field(
+        default=3.0,
         gt=0,
-        description="a plane is background only if its inliers span this in both directions [m]",
+        description="points within this many sigmas of the plane's own measured thickness (range-dependent "
+        "when the sensor position is known) are removed with it",
     )
-    min_fill: float = Field(
-        default=0.25, ge=0, le=1, description="a background plane's voxels fill this share of its extents"
-    )
-    remove_distance: float = Field(
-        default=0.10,
-        gt=0,
-        description="points this close to a background plane are removed (noisy far walls are thick) [m]",
-    )
-    iterations: int = Field(default=300, ge=1, description="RANSAC hypotheses per plane")
-    sample: int = Field(default=4000, ge=10, description="points scored per hypothesis")
+    max_band: float = Field(default=0.15, gt=0, description="the removal band never grows beyond this [m]")
+    iterations: int = Field(default=120, ge=1, description="RANSAC hypotheses per plane")
+    sample: int = Field(default=2500, ge=10, description="points scored per hypothesis")
 
 
 class OutlierConfig(BaseModel):
@@ -121,36 +167,25 @@ class ClusterConfig(BaseModel):
 
 
 class ShapeConfig(BaseModel):
-    """Which cluster is the pipe: elongated (PCA), of plausible length and width; collinear pieces merged."""
+    """Which cluster is the object: cylinder evidence scored against the priors; pieces on its axis merged."""
 
     model_config = _STRICT
 
-    min_elongation: float = Field(default=4.0, gt=1, description="length / width along the PCA axes")
-    min_length: float = Field(default=0.3, gt=0, description="[m]")
-    max_length: float = Field(default=6.0, gt=0, description="[m]")
-    max_width: float = Field(
-        default=0.2, gt=0, description="largest extent across the axis: a ~90 mm pipe plus depth noise [m]"
-    )
-    min_width: float = Field(
-        default=0.03, ge=0, description="smallest extent across the axis (rejects ropes and cables) [m]"
-    )
     select: Literal["pipe", "all"] = Field(
         default="pipe",
         description="'all' keeps every cluster (the thesis' plane-only baseline, no shape choice)",
     )
-    split_lines: bool = Field(
-        default=True, description="try the dominant line of a cluster too wide to be a pipe (pipe on a bar)"
+    max_clusters: int = Field(default=12, ge=1, description="the largest clusters scored [clusters]")
+    score_points: int = Field(default=1200, ge=60, description="points of a cluster its cylinder is fitted on")
+    min_inlier_ratio: float = Field(default=0.6, gt=0, le=1, description="cylinder inliers among its points")
+    min_arc_deg: float = Field(default=40.0, ge=0, le=360, description="circumference a cluster must show [deg]")
+    radius_tolerance: float = Field(
+        default=0.15, ge=0, description="a fitted radius may miss the prior's range by this share of it"
     )
-    line_radius: float = Field(default=0.06, gt=0, description="inlier distance of that line [m]")
-    trim_mad: float | None = Field(
-        default=4.0,
-        gt=0,
-        description="drop chosen points farther from the axis than median + this many robust sigmas; None: off",
-    )
-    merge_collinear: bool = True
-    merge_distance: float = Field(default=0.08, gt=0, description="a piece's points within this of the axis [m]")
-    merge_angle: float = Field(default=15.0, ge=0, le=90, description="an elongated piece's axis within [deg]")
     merge_gap: float = Field(default=1.0, ge=0, description="largest gap along the axis between pieces [m]")
+    merge_share: float = Field(
+        default=0.6, gt=0, le=1, description="a piece joins when this share of its points lies on the cylinder"
+    )
 
 
 class PerceptionConfig(BaseModel):
@@ -160,6 +195,7 @@ class PerceptionConfig(BaseModel):
 
     guard: GuardConfig = GuardConfig()
     range: RangeConfig = RangeConfig()
+    prior: PriorConfig = PriorConfig()
     colour: ColourConfig = ColourConfig()
     voxel: VoxelConfig = VoxelConfig()
     planes: PlanesConfig = PlanesConfig()
@@ -172,16 +208,38 @@ class PerceptionConfig(BaseModel):
     def _consistent(self) -> PerceptionConfig:
         if self.range.min_range >= self.range.max_range:
             raise ValueError(f"range.min_range {self.range.min_range} >= max_range {self.range.max_range}")
-        if self.shape.min_length >= self.shape.max_length:
-            raise ValueError(f"shape.min_length {self.shape.min_length} >= max_length {self.shape.max_length}")
         return self
+
+    def voxel_size(self) -> float:
+        """The voxel edge used [m]: the configured one, at most 0.75 x the smallest expected radius."""
+        return float(min(self.voxel.size, 0.75 * self.prior.radius[0]))
+
+    def with_priors(
+        self, radius: tuple[float, float] | None = None, length: tuple[float, float] | None = None,
+        colour: bool | None = None, max_range: float | None = None, sensor_frame: bool | None = None,
+    ) -> PerceptionConfig:  # fmt: skip
+        """A copy with the object priors, the colour stage and the range window changed where given."""
+        prior = self.prior.model_copy(
+            update={k: v for k, v in (("radius", radius), ("length", length)) if v is not None}
+        )
+        update: dict[str, BaseModel] = {"prior": PriorConfig.model_validate(prior.model_dump())}
+        if colour is False:
+            update["colour"] = self.colour.model_copy(update={"mode": "none"})
+        rng: dict[str, object] = {}
+        if max_range is not None:
+            rng["max_range"] = max_range
+        if sensor_frame is False:
+            rng["enabled"] = False
+        if rng:
+            update["range"] = self.range.model_copy(update=rng)
+        return PerceptionConfig.model_validate({**self.model_dump(), **{k: v.model_dump() for k, v in update.items()}})
 
 
 # The thesis' plane-only pipeline, kept to measure against: no colour stage, planes always removed, the rest kept.
 PLANE_ONLY = PerceptionConfig.model_validate(
     {
         "colour": {"mode": "none"},
-        "planes": {"apply": "always", "remove_distance": 0.03},
+        "planes": {"apply": "always", "max_band": 0.03},
         "outliers": {"enabled": False},
         "cluster": {"min_points": 1},
         "shape": {"select": "all"},

@@ -1,29 +1,40 @@
-"""The perception pipeline: from camera clouds to the pipe's points.
+"""The perception pipeline: from camera clouds to the pipe's points, geometry first.
 
-Colour-first ordering (numpy colour mask, then a numpy voxel grid, then clustering of the few survivors) keeps
-a 640x480 frame to a few milliseconds; the shape-only path (no colours) removes large planes by RANSAC before
-clustering. Stages in order, each optional and configured by :class:`PerceptionConfig`:
+Stages in order, each configured by :class:`PerceptionConfig`:
 
-    finite -> guard (size) -> units -> range -> colour -> voxel -> planes -> outliers -> cluster -> shape
+    finite -> guard (size) -> units -> range -> colour (a per-point score, not a filter) -> voxel
+    -> planes (support and background, RANSAC, noise-aware band) -> outliers -> cluster
+    -> shape (cylinder evidence of each cluster against the priors; see :mod:`.objects`) -> band
+
+Colour does not cut the cloud: a beige table passes a yellow window, a yellowed pipe under water may fail it.
+It only raises or lowers the score of a cluster that the geometry accepts. The range window applies to clouds
+in a sensor frame (the sensor at the origin); for a cloud in a map frame it is off and the working volume
+comes from the data (see :mod:`services.perception.cloud_io`).
 
 What raises and what does not: arrays that are not a point cloud at all (wrong rank or width, xyz and rgb of
 different lengths, non-numeric) raise :class:`MalformedCloudError`. Everything else -- an empty or all-NaN
-cloud, one too large (with ``guard.oversize='reject'``), one in millimetres, no pipe in view -- returns
-``found=False`` with a reason that has numbers; oversize clouds with ``'subsample'`` are thinned (warning).
+cloud, one too large (with ``guard.oversize='reject'``), one in millimetres, no pipe in view, a planar patch
+of the right colour -- returns ``found=False`` with a reason that has numbers; oversize clouds with
+``'subsample'`` are thinned (warning).
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from schemas.arrays import PackedPoints
-from schemas.messages import CameraCloud, PipeCloud, StageReport
+from schemas.geometry import Vector3
+from schemas.messages import CameraCloud, PipeCloud, PipeModel, StageReport
+from services.perception import objects
 from services.perception import stages as st
 from services.perception.config import PerceptionConfig
 from services.perception.errors import MalformedCloudError
+from services.planner.cylinder import Cylinder
+from services.planner.noise import ray_residuals
 
 
 @dataclass
@@ -118,9 +129,10 @@ def _select(xyz: np.ndarray, rgb: np.ndarray | None, cfg: PerceptionConfig, log:
         finite = thin
         log.done("guard", n_finite, int(finite.sum()), msg)
 
-    r2 = st.squared_range(xyz)
     probe = np.flatnonzero(finite)
     probe = probe[:: max(1, probe.size // 20000)]  # the median of ~20k points is plenty for a unit check
+    centre = np.zeros(3) if cfg.range.enabled else np.median(xyz[probe].astype(np.float64), axis=0)
+    r2 = st.squared_range(xyz) if cfg.range.enabled else st.squared_range(xyz - centre.astype(xyz.dtype))
     med = float(np.sqrt(np.median(r2[probe].astype(np.float64))))
     if med > g.max_plausible_range:
         if 0.1 <= med / 1000.0 <= g.max_plausible_range:
@@ -134,7 +146,17 @@ def _select(xyz: np.ndarray, rgb: np.ndarray | None, cfg: PerceptionConfig, log:
 
     keep = finite
     rc = cfg.range
-    if rc.enabled:
+    if not rc.enabled:  # not a sensor frame: the working volume comes from the data
+        d = np.sqrt(r2[probe].astype(np.float64))
+        radius = 4.0 * float(np.percentile(d, 90)) + 1e-3
+        m = int(keep.sum())
+        with np.errstate(invalid="ignore"):
+            keep = keep & (r2 <= radius * radius)
+        log.done("volume", m, int(keep.sum()), (
+            f"map frame: kept points within {radius:.2f} m of the median point (4 x the 90th percentile "
+            f"distance); {m - int(keep.sum())} far points dropped"
+        ))  # fmt: skip
+    else:
         m = int(keep.sum())
         with np.errstate(invalid="ignore"):
             keep = keep & (r2 >= rc.min_range**2) & (r2 <= rc.max_range**2)
@@ -144,51 +166,101 @@ def _select(xyz: np.ndarray, rgb: np.ndarray | None, cfg: PerceptionConfig, log:
             return np.zeros(0, dtype=np.int64), (
                 f"0 of {m} points within range [{rc.min_range}, {rc.max_range}] m (median {med:.2f} m)"
             )
-    if rgb is not None and cfg.colour.mode != "none":
-        m = int(keep.sum())
-        keep = st.colour_mask(rgb, cfg.colour, where=keep)
-        k = int(keep.sum())
-        log.done("colour", m, k, f"{cfg.colour.mode}: {k} of {m} points match")
-        if k < cfg.colour.min_points:
-            return np.zeros(0, dtype=np.int64), _colour_reason(rgb[probe], k, m, cfg)
     return np.flatnonzero(keep), ""
 
 
-def _colour_reason(rgb_probe: np.ndarray, n_match: int, n_in: int, cfg: PerceptionConfig) -> str:
-    c = cfg.colour
-    if c.mode == "rgb":
-        rule = f"RGB box {list(c.rgb_min)}-{list(c.rgb_max)}"
-    else:
-        rule = f"HSV window hue {c.hue_min:g}-{c.hue_max:g} deg, s >= {c.sat_min:g}, v >= {c.val_min:g}"
-    hue = st.hue_degrees(rgb_probe)
-    return (
-        f"{n_match} of {n_in} points in the colour range ({rule}; need colour.min_points "
-        f"{c.min_points}); median hue of the cloud {float(np.median(hue)):.0f} deg"
-    )
+def colour_scores(rgb: np.ndarray | None, cfg: PerceptionConfig) -> np.ndarray | None:
+    """(N,) bool: which of (N, 3) colours lie in the configured window; None without colours or mode 'none'."""
+    if rgb is None or cfg.colour.mode == "none":
+        return None
+    return st.colour_mask(rgb, cfg.colour)
 
 
-def _geometry(xyz: np.ndarray, colour_used: bool, cfg: PerceptionConfig, log: _Log) -> tuple[np.ndarray, str]:
-    """Indices (into xyz, (N, 3)) of the pipe among candidate points, and a reason when there is none."""
+_VOXEL_POINTS = 40_000  # the plane and cluster stages see at most this many points (an even subsample)
+
+
+def image_thinning(pixels: np.ndarray, width: int, n_total: int) -> np.ndarray:
+    """(M,) bool over the points at flat ``pixels`` indices of an organised image ``width`` wide: every s-th
+    row and column, s chosen so that at most about _VOXEL_POINTS of the ``n_total`` points remain. A regular
+    grid in the image keeps far surfaces connected where a random subsample leaves holes."""
+    s = int(np.ceil(np.sqrt(n_total / _VOXEL_POINTS))) if n_total > _VOXEL_POINTS else 1
+    if s <= 1:
+        return np.ones(pixels.shape[0], dtype=bool)
+    return ((pixels // width) % s == 0) & ((pixels % width) % s == 0)
+
+
+def _geometry(
+    xyz: np.ndarray, origins: np.ndarray | None, colour: np.ndarray | None, cfg: PerceptionConfig, log: _Log,
+    thin: np.ndarray | None = None,
+) -> tuple[np.ndarray, str]:  # fmt: skip
+    """Indices (into xyz, (N, 3)) of the pipe, and a reason when there is none. ``origins`` (N, 3): the
+    sensor position of each point (None: unknown, a map frame); ``colour`` (N,) bool: in the colour window;
+    ``thin`` (N,) bool: the points the plane and cluster stages use (None: an even random subsample)."""
     none = np.zeros(0, dtype=np.int64)
-    idx = np.arange(xyz.shape[0])
+    n = xyz.shape[0]
     log.start()
-    if not colour_used and cfg.colour.mode != "none":
-        log.warnings.append("the cloud has no colours: shape-only path (planes, clustering, shape)")
-
-    pts = xyz[idx].astype(np.float64)
-    if cfg.voxel.enabled:
-        grid = st.voxel_grid(pts, cfg.voxel.size)
-        vox, inverse = grid.centroids, grid.inverse
-        log.done("voxel", idx.size, vox.shape[0], f"{cfg.voxel.size} m voxels")
+    if n == 0:
+        return none, "no points left for the geometric stages"
+    if thin is not None:
+        sub = np.flatnonzero(thin)
+        step = max(1, round(n / max(sub.size, 1)))
     else:
-        vox, inverse = pts, np.arange(idx.size)
-    alive = np.ones(vox.shape[0], dtype=bool)  # voxels still in play
+        step = max(1, -(-n // _VOXEL_POINTS))
+        rng = np.random.default_rng(cfg.seed)
+        sub = np.sort(rng.choice(n, size=n // step, replace=False)) if step > 1 else np.arange(n)
+    pts = xyz[sub].astype(np.float64)
+    size = cfg.voxel_size()
+    if cfg.voxel.enabled:
+        grid = st.voxel_grid(pts, size)
+        vox, inverse = grid.centroids, grid.inverse
+        note = f"{size:.3f} m voxels" + (f" of about 1/{step} of the points" if step > 1 else "")
+        log.done("voxel", n, vox.shape[0], note)
+    else:
+        vox, inverse = pts, np.arange(sub.size)
+    vox_origin = None
+    if origins is not None:
+        o = origins[sub]
+        cnt = np.bincount(inverse, minlength=vox.shape[0])[:, None]
+        sums = np.stack([np.bincount(inverse, weights=o[:, k], minlength=vox.shape[0]) for k in range(3)], 1)
+        vox_origin = sums / np.maximum(cnt, 1)
+    alive = np.ones(vox.shape[0], dtype=bool)
 
-    pc = cfg.planes
-    if pc.apply == "always" or (pc.apply == "auto" and not colour_used):
-        alive, notes = _remove_planes(vox, alive, cfg)
-        log.done("planes", vox.shape[0], int(alive.sum()), "; ".join(notes))
+    # Peel background planes one by one; after each, look for the pipe among the clusters left, and stop at
+    # the first accepted one: a pipe that lies in one slab with other things (a bar, specks in the water)
+    # is found before a later, spurious plane through that slab can take it away.
+    notes: list[str] = []
+    outcome: tuple[np.ndarray, str, list[StageReport]] = (none, "no points left", [])
+    t_planes = 0.0
+    peel = _peel_planes(vox, vox_origin, alive, cfg) if cfg.planes.apply == "always" else iter([(alive, [], "check")])
+    while True:
+        t0 = time.perf_counter()
+        step_state = next(peel, None)
+        t_planes += time.perf_counter() - t0
+        if step_state is None:
+            break
+        alive_k, planes, note = step_state
+        if note != "check":
+            notes.append(note)
+            continue
+        outcome = _attempt(xyz, origins, colour, sub, vox, inverse, alive_k, list(planes), cfg)
+        if not outcome[1]:
+            break
+    if cfg.planes.apply == "always":
+        log.stages.append(StageReport(name="planes", points_in=vox.shape[0], points_out=int(alive_k.sum()),
+                                      seconds=t_planes, note="; ".join(notes) or "no plane found"))  # fmt: skip
+    log.stages.extend(outcome[2])
+    log.start()
+    return outcome[0], outcome[1]
 
+
+def _attempt(
+    xyz: np.ndarray, origins: np.ndarray | None, colour: np.ndarray | None, sub: np.ndarray, vox: np.ndarray,
+    inverse: np.ndarray, alive: np.ndarray, planes: list[_Background], cfg: PerceptionConfig,
+) -> tuple[np.ndarray, str, list[StageReport]]:  # fmt: skip
+    """Outliers, clusters and the choice on the voxels still ``alive``: (indices, reason, stage reports)."""
+    log = _Log()
+    none = np.zeros(0, dtype=np.int64)
+    alive = alive.copy()
     oc = cfg.outliers
     if oc.enabled:
         live = np.flatnonzero(alive)
@@ -197,119 +269,282 @@ def _geometry(xyz: np.ndarray, colour_used: bool, cfg: PerceptionConfig, log: _L
         log.done("outliers", m, int(alive.sum()), f"k={oc.neighbours}, std_ratio={oc.std_ratio}")
 
     live = np.flatnonzero(alive)
-    labels = st.euclidean_clusters(vox[live], cfg.cluster.tolerance)
+    tol = max(cfg.cluster.tolerance, 2.5 * cfg.voxel_size())
+    labels = st.euclidean_clusters(vox[live], tol)
     sizes = np.bincount(labels) if labels.size else np.zeros(0, dtype=np.int64)
     big = np.flatnonzero(sizes >= cfg.cluster.min_points)
-    log.done(
-        "cluster",
-        live.size,
-        int(sizes[big].sum()),
-        f"{big.size} clusters of >= {cfg.cluster.min_points} voxels",
-    )
+    log.done("cluster", live.size, int(sizes[big].sum()), f"{big.size} clusters of >= {cfg.cluster.min_points} voxels")
     if big.size == 0:
         return none, (
             f"no cluster of >= {cfg.cluster.min_points} voxels among {live.size} voxels (largest "
-            f"{int(sizes.max()) if sizes.size else 0}) at tolerance {cfg.cluster.tolerance} m"
-        )
-
-    pipe: np.ndarray | None
+            f"{int(sizes.max()) if sizes.size else 0}) at tolerance {tol:.3f} m"
+        ), log.stages
+    vox_label = np.full(vox.shape[0], -1, dtype=np.int64)
+    vox_label[live] = labels
+    point_label = vox_label[inverse]  # label of each subsampled point (-1: removed)
     if cfg.shape.select == "all":
-        pipe, why = np.isin(labels, big), f"kept all {big.size} clusters (shape.select='all')"
+        keep_vox = np.zeros(vox.shape[0], dtype=bool)
+        keep_vox[live[np.isin(labels, big)]] = True
+        sel = sub[keep_vox[inverse]]
+        note = f"kept all {big.size} clusters (shape.select='all')"
+        log.done("shape", int(sizes[big].sum()), int(keep_vox.sum()), note)
+        return sel, "", log.stages
+    sel, why = _choose(xyz, origins, colour, sub, point_label, big[: cfg.shape.max_clusters], planes, cfg, log)
+    return sel, why, log.stages
+
+
+def _choose(
+    xyz: np.ndarray, origins: np.ndarray | None, colour: np.ndarray | None, sub: np.ndarray,
+    point_label: np.ndarray, clusters: np.ndarray, planes: list[_Background], cfg: PerceptionConfig, log: _Log,
+) -> tuple[np.ndarray, str]:  # fmt: skip
+    """The pipe among ``clusters`` (labels of the subsampled points ``sub``), by :func:`objects.judge`; then
+    the pieces on its axis, and the input points inside its band."""
+    rng = np.random.default_rng(cfg.seed)
+    pcfg = objects.fit_config(cfg)
+    members = {int(k): sub[point_label == k] for k in clusters}
+    verdicts = []
+    for k, idx in members.items():
+        share = None if colour is None else float(colour[idx].mean())
+        o = None if origins is None else origins[idx]
+        p = xyz[idx].astype(np.float64)
+        residue = max((bg.residue_share(p, o) for bg in planes), default=0.0)
+        if residue >= 0.5:
+            why = f"{100 * residue:.0f}% of its points lie within twice the band of a removed plane: its residue"
+            verdicts.append(objects.ClusterVerdict(k, idx.size, None, 0.0, why))
+            continue
+        verdicts.append(objects.judge(k, p, o, share, cfg, pcfg, rng))
+    ranked = sorted((v for v in verdicts if not v.why), key=lambda v: -v.score)
+    summary = "; ".join(v.describe() for v in verdicts[:6])
+    for best in ranked:
+        sel, why = _collect(xyz, origins, members, best, cfg)
+        if sel.size:
+            note = f"pipe {best.describe()} from {why}; clusters: {summary}"
+            log.done("shape", int(sum(i.size for i in members.values())), sel.size, note)
+            return sel, ""
+        best_why = why
+        log.warnings.append(f"cluster #{best.label}: {why}")
+    if ranked:
+        reason = f"no accepted cluster makes a pipe of the expected length ({best_why}); clusters: {summary}"
     else:
-        pipe, why = _choose(vox[live], labels, big[:20], cfg)
-    if pipe is None:
-        log.done("shape", int(sizes[big].sum()), 0, why)
-        return none, why
-    keep_vox = np.zeros(vox.shape[0], dtype=bool)
-    keep_vox[live[pipe]] = True
-    sel = idx[keep_vox[inverse]]
-    log.done("shape", int(sizes[big].sum()), int(keep_vox.sum()), why)
-    if cfg.shape.trim_mad is not None and cfg.shape.select == "pipe" and sel.size > 10:
-        keep = st.radial_inliers(xyz[sel].astype(np.float64), cfg.shape.trim_mad)
-        log.done("trim", sel.size, int(keep.sum()), f"dropped {int((~keep).sum())} points far from the axis")
-        sel = sel[keep]
-    return sel, ""
+        reason = f"{len(verdicts)} clusters, none is the pipe: {summary}"
+    log.done("shape", int(sum(i.size for i in members.values())), 0, reason)
+    return np.zeros(0, dtype=np.int64), reason
 
 
-def _remove_planes(vox: np.ndarray, alive: np.ndarray, cfg: PerceptionConfig) -> tuple[np.ndarray, list[str]]:
-    """Remove large background planes from the (V, 3) voxels still ``alive``; returns the new mask and notes.
+def _collect(
+    xyz: np.ndarray, origins: np.ndarray | None, members: dict[int, np.ndarray], best: objects.ClusterVerdict,
+    cfg: PerceptionConfig,
+) -> tuple[np.ndarray, str]:  # fmt: skip
+    """(indices of the pipe's points, '') from the best cluster and the pieces on its axis, or ([], why)."""
+    model = best.model
+    assert model is not None
+    floor = 0.002
+    first = members[best.label]
+    on_best = _on_surface(model, xyz[first], None if origins is None else origins[first], floor)
+    parts = [first[on_best]]
+    lo, hi = objects.axial_span(model, xyz[parts[0]])
+    others = []
+    for k, idx in members.items():
+        if k == best.label:
+            continue
+        on = _on_surface(model, xyz[idx], None if origins is None else origins[idx], floor)
+        if on.mean() >= cfg.shape.merge_share or on.sum() >= max(30, 0.02 * first.size):
+            others.append(idx[on])  # the whole piece, or the part of a mixed cluster that lies on the pipe
+    for piece in sorted(others, key=lambda i: -i.size):  # nearest along the axis first would be nicer
+        a, b = objects.axial_span(model, xyz[piece])
+        if max(a - hi, lo - b, 0.0) <= cfg.shape.merge_gap:
+            parts.append(piece)
+            lo, hi = min(lo, a), max(hi, b)
+    group = parts
+    length = hi - lo
+    l0, l1 = cfg.prior.length
+    if not l0 <= length <= 1.2 * l1:
+        return np.zeros(0, dtype=np.int64), (
+            f"length {length:.2f} m over {len(group)} piece(s) outside the prior {l0:.2f}-{l1:.2f} m"
+        )
+    # every input point in the group's box, inside the band and the axial span
+    pts = xyz[np.concatenate(group)]
+    margin = 4.0 * max(model.inlier_band, floor) + cfg.voxel_size()
+    box_lo, box_hi = pts.min(axis=0) - margin, pts.max(axis=0) + margin
+    cand = np.flatnonzero(np.all((xyz >= box_lo) & (xyz <= box_hi), axis=1))
+    c, d = model.axis_point.to_numpy(), model.axis_direction.to_numpy()
+    t = (xyz[cand] - c) @ d
+    cand = cand[(t >= lo - cfg.voxel_size()) & (t <= hi + cfg.voxel_size())]
+    on = _on_surface(model, xyz[cand], None if origins is None else origins[cand], floor)
+    return cand[on], f"{len(group)} piece(s), {length:.2f} m"
 
-    A plane is background when its inliers span ``min_extent`` both ways and fill at least ``min_fill`` of
-    that rectangle; points within ``remove_distance`` of it go. A plane that is not (the front of the pipe
-    plus stray points: the thesis' "forward facing region of the pipe") is kept, only taken out of further
-    RANSAC sampling. At most ``max_planes`` RANSAC rounds."""
+
+def _on_surface(model: PipeModel, p: np.ndarray, o: np.ndarray | None, floor: float) -> np.ndarray:
+    """(N,) bool: (N, 3) points inside the model's inlier band, measured along their rays when the sensor
+    positions ``o`` are known (a point beside the pipe whose ray misses it is not on it)."""
+    e, band = objects.surface_band(model, p, o, floor)
+    if o is None or not model.ray_fit:
+        return np.abs(e) < band
+    v = p - o
+    rng_m = np.linalg.norm(v, axis=1)
+    cyl = Cylinder(model.axis_point.to_numpy(), model.axis_direction.to_numpy(), model.radius)
+    res = ray_residuals(cyl, o, v / np.maximum(rng_m, 1e-12)[:, None], rng_m)
+    return np.abs(res) < band
+
+
+def _peel_planes(
+    vox: np.ndarray, vox_origin: np.ndarray | None, alive: np.ndarray, cfg: PerceptionConfig
+) -> Iterator[tuple[np.ndarray, list[_Background], str]]:
+    """Remove support and background planes from the (V, 3) voxels still ``alive``, one at a time: yields
+    (the voxels left, the planes removed, a note) after each plane found (a note starting 'kept' for one
+    that is not background), and a 'check' -- time to look for the pipe -- once the big planes (each holding
+    ``big_share`` of the voxels) are gone and before any smaller one goes, and at the end.
+
+    A plane is background when its inliers span ``span_factor`` x the largest expected diameter in both
+    directions (no side of the object can), cover a coarse grid over their extent and are locally flat
+    along it, whatever their fill. Its thickness is measured from the voxels near it (robust scale, growing
+    with range squared when the sensor positions are known), and voxels within ``band_sigmas`` of that go
+    with it: thin next to a pipe lying on a table, thick on a far wall."""
     pc = cfg.planes
     rng = np.random.default_rng(cfg.seed)
     alive = alive.copy()
     sampling = alive.copy()
-    notes = []
+    span = pc.span_factor * 2.0 * cfg.prior.radius[1]
+    removed = 0
+    checked = False
+    removed_planes: list[_Background] = []
     for _ in range(pc.max_planes):
         live = np.flatnonzero(sampling)
         plane = st.ransac_plane(vox[live], pc, rng)
-        if plane is None or plane.inliers.size < pc.min_inliers:
+        if plane is None or plane.inliers.size < max(pc.min_inliers, pc.min_share * int(alive.sum())):
             break
         e0, e1 = plane.extents
-        fill = plane.inliers.size * cfg.voxel.size**2 / max(e0 * e1, 1e-9) if cfg.voxel.enabled else 1.0
-        if min(e0, e1) < pc.min_extent or fill < pc.min_fill:
+        cover = _coverage(vox[live[plane.inliers]], plane.normal)
+        flat = _flatness(vox[live[plane.inliers]], plane.normal, rng) if cover >= pc.min_coverage else 0.0
+        if min(e0, e1) < span or cover < pc.min_coverage or flat < pc.min_flat_share:
             sampling[live[plane.inliers]] = False
-            notes.append(f"kept a {e0:.2f} x {e1:.2f} m plane, {fill:.2f} filled (not background)")
+            if min(e0, e1) < span:
+                what = f"narrower than {span:.2f} m"
+            elif cover < pc.min_coverage:
+                what = f"covers {cover:.2f} < {pc.min_coverage}"
+            else:
+                what = f"{100 * flat:.0f}% of its points locally flat along it < {100 * pc.min_flat_share:.0f}%"
+            yield alive, removed_planes, f"kept a {e0:.2f} x {e1:.2f} m plane ({what}: not background)"
             continue
-        band = np.flatnonzero(alive)
-        band = band[np.abs(vox[band] @ plane.normal + plane.d) < max(pc.remove_distance, pc.distance)]
-        alive[band] = False
-        sampling[band] = False
-        notes.append(f"n={np.round(plane.normal, 2).tolist()} {plane.inliers.size} inliers")
-    return alive, notes
+        if plane.inliers.size < pc.big_share * vox.shape[0] and not checked:
+            checked = True  # the big planes are gone: look for the pipe before any small one is taken away
+            yield alive, removed_planes, "check"
+        band_idx = np.flatnonzero(alive)
+        dist = vox[band_idx] @ plane.normal + plane.d
+        near = np.abs(dist) < pc.max_band
+        o_near = None if vox_origin is None else vox_origin[band_idx[near]]
+        bg = _background(plane.normal, plane.d, dist[near], o_near, vox[band_idx[near]], cfg)
+        band = bg.band(vox[band_idx[near]], o_near)
+        gone = band_idx[near][np.abs(dist[near]) < band]
+        removed_planes.append(bg)
+        alive = alive.copy()
+        alive[gone] = False
+        sampling[gone] = False
+        sampling[live[plane.inliers]] = False
+        removed += 1
+        yield alive, removed_planes, (
+            f"n={np.round(plane.normal, 2).tolist()} {e0:.2f} x {e1:.2f} m, covers {cover:.2f}, {gone.size} voxels "
+            f"within {1000 * float(np.median(band)):.0f} mm (median band)"
+        )
+    yield alive, removed_planes, "check"
 
 
-def _choose(
-    vox: np.ndarray, labels: np.ndarray, candidates: np.ndarray, cfg: PerceptionConfig
-) -> tuple[np.ndarray | None, str]:
-    """((V,) bool mask of the pipe's voxels, or None; note): the pipe-like cluster with the largest
-    voxels * elongation, plus the pieces collinear with it. A cluster too wide to be a pipe may hold one (a
-    pipe lying on its support): with ``shape.split_lines`` its dominant line-like subset is tried instead."""
-    sc = cfg.shape
-    pieces = {int(k): np.flatnonzero(labels == k) for k in candidates}
-    stats = {k: st.shape_stats(vox[m]) for k, m in pieces.items()}
-    fails = {k: st.pipe_like(s, sc) for k, s in stats.items()}
-    split = 0
-    if sc.split_lines:
-        rng = np.random.default_rng(cfg.seed)
-        for k in pieces:
-            if fails[k] and "width" in fails[k] and stats[k].extents[0] >= sc.min_length:
-                sub = st.dominant_line(vox[pieces[k]], sc.line_radius, cfg.cluster.tolerance, rng)
-                if sub.size >= cfg.cluster.min_points:
-                    s_sub = st.shape_stats(vox[pieces[k][sub]])
-                    if not st.pipe_like(s_sub, sc):
-                        pieces[k], stats[k], fails[k] = pieces[k][sub], s_sub, ""
-                        split += 1
-    # the most line-like support first: many voxels, and long for its width
-    passing = sorted((k for k in stats if not fails[k]), key=lambda k: -stats[k].count * stats[k].elongation)
-    if not passing:
-        detail = "; ".join(f"#{k}: {stats[k].describe()}: {fails[k]}" for k in list(stats)[:5])
-        return None, f"{len(stats)} clusters, none pipe-like: {detail}"
-    main = passing[0]
-    group = [main]
-    if sc.merge_collinear:
-        group += [k for k in stats if k != main and st.collinear(vox[pieces[k]], stats[main], sc)]
-    mask = np.zeros(vox.shape[0], dtype=bool)
-    for k in group:
-        mask[pieces[k]] = True
-    merged = st.shape_stats(vox[mask])
-    note = f"pipe: {merged.describe()} from {len(group)} cluster(s) of {len(stats)}"
-    return mask, note + (f" ({split} split to their dominant line)" if split else "")
+def _flatness(p: np.ndarray, normal: np.ndarray, rng: np.random.Generator, k: int = 10, m: int = 300) -> float:
+    """Share of up to ``m`` of the (K, 3) inliers whose own neighbourhood (k nearest inliers) is a plane along
+    ``normal`` (|cos| > 0.85): high on a wall or a table, low on a plane that only gathers specks (marine
+    snow) and objects cut through (a pipe and its bar lying in one horizontal slab)."""
+    from scipy.spatial import cKDTree
+
+    from services.planner.cylinder import knn_normals
+
+    if p.shape[0] <= k:
+        return 0.0
+    pool = p[rng.choice(p.shape[0], size=min(p.shape[0], 4000), replace=False)]
+    probe = pool[: min(m, pool.shape[0])]
+    n = knn_normals(probe, k, pool, cKDTree(pool))
+    return float((np.abs(n @ normal) > 0.85).mean())
 
 
-def segment(xyz: np.ndarray, rgb: np.ndarray | None, config: PerceptionConfig | None = None) -> SegmentResult:
-    """Find the pipe in one cloud. ``xyz`` (N, 3) (or organised (H, W, 3), flattened row-major) in a
-    sensor-centred frame [m] (range stages measure from its origin); ``rgb`` (N, 3) uint8 (floats in [0, 1]
-    are scaled) or None for the shape-only path. Raises MalformedCloudError only for non-cloud arrays."""
+def _coverage(p: np.ndarray, normal: np.ndarray, cells: int = 10) -> float:
+    """Share of a coarse cells x cells grid over the (1st-99th percentile) extent of (K, 3) in-plane points
+    that holds any of them: near 1 for a wall or a table with things on it, low for a plane that only cuts
+    through other surfaces (lines of intersection, scattered noise)."""
+    helper = np.array([1.0, 0.0, 0.0]) if abs(normal[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    a = np.cross(normal, helper)
+    a /= np.linalg.norm(a)
+    uv = np.column_stack([p @ a, p @ np.cross(normal, a)])
+    lo, hi = np.percentile(uv, 1, axis=0), np.percentile(uv, 99, axis=0)
+    ij = np.floor((uv - lo) / np.maximum(hi - lo, 1e-9) * cells).astype(np.int64)
+    ok = np.all((ij >= 0) & (ij < cells), axis=1)
+    return float(np.unique(ij[ok, 0] * cells + ij[ok, 1]).size / (cells * cells))
+
+
+@dataclass(frozen=True)
+class _Background:
+    """A removed background plane n . p + d = 0 and its removal band: ``width`` [m] at range ``r_ref`` from
+    the sensor, growing with range squared (``r_ref`` 0: the same everywhere)."""
+
+    normal: np.ndarray  # (3,)
+    d: float
+    width: float
+    r_ref: float
+    cfg_min: float
+    cfg_max: float
+
+    def band(self, p: np.ndarray, origins: np.ndarray | None) -> np.ndarray:
+        if origins is None or self.r_ref <= 0:
+            return np.full(p.shape[0], self.width)
+        scale = (np.linalg.norm(p - origins, axis=1) / self.r_ref) ** 2
+        return np.clip(self.width * scale, self.cfg_min, self.cfg_max)
+
+    def residue_share(self, p: np.ndarray, origins: np.ndarray | None) -> float:
+        """Share of (K, 3) points within twice the band of the plane: the leftovers of a thick, noisy wall."""
+        if p.shape[0] == 0:
+            return 0.0
+        return float((np.abs(p @ self.normal + self.d) < 2.0 * self.band(p, origins)).mean())
+
+
+def _background(
+    normal: np.ndarray, d: float, dist: np.ndarray, origins: np.ndarray | None, p: np.ndarray, cfg: PerceptionConfig
+) -> _Background:
+    """The removal band of a plane from the (K,) distances ``dist`` of the voxels near it: band_sigmas x their
+    robust thickness (MAD) within ``max_band``, scaled by (range / median range)^2 when the sensor positions
+    are known; never below the RANSAC distance's half nor above ``max_band``."""
+    pc = cfg.planes
+    lo, hi = pc.distance / 2, pc.max_band
+    core = np.abs(dist) < pc.max_band
+    if core.sum() < 10:
+        return _Background(normal, d, pc.distance, 0.0, lo, hi)
+    if origins is None:
+        mad = float(np.median(np.abs(dist[core])))
+        return _Background(normal, d, float(np.clip(pc.band_sigmas * 1.4826 * mad, lo, hi)), 0.0, lo, hi)
+    r = np.linalg.norm(p - origins, axis=1)
+    r_ref = max(float(np.median(r[core])), 1e-6)
+    mad = float(np.median(np.abs(dist[core]) / np.maximum((r[core] / r_ref) ** 2, 1e-9)))
+    return _Background(normal, d, pc.band_sigmas * 1.4826 * mad, r_ref, lo, hi)
+
+
+def segment(
+    xyz: np.ndarray, rgb: np.ndarray | None, config: PerceptionConfig | None = None, sensor_frame: bool | None = None,
+    organised: tuple[int, int] | None = None,
+) -> SegmentResult:
+    """Find the pipe in one cloud. ``xyz`` (N, 3) (or organised (H, W, 3), flattened row-major) [m];
+    ``rgb`` (N, 3) uint8 (floats in [0, 1] are scaled) or None. ``sensor_frame``: the sensor sits at the
+    origin (ranges are measured from it and the fit is made along its rays); None takes the config's
+    ``range.enabled``. ``organised`` (H, W): the flat cloud is an image of that size (an (H, W, 3) ``xyz``
+    says so itself). Raises MalformedCloudError only for non-cloud arrays."""
     cfg = config or PerceptionConfig()
+    width = int(np.asarray(xyz).shape[1]) if np.ndim(xyz) == 3 else (organised[1] if organised else 0)
     a, c = _check_arrays(xyz, rgb)
+    at_origin = cfg.range.enabled if sensor_frame is None else sensor_frame
     log = _Log()
     idx, reason = _select(a, c, cfg, log)
     if not reason:
-        sub, reason = _geometry(a[idx], c is not None and cfg.colour.mode != "none", cfg, log)
+        pts = a[idx].astype(np.float64)
+        colour = _colour_stage(None if c is None else c[idx], cfg, log)
+        origins = np.zeros_like(pts) if at_origin else None
+        thin = image_thinning(idx, width, idx.size) if width > 0 and a.shape[0] % width == 0 else None
+        sub, reason = _geometry(pts, origins, colour, cfg, log, thin)
         idx = idx[sub]
     if reason:
         idx = idx[:0]
@@ -322,6 +557,18 @@ def segment(xyz: np.ndarray, rgb: np.ndarray | None, config: PerceptionConfig | 
         stages=log.stages,
         warnings=log.warnings,
     )
+
+
+def _colour_stage(rgb: np.ndarray | None, cfg: PerceptionConfig, log: _Log) -> np.ndarray | None:
+    """The colour window on the points' colours, logged as a stage (it scores clusters, it removes nothing)."""
+    if rgb is None and cfg.colour.mode != "none":
+        log.warnings.append("the cloud has no colours: the clusters are judged by shape alone")
+    log.start()
+    mask = colour_scores(rgb, cfg)
+    if mask is not None:
+        k = int(mask.sum())
+        log.done("colour", mask.size, mask.size, f"{cfg.colour.mode}: {k} of {mask.size} points match (a prior)")
+    return mask
 
 
 def _cloud_arrays(cloud: object) -> tuple[np.ndarray, np.ndarray | None]:
@@ -344,6 +591,7 @@ class _Selected:
     why: str
     stages: list[StageReport]
     warnings: list[str]
+    thin: np.ndarray  # (M,) bool: the points the plane and cluster stages use (see image_thinning)
 
 
 @dataclass
@@ -370,11 +618,12 @@ def _same_cloud(a: tuple[object, ...], b: tuple[object, ...]) -> bool:
 def _select_world(cloud: CameraCloud, xyz_cam: np.ndarray, rgb: np.ndarray | None, colour_used: bool,
                   cfg: PerceptionConfig) -> _Selected:  # fmt: skip
     log = _Log(prefix=f"{cloud.vehicle}:")
-    idx, why = _select(xyz_cam, rgb if colour_used else None, cfg, log)
+    idx, why = _select(xyz_cam, rgb, cfg, log)
     T = cloud.T_world_camera.to_matrix()
     xyz = xyz_cam[idx] @ T[:3, :3].T + T[:3, 3] if not why else np.zeros((0, 3))
     colours = rgb[idx] if colour_used and rgb is not None and not why else np.zeros((xyz.shape[0], 3), np.uint8)
-    return _Selected((), colour_used, xyz, colours, why, log.stages, log.warnings)
+    thin = image_thinning(idx, cloud.intrinsics.width, idx.size) if not why else np.zeros(0, dtype=bool)
+    return _Selected((), colour_used, xyz, colours, why, log.stages, log.warnings, thin)
 
 
 def perceive_clouds(
@@ -395,7 +644,8 @@ def perceive_clouds(
     arrays = {i: _cloud_arrays(c) for i, c in enumerate(clouds) if i not in memo_hits}
     has_rgb = [{"red", "green", "blue"} <= set(c.points.field_names()) for c in clouds]
     log = _Log()
-    parts_xyz, parts_rgb, reasons = [], [], []
+    parts_xyz, parts_rgb, parts_origin, parts_thin, reasons = [], [], [], [], []
+    used: list[str] = []
     colour_used = bool(clouds) and all(has_rgb) and cfg.colour.mode != "none"
     if clouds and not colour_used and any(has_rgb):
         log.warnings.append("some clouds have no colours: colours of all clouds ignored")
@@ -419,34 +669,63 @@ def perceive_clouds(
         if part.why:
             reasons.append(f"{cloud.vehicle}: {part.why}")
             continue
+        used.append(cloud.vehicle)
         parts_xyz.append(part.xyz_world)
         parts_rgb.append(part.rgb)
+        position = np.asarray(cloud.T_world_camera.position.to_numpy(), dtype=np.float64)
+        parts_origin.append(np.broadcast_to(position, part.xyz_world.shape))
+        parts_thin.append(part.thin)
     log.prefix = ""
     if not clouds:
         reasons.append("no camera clouds to fuse")
     points = np.zeros((0, 3))
     colours: np.ndarray | None = None
+    source = np.zeros(0, dtype=np.uint8)
+    viewpoints: list[Vector3] = []
     if parts_xyz:
         fused = np.concatenate(parts_xyz)
-        sel, why = _geometry(fused, colour_used, cfg, log)
+        origins = np.concatenate(parts_origin)
+        colour = _colour_stage(np.concatenate(parts_rgb) if colour_used else None, cfg, log)
+        sel, why = _geometry(fused, origins, colour, cfg, log, np.concatenate(parts_thin))
         if why:
             reasons.append(why)
             sel = sel[:0]
         points = fused[sel]
         colours = np.concatenate(parts_rgb)[sel] if colour_used else None
+        source = np.concatenate([np.full(x.shape[0], i, dtype=np.uint8) for i, x in enumerate(parts_xyz)])[sel]
+        viewpoints = [Vector3.of(o[0]) if o.shape[0] else Vector3.of(np.zeros(3)) for o in parts_origin]
+    used_set = set(used)
+    if not used:  # nothing fused: name the clouds that were given
+        used, used_set = [c.vehicle for c in clouds], {c.vehicle for c in clouds}
+        viewpoints = []
     found = points.shape[0] > 0
     if found and reasons:  # some clouds were refused but others gave the pipe
         log.warnings.extend(reasons)
     return PipeCloud(
         stamp=max((c.stamp for c in clouds), default=0),
-        sources=tuple(c.vehicle for c in clouds),
-        source_stamps=tuple(c.stamp for c in clouds),
+        sources=tuple(used),
+        source_stamps=tuple(c.stamp for c in clouds if c.vehicle in used_set),
         found=found,
         reason="" if found else "; ".join(reasons),
-        points=PackedPoints.from_xyz_rgb(points, colours),
+        points=_pack(points, colours, source),
+        viewpoints=tuple(viewpoints),
         stages=tuple(log.stages),
         warnings=tuple(log.warnings),
     )
+
+
+def _pack(points: np.ndarray, colours: np.ndarray | None, source: np.ndarray) -> PackedPoints:
+    """Points x, y, z float32, colours when known, and the uint8 index of the camera that saw each point."""
+    dt = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
+    if colours is not None:
+        dt += [("red", "u1"), ("green", "u1"), ("blue", "u1"), ("alpha", "u1")]
+    rec = np.zeros(points.shape[0], dtype=[*dt, ("source", "u1")])
+    for k, name in enumerate("xyz"):
+        rec[name] = points[:, k]
+    if colours is not None:
+        rec["red"], rec["green"], rec["blue"], rec["alpha"] = colours[:, 0], colours[:, 1], colours[:, 2], 255
+    rec["source"] = source
+    return PackedPoints.of_records(rec)
 
 
 def precision_recall(indices: np.ndarray, truth: np.ndarray) -> tuple[float, float]:

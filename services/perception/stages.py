@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from services.perception.config import ColourConfig, PlanesConfig, ShapeConfig
+from services.perception.config import ColourConfig, PlanesConfig
 
 
 def finite_mask(xyz: np.ndarray) -> np.ndarray:
@@ -217,41 +217,6 @@ def shape_stats(xyz: np.ndarray) -> ShapeStats:
     return ShapeStats(center=c, axes=axes, extents=ext, count=int(xyz.shape[0]))
 
 
-def pipe_like(s: ShapeStats, cfg: ShapeConfig) -> str:
-    """'' when the cluster passes the shape tests, else what failed, with numbers."""
-    fails = []
-    if s.elongation < cfg.min_elongation:
-        fails.append(f"elongation {s.elongation:.1f} < {cfg.min_elongation}")
-    if not cfg.min_length <= s.extents[0] <= cfg.max_length:
-        fails.append(f"length {s.extents[0]:.2f} m outside [{cfg.min_length}, {cfg.max_length}]")
-    if s.extents[1] > cfg.max_width:
-        fails.append(f"width {s.extents[1]:.2f} m > {cfg.max_width}")
-    if s.extents[1] < cfg.min_width:
-        fails.append(f"width {s.extents[1]:.2f} m < {cfg.min_width}")
-    return ", ".join(fails)
-
-
-def collinear(piece: np.ndarray, main: ShapeStats, cfg: ShapeConfig) -> bool:
-    """Whether the (K, 3) ``piece`` lies on the axis of ``main`` (90 % of its points within merge_distance),
-    no further than merge_gap beyond its ends, and, if elongated itself, points the same way (merge_angle)."""
-    axis_dir = main.axes[0]
-    q = piece - main.center
-    along = q @ axis_dir
-    radial = np.linalg.norm(q - np.outer(along, axis_dir), axis=1)
-    if np.percentile(radial, 90) > cfg.merge_distance:
-        return False
-    half = main.extents[0] / 2.0
-    gap = max(float(along.min()) - half, -half - float(along.max()), 0.0)
-    if gap > cfg.merge_gap:
-        return False
-    s = shape_stats(piece)
-    if s.elongation >= 3.0:
-        cos = abs(float(s.axes[0] @ axis_dir))
-        if cos < np.cos(np.deg2rad(cfg.merge_angle)):
-            return False
-    return True
-
-
 def dominant_line(xyz: np.ndarray, radius: float, gap: float, rng: np.random.Generator, iterations: int = 200):
     """(K,) indices of the largest straight, contiguous, thin subset of (N, 3) points: RANSAC on lines through
     two points (inliers within ``radius``), refitted by PCA, then cut to the longest run along the line with
@@ -289,15 +254,3 @@ def dominant_line(xyz: np.ndarray, radius: float, gap: float, rng: np.random.Gen
     bounds = np.concatenate([[0], breaks + 1, [order.size]])
     longest = int(np.argmax(t[order][bounds[1:] - 1] - t[order][bounds[:-1]]))
     return np.sort(inl[order[bounds[longest] : bounds[longest + 1]]])
-
-
-def radial_inliers(xyz: np.ndarray, k: float) -> np.ndarray:
-    """(N,) bool: points whose distance to the PCA axis line of (N, 3) ``xyz`` is within the median plus
-    ``k`` robust sigmas (1.4826 MAD). Drops stereo flying pixels and specks stuck to the pipe's voxels."""
-    c = xyz.mean(axis=0)
-    q = xyz - c
-    axis = np.linalg.eigh(q.T @ q)[1][:, -1]
-    radial = np.linalg.norm(q - np.outer(q @ axis, axis), axis=1)
-    med = float(np.median(radial))
-    mad = float(np.median(np.abs(radial - med)))
-    return radial <= med + k * 1.4826 * max(mad, 1e-4)

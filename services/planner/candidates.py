@@ -180,7 +180,8 @@ def _detail(points: np.ndarray, pipe: PipeModel, config: PlannerConfig) -> FitDe
     c, d = pipe.axis_point.to_numpy(), pipe.axis_direction.to_numpy()
     w = p - c
     e = np.linalg.norm(w - (w @ d)[:, None] * d, axis=1) - pipe.radius
-    return FitDetail(p, e, pool, cKDTree(pool))
+    band = pipe.inlier_band or config.inlier_threshold or min(config.max_inlier_threshold, 3.0 * pipe.residual)
+    return FitDetail(p, e, pool, cKDTree(pool), max(band, config.noise_floor))
 
 
 def candidate_set(
@@ -229,18 +230,19 @@ def candidate_set(
     centres = end0 + np.outer(S, d)  # (M, 3) grasp origins on the axis
     u = u_b[J]
     # Scores.
-    inl = np.abs(det.residuals) < config.inlier_threshold
+    thr = det.threshold
+    inl = np.abs(det.residuals) < thr
     w = det.points[inl] - end0
     phi = np.arctan2(w @ e2, w @ e_ref)
     support = _footprint_support(w @ d, phi, S, theta_b[J], config) if w.size else np.zeros(S.size)
     _, nb, near, res = surface_projection(
-        det.tree, det.pool, pipe, centres, u, config.surface_neighbours, config.inlier_threshold
+        det.tree, det.pool, pipe, centres, u, config.surface_neighbours, thr
     )
     n_near = np.maximum(near.sum(axis=1), 1)
-    clipped = np.minimum(res * res, config.inlier_threshold**2)
+    clipped = np.minimum(res * res, thr**2)
     rms = np.sqrt((clipped * near).sum(axis=1) / n_near)
     fit = np.where(near.any(axis=1), np.clip(1 - rms / config.fit_tolerance, 0, 1), 0.0)
-    use = near & (np.abs(res) < config.inlier_threshold)
+    use = near & (np.abs(res) < thr)
     enough = use.sum(axis=1) >= 3
     normal = np.where(enough, np.abs(np.einsum("mi,mi->m", patch_normals(nb, use), u)), 0.0)
     s_com = float((pipe.center_of_mass.to_numpy() - end0) @ d)

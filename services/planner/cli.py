@@ -1,9 +1,10 @@
 """``twingrasp plan CLOUD_FILE``: fit the pipe and list its grasp candidates, from a point-cloud file.
 
 Without ``--segment`` the file holds the pipe's points already (NaN rows are dropped). With ``--segment``
-the perception stages run first (range, plane removal, clustering, shape choice; colour when the file has
-it), so the file may be a whole organised scan in the sensor's frame; the viewpoint then defaults to the
-sensor origin.
+the perception stages run first (planes, clustering, the cylinder of the expected size; colour as a prior
+when the file has it), so the file may be a whole scan: a cloud in any frame, or a depth image with
+``--intrinsics``. In a sensor frame (decided from the ranges, or ``--frame sensor``) the viewpoint defaults to
+the sensor origin and the fit is made along its rays.
 
 Exit codes: 0 candidates planned, 1 no pipe or no candidates (the reason is printed), 2 bad input
 (unreadable file or config, malformed cloud).
@@ -41,6 +42,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--frame-id", default="cloud", help="frame name written into the result [cloud]")
     parser.add_argument("--json", action="store_true", help="print the result as JSON instead of a summary")
+    from services.perception.cli import add_input_arguments
+
+    add_input_arguments(parser)
 
 
 def _vec(v: Vector3) -> list[float]:
@@ -114,31 +118,36 @@ def run(args: argparse.Namespace) -> int:
     except PlannerError as exc:
         print(f"twingrasp plan: {exc}", file=sys.stderr)
         return 2
-    from services.perception.cloud_io import load_cloud_file
     from services.perception.errors import PerceptionError
 
     viewpoint = np.asarray(args.viewpoint, dtype=float) if args.viewpoint is not None else None
     segment_doc: dict[str, Any] | None = None
     segment_line = ""
     try:
-        xyz, rgb = load_cloud_file(args.cloud)
+        from services.perception.cli import read_input
+        from services.perception.config import PerceptionConfig, load_config
+
+        pcfg = load_config(args.perception_config) if args.perception_config else PerceptionConfig()
+        scan, pcfg = read_input(args, pcfg)
+        xyz, rgb = scan.xyz, scan.rgb
         if args.segment:
-            from services.perception.config import PerceptionConfig, load_config
             from services.perception.pipeline import segment
 
-            pcfg = load_config(args.perception_config) if args.perception_config else PerceptionConfig()
-            seg = segment(xyz, rgb, pcfg)
+            seg = segment(xyz, rgb, pcfg, sensor_frame=scan.sensor_frame)
             segment_doc = {
                 "found": seg.found,
                 "reason": seg.reason,
                 "points_in": int(xyz.shape[0]),
                 "pipe_points": int(seg.points.shape[0]),
                 "has_colour": rgb is not None,
+                "colour_used": rgb is not None and pcfg.colour.mode != "none",
+                "sensor_frame": scan.sensor_frame,
+                "input_notes": list(scan.notes),
                 "stages": [s.model_dump() for s in seg.stages],
             }
             segment_line = (
                 f"segmented {seg.points.shape[0]} pipe points of {xyz.shape[0]} "
-                f"({'with' if rgb is not None else 'without'} colour)"
+                f"({'with' if segment_doc['colour_used'] else 'without'} colour)"
             )
             if not seg.found:
                 if args.json:
@@ -147,9 +156,10 @@ def run(args: argparse.Namespace) -> int:
                     print(f"{segment_line}\nno pipe: {seg.reason}")
                 return 1
             xyz = seg.points
-            if viewpoint is None:
-                viewpoint = np.zeros(3)
-        result = plan(xyz, config, method=args.method, frame_id=args.frame_id, viewpoint=viewpoint)
+        if viewpoint is None and scan.sensor_frame and (args.segment or args.frame == "sensor"):
+            viewpoint = np.zeros(3)
+        origins = np.zeros(3) if scan.sensor_frame and (args.segment or args.frame == "sensor") else None
+        result = plan(xyz, config, method=args.method, frame_id=args.frame_id, viewpoint=viewpoint, origins=origins)
     except (PerceptionError, PlannerError) as exc:
         print(f"twingrasp plan: {exc}", file=sys.stderr)
         return 2

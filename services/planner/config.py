@@ -33,7 +33,23 @@ class PlannerConfig(BaseModel):
     normal_neighbours: int = Field(default=20, ge=5, description="k of the kNN-PCA normal estimate")
     ransac_hypotheses: int = Field(default=128, ge=8, description="axis hypotheses from point-normal pairs")
     ransac_score_points: int = Field(default=300, ge=50, description="points each hypothesis is scored on")
-    inlier_threshold: float = Field(default=0.01, gt=0, description="|distance to surface| of an inlier [m]")
+    inlier_threshold: float | None = Field(
+        default=None,
+        gt=0,
+        description="|distance to surface| of an inlier [m]; None: inlier_sigmas x the noise measured in the data",
+    )
+    inlier_sigmas: float = Field(default=3.0, gt=0, description="inlier band in sigmas of the measured noise")
+    noise_floor: float = Field(
+        default=0.001, gt=0, description="the measured noise sigma is never taken below this [m]"
+    )
+    max_inlier_threshold: float = Field(
+        default=0.06, gt=0, description="the inlier band never grows beyond this, however noisy the data [m]"
+    )
+    ray_fit: bool = Field(
+        default=True,
+        description="with the rays' origins known (camera positions), fit the range at which each ray meets "
+        "the cylinder, weighted by range-dependent noise, instead of the isotropic distance",
+    )
     normal_threshold_deg: float = Field(
         default=35.0,
         gt=0,
@@ -54,11 +70,14 @@ class PlannerConfig(BaseModel):
 
     # ------------------------------------------------------------------------------ shape decision
     min_inlier_ratio: float = Field(default=0.6, ge=0, le=1, description="cylinder needs this inlier share")
-    max_residual: float = Field(default=0.008, gt=0, description="cylinder needs an inlier RMS below this [m]")
-    simpler_model_margin: float = Field(
-        default=1.25,
-        ge=1,
-        description="a plane or sphere wins when its RMS <= this x the cylinder's, with as many inliers",
+    max_residual: float | None = Field(
+        default=None, gt=0, description="cylinder needs an inlier RMS below this [m]; None: no such limit"
+    )
+    model_penalty: float = Field(
+        default=1.0,
+        gt=0,
+        description="cost of one model parameter in the shape choice, in units of ln(points) (1: BIC); a "
+        "model with more parameters (cylinder 5 against plane 3) must lower the noise-normalised cost by that",
     )
     box_plane_share: float = Field(
         default=0.85, ge=0, le=1, description="2-3 near-perpendicular planes covering this share: a box"

@@ -35,6 +35,13 @@ from services.planner.cylinder import (
     refine_cylinder,
 )
 from services.planner.errors import PointArrayError
+from services.planner.noise import (
+    NoiseModel,
+    estimate_noise,
+    noise_from_ray_residuals,
+    ray_residuals,
+    refine_along_rays,
+)
 
 Method = Literal["fit", "pca"]
 _DEGENERATE = 1e-4  # [m] spread below which a direction of the cloud counts as absent
@@ -43,19 +50,36 @@ _FAR = 1e6  # [m] coordinates this large are treated like NaN (their squares wou
 
 def clean_points(points: np.ndarray) -> tuple[np.ndarray, int]:
     """(N, 3) finite float64 rows of ``points`` and the number of rows dropped as NaN/inf (or beyond 1e6 m)."""
+    arr, keep = _finite_rows(points)
+    return (arr if keep is None else arr[keep]), (0 if keep is None else int((~keep).sum()))
+
+
+def _finite_rows(points: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+    """(N, 3) float array and the (N,) mask of its usable rows (None: every row)."""
     try:
         arr = np.asarray(points, dtype=float)
     except (TypeError, ValueError) as exc:
         raise PointArrayError(f"points must be an (N, 3) array of numbers: {exc}") from exc
     if arr.size == 0:
-        return np.zeros((0, 3)), 0
+        return np.zeros((0, 3)), None
     if arr.ndim != 2 or arr.shape[1] != 3:
         raise PointArrayError(f"points must have shape (N, 3), got {arr.shape}")
     with np.errstate(invalid="ignore"):
         if float(np.abs(arr).max()) < _FAR:  # fast path: every row is usable (NaN fails the comparison)
-            return arr, 0
-        finite = (np.abs(arr) < _FAR).all(axis=1)  # False for NaN and inf too
-    return arr[finite], int((~finite).sum())
+            return arr, None
+        return arr, (np.abs(arr) < _FAR).all(axis=1)  # False for NaN and inf too
+
+
+def _origins(origins: np.ndarray | None, n_rows: int, keep: np.ndarray | None) -> np.ndarray | None:
+    """(N, 3) ray origins for the kept rows, from None, one (3,) origin or (n_rows, 3) of them."""
+    if origins is None:
+        return None
+    o = np.asarray(origins, dtype=float)
+    if o.shape == (3,):
+        o = np.broadcast_to(o, (n_rows, 3))
+    if o.shape != (n_rows, 3) or not np.isfinite(o).all():
+        raise PointArrayError(f"origins must be one finite (3,) point or ({n_rows}, 3) of them, got {o.shape}")
+    return np.ascontiguousarray(o if keep is None else o[keep])
 
 
 def pca_axes(p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -118,6 +142,9 @@ def _model(
     inlier_ratio: float = 0.0,
     count: int = 0,
     note: str = "",
+    noise: NoiseModel | None = None,
+    band: float = 0.0,
+    ray_fit: bool = False,
 ) -> PipeModel:
     d = _signed(cyl.d / np.linalg.norm(cyl.d), config.axis_reference)
     t0, t1 = (extent[0], extent[1]) if d @ cyl.d > 0 else (-extent[1], -extent[0])
@@ -135,6 +162,10 @@ def _model(
         residual=float(residual),
         inlier_ratio=float(np.clip(inlier_ratio, 0.0, 1.0)),
         point_count=count,
+        noise_sigma=0.0 if noise is None else float(noise.sigma_ref),
+        noise_range=0.0 if noise is None else float(noise.r_ref),
+        inlier_band=float(band),
+        ray_fit=ray_fit,
         note=note,
     )
 
@@ -145,10 +176,21 @@ def _empty(method: Method, config: PlannerConfig, count: int, note: str, p: np.n
     return _model(ShapeKind.UNKNOWN, method, cyl, (0.0, 0.0), config, count=count, note=note)
 
 
+def pool_indices(n: int, config: PlannerConfig, rng: np.random.Generator) -> np.ndarray:
+    """Up to ``pool_size`` of range(n) in random order: every subset the fit uses is a prefix of it."""
+    return rng.choice(n, size=config.pool_size, replace=False) if n > config.pool_size else rng.permutation(n)
+
+
 def draw_pool(p: np.ndarray, config: PlannerConfig, rng: np.random.Generator) -> np.ndarray:
-    """Up to ``pool_size`` of the (N, 3) points in random order: every subset the fit uses is a prefix of it."""
-    n = p.shape[0]
-    return p[rng.choice(n, size=config.pool_size, replace=False)] if n > config.pool_size else p[rng.permutation(n)]
+    """Up to ``pool_size`` of the (N, 3) points in random order (see :func:`pool_indices`)."""
+    return p[pool_indices(p.shape[0], config, rng)]
+
+
+def inlier_band(noise: NoiseModel, config: PlannerConfig) -> float:
+    """|distance to surface| of an inlier [m] at the noise model's reference range."""
+    if config.inlier_threshold is not None:
+        return config.inlier_threshold
+    return float(min(config.max_inlier_threshold, config.inlier_sigmas * noise.sigma_ref))
 
 
 @dataclass(frozen=True)
@@ -159,32 +201,35 @@ class FitDetail:
     residuals: np.ndarray  # (N,) signed distance to the fitted surface [m]
     pool: np.ndarray  # (M, 3) random subset (see draw_pool), the neighbours of normals and projections
     tree: cKDTree  # over the pool
+    threshold: float = 0.01  # the inlier band at the noise's reference range [m]
 
 
 def _surface_model(
     kind: ShapeKind, method: Method, p: np.ndarray, along: np.ndarray, e: np.ndarray, cyl: Cylinder,
-    arc_points: np.ndarray, config: PlannerConfig, note: str,
+    arc_points: np.ndarray, config: PlannerConfig, note: str, band: np.ndarray | float, noise: NoiseModel | None,
+    ray_fit: bool,
 ) -> PipeModel:  # fmt: skip
-    """The PipeModel of cylinder ``cyl`` on all points ``p`` (axial coordinates ``along``, residuals ``e``):
-    inliers, extent, arc."""
-    inl = np.abs(e) < config.inlier_threshold
+    """The PipeModel of cylinder ``cyl`` on all points ``p`` (axial coordinates ``along``, residuals ``e``,
+    inlier band per point or one for all): inliers, extent, arc."""
+    inl = np.abs(e) < band
     extent = axial_extent(along[inl] if inl.sum() >= 2 else along, config.extent_gap)
     rms = float(np.sqrt(np.mean(e[inl] ** 2))) if inl.any() else float(np.sqrt(np.mean(e**2)))
     arc_e = cyl.residuals(arc_points)
-    arc_pts = arc_points[np.abs(arc_e) < config.inlier_threshold]
+    band_ref = float(np.median(band)) if np.ndim(band) else float(band)
+    arc_pts = arc_points[np.abs(arc_e) < band_ref]
     arc = visible_arc(arc_pts if arc_pts.shape[0] >= 2 else arc_points, cyl, config.arc_bin_deg)
     return _model(
         kind, method, cyl, extent, config, arc=arc, residual=rms, inlier_ratio=float(inl.mean()),
-        count=p.shape[0], note=note,
+        count=p.shape[0], note=note, noise=noise, band=band_ref, ray_fit=ray_fit,
     )  # fmt: skip
 
 
 def _robust_cylinder(
-    pool: np.ndarray, tree: cKDTree, config: PlannerConfig, rng: np.random.Generator
+    pool: np.ndarray, tree: cKDTree, config: PlannerConfig, rng: np.random.Generator, thr: float
 ) -> Cylinder | None:
     """RANSAC on pool points with kNN normals (point-normal pairs plus a PCA-axis circle fit), a short local
-    refinement of the best few hypotheses, then two rounds of least squares on a larger prefix of the pool."""
-    thr = config.inlier_threshold
+    refinement of the best few hypotheses, then two rounds of least squares on a larger prefix of the pool;
+    ``thr`` is the inlier band [m]."""
     sample = pool[: config.ransac_points]
     normals = knn_normals(sample, config.normal_neighbours, pool, tree)
     _, _, vecs = pca_axes(sample)
@@ -226,20 +271,49 @@ def _valid(cyl: Cylinder, config: PlannerConfig) -> bool:
     return finite and config.min_radius <= cyl.r <= config.max_radius
 
 
+def _along_rays(
+    cyl: Cylinder, p: np.ndarray, o: np.ndarray, noise: NoiseModel, band: float, config: PlannerConfig
+) -> tuple[Cylinder, NoiseModel] | None:
+    """The geometric fit ``cyl`` refined along the rays from origins ``o`` to points ``p`` (both (M, 3)),
+    twice: with the local-plane noise, then with the noise its own range residuals show. None when it fails
+    or strays (axis turned more than 10 deg, radius out of the configured range)."""
+    near = np.abs(cyl.residuals(p)) < 2.0 * band
+    if near.sum() < 20:
+        return None
+    p, o = p[near], o[near]
+    ranges = np.linalg.norm(p - o, axis=1)
+    current, model = cyl, noise
+    for _ in range(2):
+        new, res = refine_along_rays(p, o, current, model)
+        if not _valid(new, config) or abs(float(new.d @ cyl.d)) < np.cos(np.radians(10.0)):
+            return None
+        sigma = model.sigma(ranges, p.shape[0])
+        inl = np.abs(res) < config.inlier_sigmas * sigma
+        if inl.sum() < 20:
+            return None
+        current, model = new, noise_from_ray_residuals(res[inl], ranges[inl], config.noise_floor)
+    return current, model
+
+
 def fit_detailed(
-    points: np.ndarray, config: PlannerConfig, method: Method = "fit"
+    points: np.ndarray, config: PlannerConfig, method: Method = "fit", origins: np.ndarray | None = None
 ) -> tuple[PipeModel, FitDetail | None]:
     """:func:`fit_pipe` plus the intermediate arrays (None when the cloud is empty or degenerate)."""
     if method not in ("fit", "pca"):
         raise PointArrayError(f"method must be 'fit' or 'pca', got {method!r}")
-    p, dropped = clean_points(points)
+    arr, keep = _finite_rows(points)
+    o_all = _origins(origins, arr.shape[0], keep)
+    p = arr if keep is None else arr[keep]
+    dropped = 0 if keep is None else int((~keep).sum())
     n = p.shape[0]
     if n < config.min_points:
         why = "empty cloud" if n == 0 and dropped == 0 else f"too few points: {n} valid"
         extra = f" ({dropped} NaN/inf rows dropped)" if dropped else ""
         return _empty(method, config, n, f"{why}{extra}; need at least {config.min_points}", p), None
     rng = np.random.default_rng(config.seed)
-    pool = draw_pool(p, config, rng)
+    idx = pool_indices(n, config, rng)
+    pool = p[idx]
+    o_pool = None if o_all is None else o_all[idx]
     sample = pool[: config.sample_size]
     centroid, vals, vecs = pca_axes(p if method == "pca" else sample)
     spread = np.sqrt(vals)
@@ -248,6 +322,10 @@ def fit_detailed(
         note = f"points {what}: spread {1000 * spread[0]:.3f} / {1000 * spread[1]:.3f} mm on the main axes"
         return _empty(method, config, n, note, p), None
     tree = cKDTree(pool)
+    ranges_sample = None if o_pool is None else np.linalg.norm(sample - o_pool[: sample.shape[0]], axis=1)
+    noise = estimate_noise(sample, pool, tree, config.normal_neighbours, ranges_sample, config.noise_floor)
+    band = inlier_band(noise, config)
+    rayed = False
     if method == "pca":
         d = vecs[:, 0]
         cyl: Cylinder | None = Cylinder(centroid, d, float(radial_distance(p, centroid, d).mean()))
@@ -256,29 +334,45 @@ def fit_detailed(
             "thesis PCA baseline: axis through the centroid, radius = mean distance",
         )
     else:
-        cyl = _robust_cylinder(pool, tree, config, rng)
-        stats = None
-        if cyl is not None:
-            es = cyl.residuals(sample)
-            inl = np.abs(es) < config.inlier_threshold
-            stats = shapes.ModelStats(float(inl.mean()), float(np.sqrt(np.mean(es[inl] ** 2))) if inl.any() else 1.0)
+        cyl = _robust_cylinder(pool, tree, config, rng, band)
+        if cyl is not None and o_pool is not None and config.ray_fit:
+            sub = slice(0, config.refine_points)
+            refined = _along_rays(cyl, pool[sub], o_pool[sub], noise, band, config)
+            if refined is not None:
+                cyl, noise = refined
+                band, rayed = inlier_band(noise, config), True
+        sigma = band / config.inlier_sigmas if config.inlier_threshold is None else noise.sigma_ref
+        dist, rays = (None if cyl is None else cyl.residuals(sample)), None
+        if rayed and cyl is not None and o_pool is not None:
+            v = sample - o_pool[: sample.shape[0]]
+            t = np.linalg.norm(v, axis=1)
+            rays = v / np.maximum(t, 1e-12)[:, None]
+            dist = ray_residuals(cyl, o_pool[: sample.shape[0]], rays, t)
         kind, note = shapes.classify(
-            sample, stats, rng, config.inlier_threshold, config.min_inlier_ratio, config.max_residual,
-            config.simpler_model_margin, config.box_plane_share,
+            sample, dist, rng, band, sigma, config.min_inlier_ratio, config.max_residual, config.model_penalty,
+            config.box_plane_share, rays,
         )  # fmt: skip
         note = "" if kind == ShapeKind.CYLINDER else note
     if cyl is None:
         cyl = Cylinder(centroid, vecs[:, 0], float(radial_distance(sample, centroid, vecs[:, 0]).mean()))
     along, e = cyl.coordinates(p)
-    pipe = _surface_model(kind, method, p, along, e, cyl, sample, config, note)
-    return pipe, FitDetail(p, e, pool, tree)
+    per_point: np.ndarray | float = band
+    if o_all is not None and noise.r_ref > 0 and config.inlier_threshold is None:
+        ranges = np.linalg.norm(p - o_all, axis=1)
+        per_point = np.minimum(config.max_inlier_threshold, config.inlier_sigmas * noise.sigma(ranges, n))
+    pipe = _surface_model(kind, method, p, along, e, cyl, sample, config, note, per_point, noise, rayed)
+    return pipe, FitDetail(p, e, pool, tree, band)
 
 
-def fit_pipe(points: np.ndarray, config: PlannerConfig, method: Method = "fit") -> PipeModel:
+def fit_pipe(
+    points: np.ndarray, config: PlannerConfig, method: Method = "fit", origins: np.ndarray | None = None
+) -> PipeModel:
     """Fit the pipe to (N, 3) points [m, any frame]; raises only for a malformed array, not for bad geometry.
 
     Empty, too few, coincident or collinear points give ``shape=unknown`` with the reason in ``note``; a
     plane, sphere or box gives that shape with the fit numbers in ``note``. NaN/inf rows are dropped.
+    ``origins``: where each point's ray started (the camera position, one (3,) or (N, 3)); the fit is then
+    made along the rays with range-dependent noise (see :mod:`services.planner.noise`).
     Raises :class:`~services.planner.errors.PointArrayError` for an array that is not (N, 3) numbers.
     """
-    return fit_detailed(points, config, method)[0]
+    return fit_detailed(points, config, method, origins)[0]

@@ -22,6 +22,7 @@ def plan(
     seq: int = 0,
     pipe_stamp: int = 0,
     viewpoint: np.ndarray | None = None,
+    origins: np.ndarray | None = None,
 ) -> GraspCandidates:
     """Fit the pipe to (N, 3) points [m, ``frame_id``] and generate its grasp candidates.
 
@@ -29,10 +30,11 @@ def plan(
     GraspCandidates with no candidates and the reason in ``note`` (and in ``pipe.note``). Only a malformed
     array (not (N, 3) numbers) or a bad ``method`` raises
     (:class:`~services.planner.errors.PointArrayError`).
-    ``viewpoint`` (3,) is the camera position in the same frame, if known (see :mod:`.candidates`).
+    ``viewpoint`` (3,) is the camera position in the same frame, if known (see :mod:`.candidates`);
+    ``origins`` ((3,) or (N, 3)) where each point's camera ray started, for the fit along the rays.
     """
     t0 = time.perf_counter()
-    pipe, detail = fit_detailed(points, config, method)
+    pipe, detail = fit_detailed(points, config, method, origins)
     candidates: list[GraspCandidate]
     if detail is None or pipe.shape != ShapeKind.CYLINDER:
         candidates, note = (

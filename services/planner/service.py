@@ -23,6 +23,7 @@ class PlannerNode:
         self.pub = svc.publisher(topics.CANDIDATES.key(svc.prefix), GraspCandidates)
 
     def _plan(self, points_msg: PipeCloud | PlanRequest, method: str = "fit") -> GraspCandidates:
+        origins = points_msg.ray_origins() if isinstance(points_msg, PipeCloud) else None
         result = plan(
             points_msg.points.xyz(),
             self.config,
@@ -31,6 +32,7 @@ class PlannerNode:
             stamp=time.time_ns(),
             seq=self.seq,
             pipe_stamp=points_msg.stamp,
+            origins=origins,
         )
         self.seq += 1
         self.svc.counters["plans"] += 1
@@ -48,7 +50,7 @@ class PlannerNode:
             return
         try:
             result = self._plan(pipe)
-        except PlannerError as exc:
+        except (PlannerError, ValueError) as exc:  # ValueError: point sources that name no viewpoint
             self.svc.report_error(key, exc)
             return
         self.pub.put(result)

@@ -20,16 +20,20 @@ class ModelStats:
 
     inlier_ratio: float  # share of points within the inlier threshold
     rms: float  # RMS distance of the inliers to the model [m]
+    cost: float = 0.0  # truncated squared residuals summed, in units of sigma**2 (see _stats)
 
     def text(self, name: str) -> str:
         return f"{name}: inliers {100 * self.inlier_ratio:.0f}%, RMS {1000 * self.rms:.1f} mm"
 
 
-def _stats(dist: np.ndarray, threshold: float) -> ModelStats:
+def _stats(dist: np.ndarray, threshold: float, sigma: float | None = None) -> ModelStats:
+    """Inlier share, inlier RMS and the MSAC cost sum(min(e, threshold)**2) / sigma**2 of (M,) distances."""
     inl = np.abs(dist) < threshold
+    s2 = (sigma if sigma is not None else threshold / 3.0) ** 2
+    cost = float(np.minimum(dist * dist, threshold * threshold).sum() / s2) if dist.size else 0.0
     if not inl.any():
-        return ModelStats(0.0, float(threshold))
-    return ModelStats(float(inl.mean()), float(np.sqrt(np.mean(dist[inl] ** 2))))
+        return ModelStats(0.0, float(threshold), cost)
+    return ModelStats(float(inl.mean()), float(np.sqrt(np.mean(dist[inl] ** 2))), cost)
 
 
 def ransac_plane(
@@ -56,13 +60,9 @@ def ransac_plane(
     return normal, offset, np.abs(p @ normal - offset) < threshold
 
 
-def plane_stats(p: np.ndarray, rng: np.random.Generator, threshold: float) -> ModelStats:
-    normal, offset, _ = ransac_plane(p, rng, threshold)
-    return _stats(p @ normal - offset, threshold)
-
-
-def sphere_stats(p: np.ndarray, threshold: float) -> ModelStats:
-    """Algebraic sphere fit (|p|^2 = 2 c.p + k), refitted twice on its inliers."""
+def sphere_distances(p: np.ndarray, threshold: float) -> np.ndarray:
+    """(M,) distances of (M, 3) points to their algebraic sphere fit (|p|^2 = 2 c.p + k), refitted twice on
+    its inliers (inf when no sphere fits)."""
     use = np.ones(p.shape[0], bool)
     dist = np.full(p.shape[0], np.inf)
     for _ in range(3):
@@ -76,15 +76,17 @@ def sphere_stats(p: np.ndarray, threshold: float) -> ModelStats:
             break
         dist = np.linalg.norm(p - centre, axis=1) - np.sqrt(r2)
         use = np.abs(dist) < threshold
-    return _stats(dist, threshold)
+    return dist
 
 
-def box_planes(p: np.ndarray, rng: np.random.Generator, threshold: float) -> tuple[ModelStats, int, float]:
-    """Sequential planes on (M, 3) points: (stats of all their inliers, planes found, largest |cos| between
-    normals)."""
+def box_distances(
+    p: np.ndarray, rng: np.random.Generator, threshold: float, rays: np.ndarray | None = None
+) -> tuple[np.ndarray, int, float]:
+    """Sequential planes on (M, 3) points: ((M,) distance of each point to the nearest of them, along its
+    ray when ``rays`` (M, 3) are given; planes found; largest |cos| between their normals)."""
     remaining = np.ones(p.shape[0], bool)
     normals: list[np.ndarray] = []
-    sq: list[np.ndarray] = []
+    dist = np.full(p.shape[0], np.inf)
     for _ in range(3):
         if remaining.sum() < max(10, 0.1 * p.shape[0]):
             break
@@ -93,60 +95,90 @@ def box_planes(p: np.ndarray, rng: np.random.Generator, threshold: float) -> tup
         if inl.sum() < 0.1 * p.shape[0]:
             break
         normals.append(normal)
-        sq.append((sub[inl] @ normal - offset) ** 2)
+        gap = np.abs(p @ normal - offset)
+        dist = np.minimum(dist, gap if rays is None else gap / np.maximum(np.abs(rays @ normal), 0.25))
         idx = np.flatnonzero(remaining)
         remaining[idx[inl]] = False
     cos = max((abs(float(a @ b)) for i, a in enumerate(normals) for b in normals[i + 1 :]), default=1.0)
-    covered = int(sum(x.size for x in sq))
-    rms = float(np.sqrt(np.concatenate(sq).mean())) if covered else float(threshold)
-    return ModelStats(covered / p.shape[0], rms), len(normals), cos
+    return dist, len(normals), cos
+
+
+_PARAMETERS = {ShapeKind.CYLINDER: 5, ShapeKind.PLANE: 3, ShapeKind.SPHERE: 4}
 
 
 def classify(
     p: np.ndarray,
-    cylinder: ModelStats | None,
+    cylinder: np.ndarray | None,
     rng: np.random.Generator,
     threshold: float,
+    sigma: float,
     min_inlier_ratio: float,
-    max_residual: float,
-    margin: float,
+    max_residual: float | None,
+    penalty: float,
     box_share: float,
+    rays: np.ndarray | None = None,
 ) -> tuple[ShapeKind, str]:
-    """Decide the shape of (M, 3) sample points, given the cylinder fit's stats (None: no cylinder found)."""
-    plane = plane_stats(p, rng, threshold)
-    sphere = sphere_stats(p, threshold)
-    cyl_text = cylinder.text("cylinder") if cylinder is not None else "cylinder: no valid hypothesis"
-    summary = f"{cyl_text}; {plane.text('plane')}; {sphere.text('sphere')}"
+    """Decide the shape of (M, 3) sample points given their (M,) distances to the fitted cylinder (None: no
+    cylinder found), on the noise scale of the data: ``threshold`` is the inlier band, ``sigma`` the noise.
 
-    def good(s: ModelStats) -> bool:
-        return s.inlier_ratio >= min_inlier_ratio and s.rms <= max_residual
+    Every model explaining at least ``min_inlier_ratio`` of the points competes on its noise-normalised
+    truncated cost plus ``penalty * ln(M)`` per parameter (BIC for penalty 1): a cylinder must explain the
+    points clearly better than a plane (two parameters fewer) or a sphere, and the faces of a box (two or
+    three near-perpendicular planes, six or nine parameters) must do clearly better than the cylinder.
 
-    def box() -> tuple[bool, ModelStats, str]:
-        stats, count, cos = box_planes(p, rng, threshold)
-        fit = stats.text("box").removeprefix("box: ")
-        text = f"{count} planes, {fit}, largest |cos| between normals {cos:.2f}"
-        return count >= 2 and cos < 0.26 and stats.inlier_ratio >= box_share, stats, text
+    With ``rays`` ((M, 3) unit directions from the camera to each point) the noise lies along the rays and
+    the cylinder's distances are range residuals; plane and box distances are then taken along the rays too
+    (distance / |cos| of the ray to the normal), so that every model is measured the same way."""
+    m = max(p.shape[0], 2)
+    plane_n, plane_off, _ = ransac_plane(p, rng, threshold)
+    plane = p @ plane_n - plane_off
+    if rays is not None:
+        plane = plane / np.maximum(np.abs(rays @ plane_n), 0.25)
+    models: dict[ShapeKind, ModelStats] = {
+        ShapeKind.PLANE: _stats(plane, threshold, sigma),
+        ShapeKind.SPHERE: _stats(sphere_distances(p, threshold), threshold, sigma),
+    }
+    params = dict(_PARAMETERS)
+    if cylinder is not None:
+        models[ShapeKind.CYLINDER] = _stats(cylinder, threshold, sigma)
+    box_dist, n_planes, cos = box_distances(p, rng, threshold, rays)
+    box = _stats(box_dist, threshold, sigma)
+    box_text = (
+        f"box: {n_planes} planes, inliers {100 * box.inlier_ratio:.0f}%, RMS {1000 * box.rms:.1f} mm, "
+        f"largest |cos| between normals {cos:.2f}"
+    )
+    if n_planes >= 2 and cos < 0.26 and box.inlier_ratio >= box_share:
+        models[ShapeKind.BOX] = box
+        params[ShapeKind.BOX] = 3 * n_planes
+    names = {ShapeKind.CYLINDER: "cylinder", ShapeKind.PLANE: "plane", ShapeKind.SPHERE: "sphere"}
+    parts = [models[k].text(names[k]) for k in (ShapeKind.CYLINDER, ShapeKind.PLANE, ShapeKind.SPHERE) if k in models]
+    if cylinder is None:
+        parts.insert(0, "cylinder: no valid hypothesis")
+    summary = "; ".join([*parts, box_text]) + f" (band {1000 * threshold:.1f} mm, sigma {1000 * sigma:.1f} mm)"
 
-    if cylinder is not None and good(cylinder):
-        for kind, s in ((ShapeKind.PLANE, plane), (ShapeKind.SPHERE, sphere)):
-            if s.inlier_ratio >= cylinder.inlier_ratio - 0.02 and s.rms <= margin * cylinder.rms:
-                return kind, f"a {kind.value} explains the points as well as the cylinder: {summary}"
-        if plane.inlier_ratio >= 0.2 and plane.rms <= margin * cylinder.rms:  # flat faces: try a box
-            is_box, bs, box_text = box()  # a box has more parameters: it must do clearly better
-            if is_box and bs.inlier_ratio >= cylinder.inlier_ratio - 0.02 and 1.1 * bs.rms <= cylinder.rms:
-                return ShapeKind.BOX, f"faces of a box explain the points better ({box_text}): {summary}"
-        return ShapeKind.CYLINDER, summary
-    if good(plane):
-        return ShapeKind.PLANE, f"the points are one plane: {summary}"
-    if good(sphere):
-        return ShapeKind.SPHERE, f"the points are a sphere: {summary}"
-    is_box, _, box_text = box()
-    if is_box:
-        return ShapeKind.BOX, f"the points are faces of a box ({box_text}): {summary}"
+    def ok(kind: ShapeKind) -> bool:
+        s = models[kind]
+        rms_ok = max_residual is None or kind != ShapeKind.CYLINDER or s.rms <= max_residual
+        return s.inlier_ratio >= min_inlier_ratio and rms_ok
+
+    score = {k: s.cost + penalty * params[k] * float(np.log(m)) for k, s in models.items() if ok(k)}
+    if score:
+        best = min(score, key=lambda k: score[k])
+        if best == ShapeKind.CYLINDER:
+            return best, summary
+        if ShapeKind.CYLINDER in score:
+            gain = models[best].cost - models[ShapeKind.CYLINDER].cost
+            return best, (
+                f"a {best.value} explains the points as well as the cylinder (the cylinder lowers the cost by "
+                f"{-gain:.0f} sigma^2, its {params[ShapeKind.CYLINDER] - params[best]:+d} parameters cost "
+                f"{penalty * (params[ShapeKind.CYLINDER] - params[best]) * np.log(m):.0f}): {summary}"
+            )
+        return best, f"the points are a {best.value}: {summary}"
     why = []
     if cylinder is not None:
-        if cylinder.inlier_ratio < min_inlier_ratio:
-            why.append(f"cylinder inliers {100 * cylinder.inlier_ratio:.0f}% < {100 * min_inlier_ratio:.0f}%")
-        if cylinder.rms > max_residual:
-            why.append(f"cylinder RMS {1000 * cylinder.rms:.1f} mm > {1000 * max_residual:.1f} mm")
-    return ShapeKind.UNKNOWN, f"no model fits ({', '.join(why) or 'no cylinder'}; {box_text}): {summary}"
+        c = models[ShapeKind.CYLINDER]
+        if c.inlier_ratio < min_inlier_ratio:
+            why.append(f"cylinder inliers {100 * c.inlier_ratio:.0f}% < {100 * min_inlier_ratio:.0f}%")
+        if max_residual is not None and c.rms > max_residual:
+            why.append(f"cylinder RMS {1000 * c.rms:.1f} mm > {1000 * max_residual:.1f} mm")
+    return ShapeKind.UNKNOWN, f"no model fits ({', '.join(why) or 'no cylinder'}): {summary}"

@@ -1,0 +1,172 @@
+"""Which cluster is the pipe: cylinder evidence of each cluster, weighed against the priors.
+
+Every cluster left after the background planes are gone is fitted with the planner's robust cylinder fit
+(noise measured in the cluster itself, along the camera rays when the sensor positions are known) on a random
+subset of its points, and judged:
+
+- refused with its numbers when the fit calls it a plane, a box or a sphere, or no model fits; when the radius
+  misses the prior's range (with a tolerance); when it shows less than ``min_arc_deg`` of circumference or
+  fewer than ``min_inlier_ratio`` of its points lie on the cylinder; when it is longer than the prior allows;
+- otherwise scored: points on the cylinder x min(1, length / the prior's shortest) x the colour factor
+  (:func:`colour_factor`: 1 - w when under 20 % of its points lie in the colour window, 1 + w over 80 %; 1
+  without colours). Colour moves the score; it never accepts a cluster the geometry refuses.
+
+The best cluster's cylinder then collects the pieces on its axis (a pipe cut in two by a post, the halves
+two vehicles see) and keeps, of all of them, the points inside its inlier band: the bar it lies on, ropes and
+flying pixels at its silhouette fall away. The pipe's length over all pieces must fit the prior too.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from schemas.messages import PipeModel, ShapeKind
+from services.perception.config import PerceptionConfig
+from services.perception.stages import dominant_line, shape_stats
+from services.planner.config import PlannerConfig
+from services.planner.fit import fit_pipe
+
+
+@dataclass(frozen=True)
+class ClusterVerdict:
+    """One cluster's judgement."""
+
+    label: int
+    points: int  # points of the cluster (input resolution)
+    model: PipeModel | None
+    score: float  # 0 when refused
+    why: str  # '' when accepted, else the reason with numbers
+
+    def describe(self) -> str:
+        m = self.model
+        geo = "" if m is None else (
+            f"{m.shape.value} r {1000 * m.radius:.1f} mm, {m.length:.2f} m, arc {np.degrees(m.visible_arc):.0f} deg, "
+            f"inliers {100 * m.inlier_ratio:.0f}%"
+        )  # fmt: skip
+        verdict = self.why or f"score {self.score:.0f}"
+        return f"#{self.label} ({self.points} pts{', ' + geo if geo else ''}): {verdict}"
+
+
+def fit_config(cfg: PerceptionConfig) -> PlannerConfig:
+    """The planner's fit, sized for judging clusters: a smaller pool, radii the prior allows (widened)."""
+    r0, r1 = cfg.prior.radius
+    tol = cfg.shape.radius_tolerance
+    n = cfg.shape.score_points
+    return PlannerConfig(
+        min_points=30,
+        seed=cfg.seed,
+        pool_size=n,
+        sample_size=min(400, n),
+        ransac_points=min(400, n),
+        ransac_hypotheses=128,
+        normal_neighbours=12,
+        ransac_score_points=min(200, n),
+        refine_points=n,
+        refine_iterations=6,
+        min_radius=r0 * (1 - tol) * 0.9,
+        max_radius=r1 * (1 + tol) * 1.1,
+        min_inlier_ratio=cfg.shape.min_inlier_ratio,
+    )
+
+
+def judge(
+    label: int, xyz: np.ndarray, origins: np.ndarray | None, colour_share: float | None, cfg: PerceptionConfig,
+    pcfg: PlannerConfig, rng: np.random.Generator,
+) -> ClusterVerdict:  # fmt: skip
+    """The verdict on one cluster of (K, 3) points (ray origins (K, 3) or None; colour share or None).
+
+    A refused cluster wider than the object may hold it together with what it touches (a pipe lying on its
+    bar, ropes): its dominant straight line (RANSAC) is judged again on its own."""
+    first = _judge(label, xyz, origins, colour_share, cfg, pcfg, rng)
+    if not first.why or xyz.shape[0] < 60:
+        return first
+    spread = shape_stats(xyz).extents
+    if spread[1] <= 4.0 * cfg.prior.radius[1]:
+        return first
+    line = dominant_line(xyz, 1.5 * cfg.prior.radius[1], cfg.cluster.tolerance, rng)
+    if line.size < 60:
+        return first
+    second = _judge(label, xyz[line], None if origins is None else origins[line], colour_share, cfg, pcfg, rng)
+    return second if not second.why else first
+
+
+def _judge(
+    label: int, xyz: np.ndarray, origins: np.ndarray | None, colour_share: float | None, cfg: PerceptionConfig,
+    pcfg: PlannerConfig, rng: np.random.Generator,
+) -> ClusterVerdict:  # fmt: skip
+    k = xyz.shape[0]
+    pick = rng.choice(k, size=cfg.shape.score_points, replace=False) if k > cfg.shape.score_points else slice(None)
+    model = fit_pipe(xyz[pick], pcfg, origins=None if origins is None else origins[pick])
+    sc, pr = cfg.shape, cfg.prior
+    r0, r1 = pr.radius
+    tol = sc.radius_tolerance
+    fails = []
+    if model.shape != ShapeKind.CYLINDER:
+        fails.append(f"{model.shape.value}: {model.note}")
+    else:
+        if not r0 * (1 - tol) <= model.radius <= r1 * (1 + tol):
+            fails.append(f"radius {1000 * model.radius:.1f} mm outside the prior {1000 * r0:.0f}-{1000 * r1:.0f} mm")
+        arc = float(np.degrees(model.visible_arc))
+        if arc < sc.min_arc_deg:
+            fails.append(f"arc {arc:.0f} deg < {sc.min_arc_deg:.0f} deg")
+        most = _most_visible_arc(model, origins)
+        if arc > most and model.inlier_band < model.radius:  # the arc means something only above the noise
+            fails.append(
+                f"points all round ({arc:.0f} deg of arc) where its camera(s) can see at most {most:.0f} deg: "
+                "noise, not a surface"
+            )
+        if model.inlier_ratio < sc.min_inlier_ratio:
+            fails.append(f"inliers {100 * model.inlier_ratio:.0f}% < {100 * sc.min_inlier_ratio:.0f}%")
+        if model.length > 1.2 * pr.length[1]:
+            fails.append(f"length {model.length:.2f} m > the prior's {pr.length[1]:.2f} m")
+    if fails:
+        return ClusterVerdict(label, k, model, 0.0, "; ".join(fails))
+    colour = 1.0 if colour_share is None else colour_factor(colour_share, pr.colour_weight)
+    score = model.inlier_ratio * k * min(1.0, model.length / pr.length[0]) * colour
+    return ClusterVerdict(label, k, model, float(score), "")
+
+
+def _most_visible_arc(model: PipeModel, origins: np.ndarray | None, slack_deg: float = 40.0) -> float:
+    """The most of a cylinder's circumference [deg] that its cameras can see: about 180 deg from each
+    position outside it (plus ``slack_deg`` for noise at the silhouettes), all of it from inside (a bore);
+    360 when the positions are unknown."""
+    if origins is None or origins.shape[0] == 0:
+        return 360.0
+    c, d = model.axis_point.to_numpy(), model.axis_direction.to_numpy()
+    views = np.unique(np.round(origins, 1), axis=0)  # camera positions, to 0.1 m
+    w = views - c
+    radial = np.linalg.norm(w - np.outer(w @ d, d), axis=1)
+    if (radial < model.radius).any():
+        return 360.0
+    return float(min(360.0, views.shape[0] * 180.0 + slack_deg))
+
+
+def colour_factor(share: float, weight: float) -> float:
+    """Score factor of a cluster with ``share`` of its points in the colour window: 1 - w below 20 %, 1 + w
+    above 80 %, linear between. A small matching part (a yellow cap on a blue bottle, a label) moves nothing."""
+    evidence = float(np.clip((share - 0.2) / 0.6, 0.0, 1.0))
+    return 1.0 + weight * (2.0 * evidence - 1.0)
+
+
+def surface_band(
+    model: PipeModel, xyz: np.ndarray, origins: np.ndarray | None, floor: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """((N,) signed distance of (N, 3) points to the model's surface [m], (N,) inlier band of each [m])."""
+    c, d = model.axis_point.to_numpy(), model.axis_direction.to_numpy()
+    w = xyz - c
+    along = w @ d
+    e = np.sqrt(np.maximum(np.einsum("ij,ij->i", w, w) - along * along, 0.0)) - model.radius
+    band = np.full(xyz.shape[0], max(model.inlier_band, floor))
+    if origins is not None and model.noise_range > 0:
+        ranges = np.linalg.norm(xyz - origins, axis=1)
+        band = np.maximum(model.inlier_band * (ranges / model.noise_range) ** 2, floor)
+    return e, band
+
+
+def axial_span(model: PipeModel, xyz: np.ndarray) -> tuple[float, float]:
+    """Robust (1st, 99th percentile) axial coordinates of (N, 3) points along the model's axis [m]."""
+    t = (xyz - model.axis_point.to_numpy()) @ model.axis_direction.to_numpy()
+    lo, hi = np.percentile(t, [1, 99]) if t.size else (0.0, 0.0)
+    return float(lo), float(hi)
