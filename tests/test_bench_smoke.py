@@ -52,6 +52,15 @@ def test_planner():
     assert "median / p95 / min" in out
 
 
+def test_accuracy():
+    """Render -> segment -> fit and plan on one frame: a plan, and the radius within the 2 mm goal."""
+    out = quick("accuracy", timeout=300)
+    row = next(line for line in out.splitlines() if line.startswith("| fast | 640x480 | 2.2 | single |"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[5] == "100", row
+    assert abs(float(cells[6])) <= 2.0 and float(cells[8]) <= 0.5 and float(cells[9]) <= 3.0, row
+
+
 def _table(name: str, rows: tuple[str, ...]) -> list[str]:
     lines = quick(name).splitlines()
     assert lines[0].split()[:3] == ["benchmark", "median", "p95"]

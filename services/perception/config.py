@@ -183,6 +183,15 @@ class ShapeConfig(BaseModel):
         default=0.15, ge=0, description="a fitted radius may miss the prior's range by this share of it"
     )
     merge_gap: float = Field(default=1.0, ge=0, description="largest gap along the axis between pieces [m]")
+    redetect_every: int = Field(
+        default=10,
+        ge=0,
+        description="a stream of frames tracks the last pipe found (its band, refitted) and runs the full "
+        "detection every this many frames or when tracking fails; 0: detect every frame",
+    )
+    track_share: float = Field(
+        default=0.6, gt=0, le=1, description="tracking holds while the band keeps this share of the last count"
+    )
     merge_share: float = Field(
         default=0.6, gt=0, le=1, description="a piece joins when this share of its points lies on the cylinder"
     )

@@ -28,12 +28,13 @@ import numpy as np
 
 from schemas.arrays import PackedPoints
 from schemas.geometry import Vector3
-from schemas.messages import CameraCloud, PipeCloud, PipeModel, StageReport
+from schemas.messages import CameraCloud, PipeCloud, PipeModel, ShapeKind, StageReport
 from services.perception import objects
 from services.perception import stages as st
 from services.perception.config import PerceptionConfig
 from services.perception.errors import MalformedCloudError
 from services.planner.cylinder import Cylinder
+from services.planner.fit import fit_pipe
 from services.planner.noise import ray_residuals
 
 
@@ -57,6 +58,7 @@ class _Log:
         self.prefix = prefix
         self.stages: list[StageReport] = []
         self.warnings: list[str] = []
+        self.model: PipeModel | None = None  # the cylinder whose band gave the pipe's points, when found
         self._t = time.perf_counter()
 
     def start(self) -> None:
@@ -229,7 +231,7 @@ def _geometry(
     # the first accepted one: a pipe that lies in one slab with other things (a bar, specks in the water)
     # is found before a later, spurious plane through that slab can take it away.
     notes: list[str] = []
-    outcome: tuple[np.ndarray, str, list[StageReport]] = (none, "no points left", [])
+    outcome: tuple[np.ndarray, str, list[StageReport], PipeModel | None] = (none, "no points left", [], None)
     t_planes = 0.0
     peel = _peel_planes(vox, vox_origin, alive, cfg) if cfg.planes.apply == "always" else iter([(alive, [], "check")])
     while True:
@@ -249,6 +251,7 @@ def _geometry(
         log.stages.append(StageReport(name="planes", points_in=vox.shape[0], points_out=int(alive_k.sum()),
                                       seconds=t_planes, note="; ".join(notes) or "no plane found"))  # fmt: skip
     log.stages.extend(outcome[2])
+    log.model = outcome[3]
     log.start()
     return outcome[0], outcome[1]
 
@@ -256,7 +259,7 @@ def _geometry(
 def _attempt(
     xyz: np.ndarray, origins: np.ndarray | None, colour: np.ndarray | None, sub: np.ndarray, vox: np.ndarray,
     inverse: np.ndarray, alive: np.ndarray, planes: list[_Background], cfg: PerceptionConfig,
-) -> tuple[np.ndarray, str, list[StageReport]]:  # fmt: skip
+) -> tuple[np.ndarray, str, list[StageReport], PipeModel | None]:  # fmt: skip
     """Outliers, clusters and the choice on the voxels still ``alive``: (indices, reason, stage reports)."""
     log = _Log()
     none = np.zeros(0, dtype=np.int64)
@@ -278,7 +281,7 @@ def _attempt(
         return none, (
             f"no cluster of >= {cfg.cluster.min_points} voxels among {live.size} voxels (largest "
             f"{int(sizes.max()) if sizes.size else 0}) at tolerance {tol:.3f} m"
-        ), log.stages
+        ), log.stages, None
     vox_label = np.full(vox.shape[0], -1, dtype=np.int64)
     vox_label[live] = labels
     point_label = vox_label[inverse]  # label of each subsampled point (-1: removed)
@@ -288,9 +291,9 @@ def _attempt(
         sel = sub[keep_vox[inverse]]
         note = f"kept all {big.size} clusters (shape.select='all')"
         log.done("shape", int(sizes[big].sum()), int(keep_vox.sum()), note)
-        return sel, "", log.stages
+        return sel, "", log.stages, None
     sel, why = _choose(xyz, origins, colour, sub, point_label, big[: cfg.shape.max_clusters], planes, cfg, log)
-    return sel, why, log.stages
+    return sel, why, log.stages, log.model
 
 
 def _choose(
@@ -316,8 +319,9 @@ def _choose(
     ranked = sorted((v for v in verdicts if not v.why), key=lambda v: -v.score)
     summary = "; ".join(v.describe() for v in verdicts[:6])
     for best in ranked:
-        sel, why = _collect(xyz, origins, members, best, cfg)
+        sel, why, model = _collect(xyz, origins, members, best, cfg)
         if sel.size:
+            log.model = model
             note = f"pipe {best.describe()} from {why}; clusters: {summary}"
             log.done("shape", int(sum(i.size for i in members.values())), sel.size, note)
             return sel, ""
@@ -334,34 +338,34 @@ def _choose(
 def _collect(
     xyz: np.ndarray, origins: np.ndarray | None, members: dict[int, np.ndarray], best: objects.ClusterVerdict,
     cfg: PerceptionConfig,
-) -> tuple[np.ndarray, str]:  # fmt: skip
-    """(indices of the pipe's points, '') from the best cluster and the pieces on its axis, or ([], why)."""
+) -> tuple[np.ndarray, str, PipeModel]:  # fmt: skip
+    """(indices of the pipe's points, a note, the model) from the best cluster and the pieces on its axis, or
+    ([], why, the model).
+
+    Pieces join when enough of their points lie on the cylinder and within ``merge_gap`` of it along the
+    axis; the cylinder is then fitted again on all of them and the pieces gathered once more, since a short
+    first piece (a far pipe split by its noise) extrapolates its axis poorly."""
     model = best.model
     assert model is not None
     floor = 0.002
-    first = members[best.label]
-    on_best = _on_surface(model, xyz[first], None if origins is None else origins[first], floor)
-    parts = [first[on_best]]
-    lo, hi = objects.axial_span(model, xyz[parts[0]])
-    others = []
-    for k, idx in members.items():
-        if k == best.label:
-            continue
-        on = _on_surface(model, xyz[idx], None if origins is None else origins[idx], floor)
-        if on.mean() >= cfg.shape.merge_share or on.sum() >= max(30, 0.02 * first.size):
-            others.append(idx[on])  # the whole piece, or the part of a mixed cluster that lies on the pipe
-    for piece in sorted(others, key=lambda i: -i.size):  # nearest along the axis first would be nicer
-        a, b = objects.axial_span(model, xyz[piece])
-        if max(a - hi, lo - b, 0.0) <= cfg.shape.merge_gap:
-            parts.append(piece)
-            lo, hi = min(lo, a), max(hi, b)
-    group = parts
+    group: list[np.ndarray] = []
+    lo = hi = 0.0
+    for round_ in range(2):
+        group, lo, hi = _pieces(xyz, origins, members, best.label, model, cfg, floor)
+        if round_ == 1 or len(group) == 1:
+            break
+        union = np.concatenate(group)
+        pick = union if union.size <= 3000 else np.random.default_rng(cfg.seed).choice(union, 3000, replace=False)
+        refit = fit_pipe(xyz[pick], objects.fit_config(cfg), origins=None if origins is None else origins[pick])
+        if refit.shape != ShapeKind.CYLINDER:
+            break
+        model = refit
     length = hi - lo
     l0, l1 = cfg.prior.length
     if not l0 <= length <= 1.2 * l1:
         return np.zeros(0, dtype=np.int64), (
             f"length {length:.2f} m over {len(group)} piece(s) outside the prior {l0:.2f}-{l1:.2f} m"
-        )
+        ), model
     # every input point in the group's box, inside the band and the axial span
     pts = xyz[np.concatenate(group)]
     margin = 4.0 * max(model.inlier_band, floor) + cfg.voxel_size()
@@ -371,7 +375,35 @@ def _collect(
     t = (xyz[cand] - c) @ d
     cand = cand[(t >= lo - cfg.voxel_size()) & (t <= hi + cfg.voxel_size())]
     on = _on_surface(model, xyz[cand], None if origins is None else origins[cand], floor)
-    return cand[on], f"{len(group)} piece(s), {length:.2f} m"
+    return cand[on], f"{len(group)} piece(s), {length:.2f} m", model
+
+
+def _pieces(
+    xyz: np.ndarray, origins: np.ndarray | None, members: dict[int, np.ndarray], best: int, model: PipeModel,
+    cfg: PerceptionConfig, floor: float,
+) -> tuple[list[np.ndarray], float, float]:  # fmt: skip
+    """The on-surface points of the best cluster and of each piece that joins it, and their axial span."""
+    first = members[best]
+    on_best = _on_surface(model, xyz[first], None if origins is None else origins[first], floor)
+    parts = [first[on_best]] if on_best.any() else [first]
+    lo, hi = objects.axial_span(model, xyz[parts[0]])
+    others = []
+    for k, idx in members.items():
+        if k == best:
+            continue
+        on = _on_surface(model, xyz[idx], None if origins is None else origins[idx], floor)
+        if on.mean() >= cfg.shape.merge_share or on.sum() >= max(30, 0.02 * first.size):
+            others.append(idx[on])  # the whole piece, or the part of a mixed cluster that lies on the pipe
+    pending = others
+    while pending:  # nearest along the axis first, so a chain of pieces joins across its gaps
+        spans = [objects.axial_span(model, xyz[piece]) for piece in pending]
+        gaps = [max(a - hi, lo - b, 0.0) for a, b in spans]
+        k = int(np.argmin(gaps))
+        if gaps[k] > cfg.shape.merge_gap:
+            break
+        parts.append(pending.pop(k))
+        lo, hi = min(lo, spans[k][0]), max(hi, spans[k][1])
+    return parts, lo, hi
 
 
 def _on_surface(model: PipeModel, p: np.ndarray, o: np.ndarray | None, floor: float) -> np.ndarray:
@@ -604,6 +636,10 @@ class SelectionMemo:
 
     by_vehicle: dict[str, _Selected] = field(default_factory=dict)
     reused: int = 0
+    track: PipeModel | None = None  # the last pipe found: the next frames look for it there first
+    tracked_points: int = 0  # how many points it had
+    since_detect: int = 0  # frames tracked since the last full detection
+    tracked: int = 0  # frames answered by tracking
 
 
 def _memo_key(cloud: CameraCloud) -> tuple[object, ...]:
@@ -686,7 +722,12 @@ def perceive_clouds(
         fused = np.concatenate(parts_xyz)
         origins = np.concatenate(parts_origin)
         colour = _colour_stage(np.concatenate(parts_rgb) if colour_used else None, cfg, log)
-        sel, why = _geometry(fused, origins, colour, cfg, log, np.concatenate(parts_thin))
+        sel, why = _track(fused, origins, cfg, memo, log) if memo is not None else (None, "")
+        if sel is None:
+            sel, why = _geometry(fused, origins, colour, cfg, log, np.concatenate(parts_thin))
+            if memo is not None:
+                memo.track, memo.since_detect = (log.model, 0) if not why else (None, 0)
+                memo.tracked_points = int(sel.size)
         if why:
             reasons.append(why)
             sel = sel[:0]
@@ -712,6 +753,55 @@ def perceive_clouds(
         stages=tuple(log.stages),
         warnings=tuple(log.warnings),
     )
+
+
+def _track(
+    xyz: np.ndarray, origins: np.ndarray, cfg: PerceptionConfig, memo: SelectionMemo, log: _Log
+) -> tuple[np.ndarray | None, str]:
+    """The pipe where it was last found: the points in the band of the last cylinder (within its extent and
+    a margin), refitted; (indices, '') when that still holds, (None, '') to run the full detection -- no
+    track, every ``shape.redetect_every`` frames, or when the band holds under ``track_share`` of the last
+    count or the refit strays (axis > 5 deg, radius out of the prior)."""
+    model = memo.track
+    sc = cfg.shape
+    if model is None or sc.redetect_every <= 0 or memo.since_detect + 1 >= sc.redetect_every:
+        return None, ""
+    log.start()
+    floor = 0.002
+    a, b = (e.to_numpy() for e in model.ends)
+    margin = 4.0 * max(model.inlier_band, floor) + model.radius + 0.1
+    box_lo, box_hi = np.minimum(a, b) - margin, np.maximum(a, b) + margin
+    cand = np.flatnonzero(np.all((xyz >= box_lo) & (xyz <= box_hi), axis=1))
+    on = _on_surface(model, xyz[cand], origins[cand], floor)
+    sel = cand[on]
+    if sel.size < sc.track_share * memo.tracked_points or sel.size < 30:
+        log.done("track", cand.size, sel.size, f"lost: {sel.size} points in the band, last {memo.tracked_points}")
+        memo.track = None
+        return None, ""
+    pick = sel if sel.size <= 1500 else np.random.default_rng(cfg.seed).choice(sel, 1500, replace=False)
+    refit = fit_pipe(xyz[pick], objects.fit_config(cfg), origins=origins[pick])
+    d0, d1 = model.axis_direction.to_numpy(), refit.axis_direction.to_numpy()
+    r0, r1 = cfg.prior.radius
+    tol = sc.radius_tolerance
+    if (
+        refit.shape != ShapeKind.CYLINDER
+        or abs(float(d0 @ d1)) < np.cos(np.radians(5.0))
+        or not r0 * (1 - tol) <= refit.radius <= r1 * (1 + tol)
+    ):
+        log.done("track", cand.size, 0, f"lost: the refit is a {refit.shape.value} of r {1000 * refit.radius:.1f} mm")
+        memo.track = None
+        return None, ""
+    # keep the full extent found by detection (a refit on part of the view may see less of it)
+    on = _on_surface(refit, xyz[cand], origins[cand], floor)
+    sel = cand[on]
+    memo.since_detect += 1
+    memo.tracked += 1
+    log.model = refit
+    log.done("track", cand.size, sel.size, (
+        f"tracked the last pipe: r {1000 * refit.radius:.1f} mm, {sel.size} points in its band "
+        f"(full detection every {sc.redetect_every} frames)"
+    ))  # fmt: skip
+    return sel, ""
 
 
 def _pack(points: np.ndarray, colours: np.ndarray | None, source: np.ndarray) -> PackedPoints:
