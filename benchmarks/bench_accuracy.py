@@ -129,8 +129,9 @@ def measure(sc: Scenario, seed: int, model: str, resolution: str, r: float, fuse
             errs.append(abs(float(np.linalg.norm(x - (x @ d_true) * d_true)) - r_true))
         contact = 1000 * float(np.mean(errs))
     planned = p.shape.value == "cylinder" and bool(res.candidates)
+    ends = 1000 * float(np.mean(end_err)) if end_err else nan
     return Row(sc.name, seed, model, resolution, r, fused, True, planned, angle, 1000 * offset,
-               1000 * (p.radius - r_true), 1000 * float(np.mean(end_err)) if end_err else nan, contact, seconds)  # fmt: skip
+               1000 * (p.radius - r_true), ends, contact, seconds)  # fmt: skip
 
 
 def run(scenarios, seeds, models, resolutions, ranges, fusions) -> list[Row]:
