@@ -225,18 +225,39 @@ def test_a_remembered_cloud_is_not_filtered_again_and_gives_the_same_pipe():
     beta_pose = camera_pose((2.0, -2.3, 1.0), yaw=np.pi / 2, pitch=np.deg2rad(20))
     alpha, beta = cloud("clean", "alpha", stamp=5), cloud("clean", "beta", beta_pose, stamp=7)
     memo = SelectionMemo()
-    first = perceive_clouds([alpha, beta], memo=memo)
+    detect = PerceptionConfig.model_validate({"shape": {"redetect_every": 0}})  # no tracking: same work
+    first = perceive_clouds([alpha, beta], detect, memo=memo)
     beta_next = beta.model_copy(update={"stamp": 9, "seq": 1})  # a new frame of beta, alpha's is unchanged
-    again = perceive_clouds([alpha, beta_next], memo=memo)
-    cold = perceive_clouds([alpha, beta_next])
+    again = perceive_clouds([alpha, beta_next], detect, memo=memo)
+    cold = perceive_clouds([alpha, beta_next], detect)
     assert memo.reused == 1
     assert np.array_equal(again.points.xyz(), cold.points.xyz()) and again.points.count == first.points.count
     reused = [s for s in again.stages if s.name.startswith("alpha:")]
     assert reused and all(s.seconds == 0.0 and "reused" in s.note for s in reused)
     assert all("reused" not in s.note for s in again.stages if s.name.startswith("beta:"))
     moved = alpha.model_copy(update={"T_world_camera": Pose.of_matrix(beta_pose)})  # same stamp, other pose
-    perceive_clouds([moved, beta_next], memo=memo)
+    perceive_clouds([moved, beta_next], detect, memo=memo)
     assert memo.reused == 2  # beta_next reused, the moved alpha filtered again
+
+
+def test_a_stream_tracks_the_pipe_and_detects_again_when_it_is_gone():
+    from dataclasses import replace
+
+    memo = SelectionMemo()
+    first = perceive_clouds([cloud("clean", "alpha", stamp=1)], memo=memo)
+    f2 = frame("clean", 7)
+    tracked = perceive_clouds([camera_cloud_message(f2, "alpha", f2.T_world_camera, f2.intrinsics, 2, 1)], memo=memo)
+    cold = perceive_clouds([camera_cloud_message(f2, "alpha", f2.T_world_camera, f2.intrinsics, 2, 1)])
+    assert first.found and tracked.found and memo.tracked == 1
+    assert any(s.name == "track" and s.note.startswith("tracked") for s in tracked.stages)
+    a, b = tracked.points.xyz(), cold.points.xyz()
+    common = np.intersect1d(a.view([("", a.dtype)] * 3), b.view([("", b.dtype)] * 3)).size
+    assert common >= 0.98 * max(a.shape[0], b.shape[0])
+    empty = render_scenario(replace(SCENARIOS["no_pipe"], name="empty", clutter=False, pipe=None))
+    gone = perceive_clouds([camera_cloud_message(empty, "alpha", empty.T_world_camera, empty.intrinsics, 3, 2)],
+                           memo=memo)  # fmt: skip
+    assert not gone.found and memo.track is None
+    assert any(s.name == "track" and s.note.startswith("lost") for s in gone.stages)
 
 
 def test_bad_cloud_next_to_a_good_one_is_reported_not_fatal():

@@ -23,6 +23,7 @@ from __future__ import annotations
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 
@@ -186,9 +187,19 @@ def image_thinning(pixels: np.ndarray, width: int, n_total: int) -> np.ndarray:
     row and column, s chosen so that at most about _VOXEL_POINTS of the ``n_total`` points remain. A regular
     grid in the image keeps far surfaces connected where a random subsample leaves holes."""
     s = int(np.ceil(np.sqrt(n_total / _VOXEL_POINTS))) if n_total > _VOXEL_POINTS else 1
-    if s <= 1:
+    if s <= 1 or pixels.size == 0:
         return np.ones(pixels.shape[0], dtype=bool)
-    return ((pixels // width) % s == 0) & ((pixels % width) % s == 0)
+    return _grid_mask(width, int(pixels.max()) // width + 1, s)[pixels]
+
+
+@lru_cache(maxsize=8)
+def _grid_mask(width: int, height: int, s: int) -> np.ndarray:
+    """(height * width,) bool: pixels on every s-th row and column (cached: one per image size)."""
+    rows = np.zeros(height, dtype=bool)
+    cols = np.zeros(width, dtype=bool)
+    rows[::s] = True
+    cols[::s] = True
+    return (rows[:, None] & cols[None, :]).reshape(-1)
 
 
 def _geometry(
@@ -370,7 +381,7 @@ def _collect(
     pts = xyz[np.concatenate(group)]
     margin = 4.0 * max(model.inlier_band, floor) + cfg.voxel_size()
     box_lo, box_hi = pts.min(axis=0) - margin, pts.max(axis=0) + margin
-    cand = np.flatnonzero(np.all((xyz >= box_lo) & (xyz <= box_hi), axis=1))
+    cand = _in_box(xyz, box_lo, box_hi)
     c, d = model.axis_point.to_numpy(), model.axis_direction.to_numpy()
     t = (xyz[cand] - c) @ d
     cand = cand[(t >= lo - cfg.voxel_size()) & (t <= hi + cfg.voxel_size())]
@@ -651,12 +662,32 @@ def _same_cloud(a: tuple[object, ...], b: tuple[object, ...]) -> bool:
     return len(a) == len(b) and a[0] is b[0] and a[1:] == b[1:]
 
 
+def _in_box(p: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Indices of the (N, 3) points inside the axis-aligned box [lo, hi], one column at a time."""
+    x = p[:, 0]
+    keep = (x >= lo[0]) & (x <= hi[0])
+    idx = np.flatnonzero(keep)
+    for k in (1, 2):
+        c = p[idx, k]
+        idx = idx[(c >= lo[k]) & (c <= hi[k])]
+    return idx
+
+
+def _to_world(p: np.ndarray, T: np.ndarray) -> np.ndarray:
+    """(N, 3) float64 points moved by the (4, 4) pose T, column by column (no BLAS call: a matrix product
+    on a loaded machine spends more time spinning up its threads than computing)."""
+    out = np.empty((p.shape[0], 3))
+    x, y, z = (p[:, k].astype(np.float64) for k in range(3))
+    for k in range(3):
+        out[:, k] = T[k, 0] * x + T[k, 1] * y + T[k, 2] * z + T[k, 3]
+    return out
+
+
 def _select_world(cloud: CameraCloud, xyz_cam: np.ndarray, rgb: np.ndarray | None, colour_used: bool,
                   cfg: PerceptionConfig) -> _Selected:  # fmt: skip
     log = _Log(prefix=f"{cloud.vehicle}:")
     idx, why = _select(xyz_cam, rgb, cfg, log)
-    T = cloud.T_world_camera.to_matrix()
-    xyz = xyz_cam[idx] @ T[:3, :3].T + T[:3, 3] if not why else np.zeros((0, 3))
+    xyz = _to_world(xyz_cam[idx], cloud.T_world_camera.to_matrix()) if not why else np.zeros((0, 3))
     colours = rgb[idx] if colour_used and rgb is not None and not why else np.zeros((xyz.shape[0], 3), np.uint8)
     thin = image_thinning(idx, cloud.intrinsics.width, idx.size) if not why else np.zeros(0, dtype=bool)
     return _Selected((), colour_used, xyz, colours, why, log.stages, log.warnings, thin)
@@ -771,7 +802,7 @@ def _track(
     a, b = (e.to_numpy() for e in model.ends)
     margin = 4.0 * max(model.inlier_band, floor) + model.radius + 0.1
     box_lo, box_hi = np.minimum(a, b) - margin, np.maximum(a, b) + margin
-    cand = np.flatnonzero(np.all((xyz >= box_lo) & (xyz <= box_hi), axis=1))
+    cand = _in_box(xyz, box_lo, box_hi)
     on = _on_surface(model, xyz[cand], origins[cand], floor)
     sel = cand[on]
     if sel.size < sc.track_share * memo.tracked_points or sel.size < 30:
@@ -779,16 +810,12 @@ def _track(
         memo.track = None
         return None, ""
     pick = sel if sel.size <= 1500 else np.random.default_rng(cfg.seed).choice(sel, 1500, replace=False)
-    refit = fit_pipe(xyz[pick], objects.fit_config(cfg), origins=origins[pick])
+    refit = _refine_track(model, xyz[pick], origins[pick])
     d0, d1 = model.axis_direction.to_numpy(), refit.axis_direction.to_numpy()
     r0, r1 = cfg.prior.radius
     tol = sc.radius_tolerance
-    if (
-        refit.shape != ShapeKind.CYLINDER
-        or abs(float(d0 @ d1)) < np.cos(np.radians(5.0))
-        or not r0 * (1 - tol) <= refit.radius <= r1 * (1 + tol)
-    ):
-        log.done("track", cand.size, 0, f"lost: the refit is a {refit.shape.value} of r {1000 * refit.radius:.1f} mm")
+    if abs(float(d0 @ d1)) < np.cos(np.radians(5.0)) or not r0 * (1 - tol) <= refit.radius <= r1 * (1 + tol):
+        log.done("track", cand.size, 0, f"lost: the refit turned or left the prior (r {1000 * refit.radius:.1f} mm)")
         memo.track = None
         return None, ""
     # keep the full extent found by detection (a refit on part of the view may see less of it)
@@ -802,6 +829,25 @@ def _track(
         f"(full detection every {sc.redetect_every} frames)"
     ))  # fmt: skip
     return sel, ""
+
+
+def _refine_track(model: PipeModel, p: np.ndarray, o: np.ndarray) -> PipeModel:
+    """The tracked model moved to (N, 3) points ``p`` seen from origins ``o``: a few Gauss-Newton steps along
+    the rays from where it was (or geometric ones without a ray fit), extent and noise kept."""
+    from services.planner.cylinder import refine_cylinder
+    from services.planner.noise import NoiseModel, refine_along_rays
+
+    cyl = Cylinder(model.axis_point.to_numpy(), model.axis_direction.to_numpy(), model.radius)
+    if model.ray_fit and model.noise_range > 0:
+        noise = NoiseModel(model.noise_sigma, model.noise_range, "the tracked model")
+        new, _ = refine_along_rays(p, o, cyl, noise, iterations=4)
+    else:
+        new = refine_cylinder(p, cyl, 4, huber=0.5 * max(model.inlier_band, 1e-3))
+    d = new.d if float(new.d @ cyl.d) >= 0 else -new.d
+    shift = float((model.axis_point.to_numpy() - new.c) @ d)
+    return model.model_copy(
+        update={"axis_point": Vector3.of(new.c + shift * d), "axis_direction": Vector3.of(d), "radius": new.r}
+    )
 
 
 def _pack(points: np.ndarray, colours: np.ndarray | None, source: np.ndarray) -> PackedPoints:
