@@ -19,6 +19,7 @@ Everything random draws from one ``numpy.random.Generator`` seeded by ``seed``: 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal, get_args
 
 import numpy as np
 
@@ -32,6 +33,9 @@ INTRINSICS: dict[str, CameraIntrinsics] = {
     "640x480": CameraIntrinsics(width=640, height=480, fx=460.0, fy=460.0, cx=319.5, cy=239.5),
     "1280x720": CameraIntrinsics(width=1280, height=720, fx=920.0, fy=920.0, cx=639.5, cy=359.5),
 }
+
+CameraModel = Literal["fast", "stereo"]
+CAMERA_MODELS: tuple[str, ...] = get_args(CameraModel)  # "fast": raycast + noise model; "stereo": SGBM
 
 _AMBIENT, _LAMP, _DAYLIGHT = 0.30, 0.55, 0.25  # shading: ambient + headlamp + downwelling daylight
 
@@ -70,13 +74,18 @@ def _pixel_rays(intr: CameraIntrinsics) -> np.ndarray:
     return d
 
 
-def _shade(albedo: np.ndarray, n_cam_facing: np.ndarray, d_unit: np.ndarray, n_world_z: np.ndarray) -> np.ndarray:
-    lamp = np.clip(-(n_cam_facing * d_unit).sum(-1), 0.0, 1.0)
-    daylight = np.clip(-n_world_z, 0.0, 1.0)  # normals facing up (-z in NED) see the daylight
-    return albedo * (_AMBIENT + _LAMP * lamp + _DAYLIGHT * daylight)[..., None]
+def shade(albedo: np.ndarray, n_facing: np.ndarray, d_light: np.ndarray, glow: np.ndarray) -> np.ndarray:
+    """(P, 3) linear colour of surfaces of ``albedo`` (P, 3) lit by ambient light, a headlamp shining along the
+    unit directions ``d_light`` (P, 3) and downwelling daylight; ``n_facing`` (P, 3) world normals turned towards
+    the viewer. Pixels where ``glow`` (P,) bool (the water surface) show their albedo unshaded."""
+    lamp = np.clip(-(n_facing * d_light).sum(-1), 0.0, 1.0)
+    daylight = np.clip(-n_facing[:, 2], 0.0, 1.0)  # normals facing up (-z in NED) see the daylight
+    shaded = albedo * (_AMBIENT + _LAMP * lamp + _DAYLIGHT * daylight)[..., None]
+    shaded[glow] = albedo[glow]  # the surface glows with daylight
+    return shaded
 
 
-def _water_colour(linear: np.ndarray, r: np.ndarray, water: Water, rng: np.random.Generator) -> np.ndarray:
+def water_colour(linear: np.ndarray, r: np.ndarray, water: Water, rng: np.random.Generator) -> np.ndarray:
     """Attenuate (..., 3) linear colours in [0, 1] over range r (...,) and add haze and noise -> uint8."""
     att = np.exp(-np.asarray(water.attenuation)[None, :] * r[:, None])
     haze = np.asarray(water.backscatter_rgb, dtype=float) * (1.0 - np.exp(-water.backscatter_coeff * r))[:, None]
@@ -84,12 +93,23 @@ def _water_colour(linear: np.ndarray, r: np.ndarray, water: Water, rng: np.rando
     return np.clip(np.rint(c), 0, 255).astype(np.uint8)
 
 
-def render(tank: Tank, T_world_camera: np.ndarray, intr: CameraIntrinsics, water: Water, seed: int = 0) -> Frame:
-    """Render one frame of ``tank`` seen from ``T_world_camera`` through ``water``."""
+@dataclass(frozen=True)
+class Raycast:
+    """One ray per pixel of a camera cast into a tank, flat (P,) in row-major pixel order."""
+
+    depth: np.ndarray  # (P,) float64 z of the hit in the camera frame [m], inf where no hit
+    gid: np.ndarray  # (P,) int64 geometry id of the hit, 0 where no hit
+    ok: np.ndarray  # (P,) bool, the ray hit something
+    n_world: np.ndarray  # (P, 3) float64 world normal of the hit triangle
+    d_cam: np.ndarray  # (P, 3) float64 ray direction in the camera frame, z = 1
+    d_world: np.ndarray  # (P, 3) float64 the same in world
+    norm: np.ndarray  # (P,) |d_cam|: range along the ray = depth * norm
+
+
+def raycast(tank: Tank, T_world_camera: np.ndarray, intr: CameraIntrinsics) -> Raycast:
+    """Cast one ray per pixel of ``intr`` from ``T_world_camera`` into ``tank``."""
     import open3d as o3d
 
-    rng = np.random.default_rng(seed)
-    H, W = intr.height, intr.width
     T = np.asarray(T_world_camera, dtype=float)
     d_cam = _pixel_rays(intr).reshape(-1, 3)  # (P, 3), z = 1
     d_world = d_cam @ T[:3, :3].T
@@ -102,9 +122,34 @@ def render(tank: Tank, T_world_camera: np.ndarray, intr: CameraIntrinsics, water
     n_world = hit["primitive_normals"].numpy().astype(float)
     ok = np.isfinite(depth) & (gid != o3d.t.geometry.RaycastingScene.INVALID_ID)
     gid = np.where(ok, gid, 0)
+    return Raycast(depth, gid, ok, n_world, d_cam, d_world, np.linalg.norm(d_cam, axis=1))
 
-    norm = np.linalg.norm(d_cam, axis=1)
-    d_unit = d_world / norm[:, None]
+
+def render(
+    tank: Tank,
+    T_world_camera: np.ndarray,
+    intr: CameraIntrinsics,
+    water: Water,
+    seed: int = 0,
+    camera: CameraModel = "fast",
+) -> Frame:
+    """Render one frame of ``tank`` seen from ``T_world_camera`` through ``water``.
+
+    ``camera="fast"`` (the default, the demo's) is the raycast with the parametric noise model of this module;
+    ``camera="stereo"`` renders a rectified image pair and matches it (:func:`agents.stereo.render_stereo`)."""
+    if camera == "stereo":
+        from agents.stereo import render_stereo
+
+        return render_stereo(tank, T_world_camera, intr, water, seed).frame
+    if camera != "fast":
+        raise ValueError(f"unknown camera model {camera!r}; models are {list(CAMERA_MODELS)}")
+    rng = np.random.default_rng(seed)
+    H, W = intr.height, intr.width
+    T = np.asarray(T_world_camera, dtype=float)
+    rc = raycast(tank, T, intr)
+    depth, gid, n_world, ok, d_cam, norm = rc.depth, rc.gid, rc.n_world, rc.ok, rc.d_cam, rc.norm
+
+    d_unit = rc.d_world / norm[:, None]
     rng_m = np.where(ok, depth * norm, np.inf)  # range along the ray [m]
     cos_inc = (n_world * d_unit).sum(-1)
     n_facing = n_world * -np.sign(cos_inc)[:, None]  # normal turned towards the camera
@@ -118,8 +163,7 @@ def render(tank: Tank, T_world_camera: np.ndarray, intr: CameraIntrinsics, water
 
     label = np.where(keep, tank.labels[gid], int(Label.NONE)).astype(np.int32)
     albedo = tank.albedo[gid]
-    shaded = _shade(albedo, n_facing, d_unit, n_facing[:, 2])
-    shaded[label == Label.SURFACE] = albedo[label == Label.SURFACE]  # the surface glows with daylight
+    shaded = shade(albedo, n_facing, d_unit, label == Label.SURFACE)
     z_true = np.where(keep, depth, np.inf)
 
     snow_z = _add_snow(z_true, label, shaded, intr, water, rng)
@@ -127,7 +171,7 @@ def render(tank: Tank, T_world_camera: np.ndarray, intr: CameraIntrinsics, water
     r_final = z_true * norm
     good = np.isfinite(z_true)
     rgb = np.zeros((d_cam.shape[0], 3), dtype=np.uint8)
-    rgb[good] = _water_colour(shaded[good], r_final[good], water, rng)
+    rgb[good] = water_colour(shaded[good], r_final[good], water, rng)
     _flying_pixels(z_true.reshape(H, W), rgb.reshape(H, W, 3), label.reshape(H, W), water, rng)
     z_noisy = z_true + rng.normal(0.0, 1.0, z_true.shape) * water.depth_noise_k * np.where(good, z_true, 0) ** 2
     xyz = np.where(good[:, None], d_cam * z_noisy[:, None], np.nan).astype(np.float32)
@@ -166,6 +210,62 @@ def _flying_pixels(z: np.ndarray, rgb: np.ndarray, label: np.ndarray, water: Wat
         label[fi, fj] = int(Label.EDGE)
 
 
+@dataclass(frozen=True)
+class Snow:
+    """Marine-snow particles in a camera's view: pixel position, depth and projected size, far ones first."""
+
+    z: np.ndarray  # (N,) depth in the camera frame [m]
+    px: np.ndarray  # (N,) column of the centre [px]
+    py: np.ndarray  # (N,) row of the centre [px]
+    side: np.ndarray  # (N,) int, side of the painted square [px]
+
+
+def snow_particles(intr: CameraIntrinsics, water: Water, rng: np.random.Generator) -> Snow | None:
+    """Draw the particles of ``water.snow_density`` in the view frustum of ``intr`` (None when there are none).
+
+    Particles are uniform in the frustum up to ``water.snow_max_range``; each covers a square of about its
+    projected diameter (1 to 7 px)."""
+    zmax = water.snow_max_range
+    volume = (intr.width / intr.fx * zmax) * (intr.height / intr.fy * zmax) * zmax / 3.0
+    n = int(rng.poisson(water.snow_density * volume)) if water.snow_density > 0 else 0
+    if n == 0:
+        return None
+    z = zmax * rng.random(n) ** (1.0 / 3.0)  # uniform in volume: density of z grows as z**2
+    px = rng.random(n) * intr.width
+    py = rng.random(n) * intr.height
+    keep = z > 0.2
+    z, px, py = z[keep], px[keep], py[keep]
+    side = np.clip(np.rint(2.0 * intr.fx * water.snow_radius / z), 1, 7).astype(int)
+    order = np.argsort(-z)  # far first, so the nearest particle on a pixel is written last
+    return Snow(z[order], px[order], py[order], side[order])
+
+
+def paint_snow(z_scene: np.ndarray, snow: Snow, intr: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
+    """Where each particle of ``snow`` is nearer than the scene depth ``z_scene`` (P,): (P,) particle depth
+    (inf elsewhere) and (P,) index into ``snow`` of the particle seen (-1 elsewhere)."""
+    z_snow = np.full(z_scene.shape, np.inf)
+    owner = np.full(z_scene.shape, -1, dtype=np.int64)
+    z, px, py, side = snow.z, snow.px, snow.py, snow.side
+    for s in np.unique(side):
+        sel = side == s
+        off = np.arange(s) - (s - 1) / 2.0
+        u = np.rint(px[sel, None, None] + off[None, None, :]).astype(int)
+        v = np.rint(py[sel, None, None] + off[None, :, None]).astype(int)
+        u, v = np.broadcast_arrays(u, v)
+        zz = np.broadcast_to(z[sel, None, None], u.shape)
+        pid = np.broadcast_to(np.flatnonzero(sel)[:, None, None], u.shape)
+        inside = (u >= 0) & (u < intr.width) & (v >= 0) & (v < intr.height)
+        idx = (v * intr.width + u)[inside]
+        zz, pid = zz[inside], pid[inside]
+        nearer = zz < np.minimum(z_scene[idx], z_snow[idx])
+        z_snow[idx[nearer]] = zz[nearer]
+        owner[idx[nearer]] = pid[nearer]
+    return z_snow, owner
+
+
+SNOW_RGB = np.array([0.95, 0.97, 1.0])  # linear colour of a particle at full brightness
+
+
 def _add_snow(
     z_scene: np.ndarray,
     label: np.ndarray,
@@ -176,39 +276,15 @@ def _add_snow(
 ) -> np.ndarray:
     """Paint marine-snow particles in front of the scene (modifies ``label`` and ``shaded`` in place).
 
-    Returns (P,) particle depth where a particle is the nearest thing on a pixel, else inf. Particles are
-    uniform in the view frustum up to ``water.snow_max_range``; each covers a square of about its projected
-    diameter (1 to 7 px)."""
-    z_snow = np.full(z_scene.shape, np.inf)
-    zmax = water.snow_max_range
-    volume = (intr.width / intr.fx * zmax) * (intr.height / intr.fy * zmax) * zmax / 3.0
-    n = int(rng.poisson(water.snow_density * volume)) if water.snow_density > 0 else 0
-    if n == 0:
-        return z_snow
-    z = zmax * rng.random(n) ** (1.0 / 3.0)  # uniform in volume: density of z grows as z**2
-    px = rng.random(n) * intr.width
-    py = rng.random(n) * intr.height
-    keep = z > 0.2
-    z, px, py = z[keep], px[keep], py[keep]
-    side = np.clip(np.rint(2.0 * intr.fx * water.snow_radius / z), 1, 7).astype(int)
-    order = np.argsort(-z)  # far first, so the nearest particle on a pixel is written last
-    z, px, py, side = z[order], px[order], py[order], side[order]
-    for s in np.unique(side):
-        sel = side == s
-        off = np.arange(s) - (s - 1) / 2.0
-        u = np.rint(px[sel, None, None] + off[None, None, :]).astype(int)
-        v = np.rint(py[sel, None, None] + off[None, :, None]).astype(int)
-        u, v = np.broadcast_arrays(u, v)
-        zz = np.broadcast_to(z[sel, None, None], u.shape)
-        inside = (u >= 0) & (u < intr.width) & (v >= 0) & (v < intr.height)
-        idx = (v * intr.width + u)[inside]
-        zz = zz[inside]
-        nearer = zz < np.minimum(z_scene[idx], z_snow[idx])
-        z_snow[idx[nearer]] = zz[nearer]
+    Returns (P,) particle depth where a particle is the nearest thing on a pixel, else inf."""
+    snow = snow_particles(intr, water, rng)
+    if snow is None:
+        return np.full(z_scene.shape, np.inf)
+    z_snow, _ = paint_snow(z_scene, snow, intr)
     hit = np.isfinite(z_snow)
     label[hit] = int(Label.SNOW)
     brightness = rng.uniform(0.75, 1.0, int(hit.sum()))
-    shaded[hit] = np.array([0.95, 0.97, 1.0])[None, :] * brightness[:, None]
+    shaded[hit] = SNOW_RGB[None, :] * brightness[:, None]
     return z_snow
 
 
@@ -217,11 +293,13 @@ def render_scenario(
     resolution: str = "640x480",
     seed: int = 0,
     T_world_camera: np.ndarray | None = None,
+    camera: CameraModel = "fast",
 ) -> Frame:
-    """Build the scenario's tank and render one frame (from the scenario's camera pose unless given)."""
+    """Build the scenario's tank and render one frame (from the scenario's camera pose unless given) with the
+    ``camera`` model ("fast" or "stereo", see :func:`render`)."""
     sc = SCENARIOS[scenario] if isinstance(scenario, str) else scenario
     T = sc.T_world_camera() if T_world_camera is None else T_world_camera
-    return render(build_tank(sc), T, intrinsics_for(resolution), sc.water, seed)
+    return render(build_tank(sc), T, intrinsics_for(resolution), sc.water, seed, camera)
 
 
 def camera_cloud_message(
