@@ -85,11 +85,17 @@ def shade(albedo: np.ndarray, n_facing: np.ndarray, d_light: np.ndarray, glow: n
     return shaded
 
 
-def water_colour(linear: np.ndarray, r: np.ndarray, water: Water, rng: np.random.Generator) -> np.ndarray:
-    """Attenuate (..., 3) linear colours in [0, 1] over range r (...,) and add haze and noise -> uint8."""
+def through_water(linear: np.ndarray, r: np.ndarray, water: Water) -> np.ndarray:
+    """(P, 3) float image levels [0, 255] of (P, 3) linear colours in [0, 1] seen over range r (P,) [m]:
+    attenuated per channel and hazed towards the backscatter colour (the model of :class:`agents.scene.Water`)."""
     att = np.exp(-np.asarray(water.attenuation)[None, :] * r[:, None])
     haze = np.asarray(water.backscatter_rgb, dtype=float) * (1.0 - np.exp(-water.backscatter_coeff * r))[:, None]
-    c = 255.0 * linear * att + haze + rng.normal(0.0, water.colour_noise, size=linear.shape)
+    return 255.0 * linear * att + haze
+
+
+def water_colour(linear: np.ndarray, r: np.ndarray, water: Water, rng: np.random.Generator) -> np.ndarray:
+    """Attenuate (P, 3) linear colours in [0, 1] over range r (P,) and add haze and noise -> uint8."""
+    c = through_water(linear, r, water) + rng.normal(0.0, water.colour_noise, size=linear.shape)
     return np.clip(np.rint(c), 0, 255).astype(np.uint8)
 
 

@@ -30,6 +30,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from agents.texture import Texture
+
 if TYPE_CHECKING:
     import open3d as o3d
 
@@ -112,6 +114,7 @@ class Scenario:
     pipe: PipeSpec | None = field(default_factory=PipeSpec)
     bars: tuple[BarSpec, ...] = (BarSpec(),)
     clutter: bool = False
+    clutter_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the clutter moved by this, world [m]
     water: Water = field(default_factory=Water)
     camera_position: tuple[float, float, float] = (0.0, 0.0, 1.0)  # world [m]
     camera_yaw: float = 0.0  # heading of the optical axis about world z, 0 = north [rad]
@@ -152,6 +155,20 @@ class Tank:
     scene: o3d.t.geometry.RaycastingScene
     labels: np.ndarray  # (G,) int, Label per geometry id
     albedo: np.ndarray  # (G, 3) float, albedo per geometry id in [0, 1]
+    textures: tuple[Texture, ...] = ()  # (G,) surface texture per geometry id (the stereo camera's)
+
+
+TEXTURES: dict[Label, Texture] = {
+    # What the stereo camera's block matcher gets to see on each kind of surface (agents/texture.py).
+    Label.WALL: Texture("tiles", scale=0.25, contrast=0.25),  # tiled tank walls, grout lines
+    Label.FLOOR: Texture("concrete", scale=0.04, contrast=0.35),
+    Label.SURFACE: Texture("mottle", scale=0.4, contrast=0.04),  # the bright underside: nearly featureless
+    Label.PIPE: Texture("mottle", scale=0.015, contrast=0.12),  # paint with mild mottling
+    Label.BAR: Texture("mottle", scale=0.03, contrast=0.15),
+    Label.OTHER_PIPE: Texture("mottle", scale=0.03, contrast=0.12),
+    Label.BOX: Texture("plain"),  # a smooth white box: textureless
+    Label.FLOAT: Texture("mottle", scale=0.05, contrast=0.10),
+}
 
 
 def _cylinder(a: np.ndarray, b: np.ndarray, radius: float, resolution: int = 48) -> Any:
@@ -210,15 +227,20 @@ def _pipe_mesh(pipe: PipeSpec) -> Any:
     return _cylinder(c - u * pipe.length / 2, c + u * pipe.length / 2, pipe.outer_diameter / 2, 64)
 
 
-def _clutter() -> list[tuple[Any, Label, RGB]]:
+def _clutter(offset: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> list[tuple[Any, Label, RGB]]:
+    """The clutter objects, moved by ``offset`` (the box on the floor only horizontally, kept inside the tank)."""
     import open3d as o3d
 
-    other = PipeSpec(length=1.5, outer_diameter=0.09, center=(2.5, -0.4, 2.6), axis=(0.3, 1.0, 0.0))
+    d = np.asarray(offset, dtype=float)
+    centre = tuple((np.array([2.5, -0.4, 2.6]) + d).tolist())
+    other = PipeSpec(length=1.5, outer_diameter=0.09, center=centre, axis=(0.3, 1.0, 0.0))
     ball = o3d.geometry.TriangleMesh.create_sphere(radius=0.15, resolution=24)
-    ball.translate((2.6, 1.6, 2.3))
+    ball.translate(np.array([2.6, 1.6, 2.3]) + d)
+    bx = float(np.clip(d[0], TANK_X[0] + 0.05 - 4.0, TANK_X[1] - 0.05 - 4.5))
+    by = float(np.clip(d[1], TANK_Y[0] + 0.05 - 0.6, TANK_Y[1] - 0.05 - 1.2))
     return [
         (_pipe_mesh(other), Label.OTHER_PIPE, (200, 40, 35)),  # red
-        (_box((4.0, 0.6, 3.55), (4.5, 1.2, 4.0)), Label.BOX, (220, 220, 215)),  # white
+        (_box((4.0 + bx, 0.6 + by, 3.55), (4.5 + bx, 1.2 + by, 4.0)), Label.BOX, (220, 220, 215)),  # white
         (ball, Label.FLOAT, (225, 200, 70)),  # yellowish buoy
     ]
 
@@ -237,7 +259,7 @@ def build_tank(scenario: Scenario) -> Tank:
     if scenario.pipe is not None:
         parts.append((_pipe_mesh(scenario.pipe), Label.PIPE, scenario.pipe.colour))
     if scenario.clutter:
-        parts.extend(_clutter())
+        parts.extend(_clutter(scenario.clutter_offset))
 
     scene = o3d.t.geometry.RaycastingScene()
     labels: list[int] = []
@@ -248,7 +270,8 @@ def build_tank(scenario: Scenario) -> Tank:
             raise RuntimeError(f"Open3D gave geometry id {gid}, expected {len(labels)}")
         labels.append(int(label))
         albedo.append(np.asarray(colour, dtype=float) / 255.0)
-    return Tank(scene=scene, labels=np.asarray(labels), albedo=np.asarray(albedo))
+    textures = tuple(TEXTURES.get(Label(lab), Texture()) for lab in labels)
+    return Tank(scene=scene, labels=np.asarray(labels), albedo=np.asarray(albedo), textures=textures)
 
 
 def _scenarios() -> dict[str, Scenario]:
@@ -281,3 +304,48 @@ def _scenarios() -> dict[str, Scenario]:
 
 SCENARIOS: dict[str, Scenario] = _scenarios()
 """Named scenario presets: clean, turbid, marine_snow, occluded, clutter, far, no_pipe."""
+
+
+def pipe_range(scenario: Scenario) -> float:
+    """Distance from the camera to the pipe's centre [m]."""
+    if scenario.pipe is None:
+        raise ValueError(f"scenario {scenario.name!r} has no pipe")
+    return float(np.linalg.norm(np.subtract(scenario.pipe.center, scenario.camera_position)))
+
+
+def scenario_at_range(scenario: str | Scenario, r: float) -> Scenario:
+    """``scenario`` with its pipe moved along the line of sight from the camera through the pipe's centre so
+    that the centre is ``r`` metres from the camera (the pipe stays where it is in the image, smaller or larger).
+
+    What is around the pipe moves with it: the bars it hangs from (their ropes still reach the surface) and the
+    clutter by the same displacement; a standing post (a bar without ropes, the ``occluded`` scenario's) keeps
+    its share of the horizontal distance between camera and pipe, so it stays in front. Named ``NAME@Rm``."""
+    sc = SCENARIOS[scenario] if isinstance(scenario, str) else scenario
+    r0 = pipe_range(sc)
+    assert sc.pipe is not None
+    cam = np.asarray(sc.camera_position, dtype=float)
+    centre = cam + (np.asarray(sc.pipe.center, dtype=float) - cam) * (r / r0)
+    d = centre - np.asarray(sc.pipe.center, dtype=float)
+    half = sc.pipe.outer_diameter
+    inside = TANK_X[0] < centre[0] < TANK_X[1] and TANK_Y[0] < centre[1] < TANK_Y[1]
+    if not (r > 0.3 and inside and half < centre[2] < TANK_DEPTH - half):
+        raise ValueError(f"pipe of {sc.name!r} at {r:g} m from the camera would be outside the tank (or too near)")
+
+    def moved(bar: BarSpec) -> BarSpec:
+        if bar.ropes:
+            return replace(bar, a=tuple((np.asarray(bar.a) + d).tolist()), b=tuple((np.asarray(bar.b) + d).tolist()))
+        k = r / r0  # a standing post: scale its horizontal offset from the camera
+
+        def post(p: tuple[float, float, float]) -> tuple[float, float, float]:
+            return (cam[0] + k * (p[0] - cam[0]), cam[1] + k * (p[1] - cam[1]), p[2])
+
+        return replace(bar, a=post(bar.a), b=post(bar.b))
+
+    return replace(
+        sc,
+        name=f"{sc.name}@{r:g}m",
+        description=f"{sc.description}; pipe moved to {r:g} m",
+        pipe=replace(sc.pipe, center=tuple(centre.tolist())),
+        bars=tuple(moved(b) for b in sc.bars),
+        clutter_offset=tuple((np.asarray(sc.clutter_offset) + d).tolist()),
+    )

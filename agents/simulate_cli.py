@@ -4,6 +4,12 @@ The PCD keeps the organised order: width*height points row-major, NaN for pixels
 header says WIDTH/HEIGHT of the image (``--drop-nan`` writes only valid points, unorganised). Colours are the
 packed ``rgb`` field. ``--labels`` writes the ground-truth labels as an (H, W) int32 .npy (values of
 ``agents.scene.Label``; with ``--drop-nan`` a flat (N,) array matching the written points).
+
+``--camera fast`` (the default, and what the demo uses) is the raycast with the parametric noise model of
+``agents.camera``; ``--camera stereo`` renders the left and right images of a 0.12 m stereo rig and matches them
+with OpenCV's StereoSGBM (``agents.stereo``): stereo's own holes, fattened edges and quantised depth, several
+times slower (benchmarks/RESULTS.md). The points are in the left camera's frame. ``--range R`` moves the pipe
+(and what hangs with it) along the line of sight to R metres from the camera (``agents.scene.scenario_at_range``).
 """
 
 from __future__ import annotations
@@ -16,7 +22,7 @@ import numpy as np
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from agents.camera import INTRINSICS
+    from agents.camera import CAMERA_MODELS, INTRINSICS
     from agents.scene import SCENARIOS
 
     parser.description = "Render one frame of a simulated tank scenario as an organised PCD."
@@ -25,6 +31,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--labels", type=Path, default=None, metavar="LABELS.npy", help="ground-truth labels")
     parser.add_argument("--resolution", choices=sorted(INTRINSICS), default="640x480")
     parser.add_argument("--seed", type=int, default=0, help="noise seed [0]")
+    parser.add_argument(
+        "--camera", choices=list(CAMERA_MODELS), default="fast", help="camera model: noise model or stereo [fast]"
+    )
+    parser.add_argument(
+        "--range", type=float, default=None, metavar="R", help="move the pipe along the line of sight to R m"
+    )
     parser.add_argument(
         "--frame", choices=["camera", "world"], default="camera", help="frame of the written points [camera]"
     )
@@ -50,8 +62,14 @@ def write_pcd(path: Path, xyz: np.ndarray, rgb: np.ndarray, width: int, height: 
 
 def run(args: argparse.Namespace) -> int:
     from agents.camera import render_scenario
+    from agents.scene import SCENARIOS, scenario_at_range
 
-    frame = render_scenario(args.scenario, args.resolution, seed=args.seed)
+    try:
+        scenario = SCENARIOS[args.scenario] if args.range is None else scenario_at_range(args.scenario, args.range)
+    except ValueError as exc:
+        print(f"twingrasp simulate: --range: {exc}", file=sys.stderr)
+        return 2
+    frame = render_scenario(scenario, args.resolution, seed=args.seed, camera=args.camera)
     h, w = frame.label.shape
     xyz = frame.xyz.reshape(-1, 3).astype(np.float64)
     if args.frame == "world":
@@ -73,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
     valid = int(frame.valid.sum())
     pipe = int((frame.label == 1).sum())
     print(
-        f"{args.scenario}: {frame.label.size} pixels, {valid} with a point, {pipe} on the pipe; "
-        f"wrote {args.out} ({args.frame} frame, {'NaN dropped' if args.drop_nan else 'organised, NaN kept'})"
+        f"{scenario.name} ({args.camera} camera): {frame.label.size} pixels, {valid} with a point, "
+        f"{pipe} on the pipe; wrote {args.out} ({args.frame} frame, {'NaN dropped' if args.drop_nan else 'organised, NaN kept'})"
     )
     return 0
