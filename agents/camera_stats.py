@@ -12,6 +12,7 @@ Pixels covered by marine snow (``exclude``) are left out of all of them.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -75,7 +76,7 @@ def cloud_stats(
     pipe = keep & (gt.label == Label.PIPE)
     err = np.abs(frame.xyz[..., 2].astype(np.float64) - gt.z)
     bins = []
-    for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+    for lo, hi in itertools.pairwise(edges):
         e = err[valid & (gt.z >= lo) & (gt.z < hi)]
         med, p90 = (float(np.median(e)), float(np.percentile(e, 90))) if e.size else (float("nan"), float("nan"))
         bins.append(RangeBin(lo, hi, int(e.size), med, p90))

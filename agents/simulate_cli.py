@@ -92,6 +92,7 @@ def run(args: argparse.Namespace) -> int:
     pipe = int((frame.label == 1).sum())
     print(
         f"{scenario.name} ({args.camera} camera): {frame.label.size} pixels, {valid} with a point, "
-        f"{pipe} on the pipe; wrote {args.out} ({args.frame} frame, {'NaN dropped' if args.drop_nan else 'organised, NaN kept'})"
+        f"{pipe} on the pipe; wrote {args.out} "
+        f"({args.frame} frame, {'NaN dropped' if args.drop_nan else 'organised, NaN kept'})"
     )
     return 0

@@ -118,11 +118,11 @@ def _sensor(img: np.ndarray, sigma_blur: float, noise: float, rng: np.random.Gen
     """Optical blur then sensor noise on an (H, W, 3) float image [levels] -> uint8."""
     import cv2
 
-    f = img.astype(np.float32)
+    f: np.ndarray = img.astype(np.float32)
     if sigma_blur > 0:
         f = cv2.GaussianBlur(f, (0, 0), sigma_blur)
-    f += rng.normal(0.0, noise, size=f.shape).astype(np.float32)
-    return np.clip(np.rint(f), 0, 255).astype(np.uint8)
+    noisy = f + rng.normal(0.0, noise, size=f.shape)
+    return np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
 
 
 def match(left: np.ndarray, right: np.ndarray, rig: StereoRig, fx: float) -> np.ndarray:

@@ -92,6 +92,7 @@ def test_stereo_has_more_holes_than_the_fast_model():
     assert fa_turbid.valid_share == pytest.approx(fa.valid_share, abs=0.02)
 
 
+@pytest.mark.slow
 def test_depth_error_grows_with_range_faster_than_the_noise_model():
     med = {}
     for r in (1.0, 2.5, 4.0):
@@ -135,6 +136,7 @@ def test_depth_edges_fatten_and_thin_the_pipe_at_its_silhouette_only():
     assert (s.frame.label[thinned] == Label.EDGE).mean() > 0.9
 
 
+@pytest.mark.slow
 def test_pipe_coverage_falls_with_range_and_stays_usable_at_2_5_m():
     cov = {r: stats("clean", r)[0].pipe_coverage for r in (1.0, 2.5, 4.0)}
     assert cov[2.5] > 0.6 and cov[4.0] < cov[2.5]
@@ -166,7 +168,7 @@ def test_scenario_at_range_moves_the_pipe_along_the_line_of_sight():
     hung, post = sc.bars
     np.testing.assert_allclose(np.subtract(hung.a, base.bars[0].a), np.subtract(sc.pipe.center, base.pipe.center))
     assert cam[0] < post.a[0] < sc.pipe.center[0]  # the post stays in front of the pipe
-    _, f, gt = pair("clean", 4.0)
+    _, _, gt = pair("clean", 4.0)
     assert (gt.label == Label.PIPE).sum() > 1000  # still in view
     with pytest.raises(ValueError, match="no pipe"):
         scenario_at_range("no_pipe", 2.0)
@@ -187,6 +189,7 @@ def test_textures_are_deterministic_and_bounded():
     np.testing.assert_array_equal(textured_albedo(albedo, Texture("plain"), p, n, 0), np.tile(albedo, (5000, 1)))
 
 
+@pytest.mark.slow
 def test_simulate_cli_stereo_at_range(tmp_path, capsys):
     import open3d as o3d
 
@@ -204,3 +207,27 @@ def test_simulate_cli_stereo_at_range(tmp_path, capsys):
     bad = parser.parse_args(["no_pipe", "--out", str(out), "--range", "2"])
     assert simulate_cli.run(bad) == 2
     assert "no pipe" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_bench_camera_quick_prints_both_tables():
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    out = subprocess.run(
+        [sys.executable, str(root / "benchmarks" / "bench_camera.py"), "--quick"],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        cwd=root,
+    )
+    assert out.returncode == 0, out.stdout + out.stderr
+    lines = out.stdout.splitlines()
+    timing = {ln.split()[0] + " " + ln.split()[-4] for ln in lines if ln.startswith(("fast 640", "stereo 640"))}
+    assert timing == {"fast 640x480", "stereo 640x480"}
+    rows = [ln.split() for ln in lines if ln.startswith(("clean 2.2m", "clean@1m", "clean@4m"))]
+    assert len(rows) == 6 and {r[-14] for r in rows} == {"fast", "stereo"}
+    stereo_4m = next(r for r in rows if r[0] == "clean@4m" and r[2] == "stereo")
+    assert float(stereo_4m[5]) > float(next(r for r in rows if r[0] == "clean@1m" and r[2] == "stereo")[5])
