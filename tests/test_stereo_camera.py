@@ -228,6 +228,9 @@ def test_bench_camera_quick_prints_both_tables():
     timing = {ln.split()[0] + " " + ln.split()[-4] for ln in lines if ln.startswith(("fast 640", "stereo 640"))}
     assert timing == {"fast 640x480", "stereo 640x480"}
     rows = [ln.split() for ln in lines if ln.startswith(("clean 2.2m", "clean@1m", "clean@4m"))]
-    assert len(rows) == 6 and {r[-14] for r in rows} == {"fast", "stereo"}
-    stereo_4m = next(r for r in rows if r[0] == "clean@4m" and r[2] == "stereo")
-    assert float(stereo_4m[5]) > float(next(r for r in rows if r[0] == "clean@1m" and r[2] == "stereo")[5])
+    assert len(rows) == 6 and {r[-13] for r in rows} == {"fast", "stereo"}  # 6 bins, 6 numbers, the camera
+
+    def pipe_median(scenario: str) -> float:
+        return float(next(r for r in rows if r[0] == scenario and r[-13] == "stereo")[-10])
+
+    assert pipe_median("clean@4m") > pipe_median("clean@1m")
