@@ -14,6 +14,12 @@ Water effects (parameters in :class:`agents.scene.Water`):
   surfaces, labelled ``Label.EDGE`` (neither pipe nor background: they count against precision).
 
 Everything random draws from one ``numpy.random.Generator`` seeded by ``seed``: same seed, same frame.
+
+This is the **fast** camera model. ``render(..., camera="stereo")`` instead renders a rectified image pair and
+matches it with OpenCV's StereoSGBM (:mod:`agents.stereo`, which uses this module's ray casting, shading, water
+colour and snow): stereo's real artefacts instead of a model of them, at several times the cost. The demo, the
+agents' cameras and the sample recordings use the fast model: it is cheaper on a 2-core machine that renders two
+vehicles' frames while running the services, and the recordings' replay regression is pinned to its frames.
 """
 
 from __future__ import annotations

@@ -12,7 +12,8 @@ World frame is NED (x north, y east, z down). Default geometry (metres):
   yellowish float (a 0.15 m radius sphere) in mid water beyond the pipe's east end.
 
 Every mesh carries a ground-truth :class:`Label`; :func:`build_tank` returns the raycasting scene with a
-lookup from Open3D geometry id to label. :data:`SCENARIOS` holds the named presets; water optics live in
+lookup from Open3D geometry id to label, albedo and surface texture (:data:`TEXTURES`, used by the stereo
+camera only). :func:`scenario_at_range` moves a scenario's pipe, and what hangs with it, to a given range. :data:`SCENARIOS` holds the named presets; water optics live in
 :class:`Water` (used by :mod:`agents.camera`):
 
 - ``clean``: the defaults above, clear water; ``turbid``: about twice the attenuation, thicker haze, more depth
