@@ -13,8 +13,8 @@ World frame is NED (x north, y east, z down). Default geometry (metres):
 
 Every mesh carries a ground-truth :class:`Label`; :func:`build_tank` returns the raycasting scene with a
 lookup from Open3D geometry id to label, albedo and surface texture (:data:`TEXTURES`, used by the stereo
-camera only). :func:`scenario_at_range` moves a scenario's pipe, and what hangs with it, to a given range. :data:`SCENARIOS` holds the named presets; water optics live in
-:class:`Water` (used by :mod:`agents.camera`):
+camera only). :func:`scenario_at_range` moves a scenario's pipe, and what hangs with it, to a given range.
+:data:`SCENARIOS` holds the named presets; water optics live in :class:`Water` (used by :mod:`agents.camera`):
 
 - ``clean``: the defaults above, clear water; ``turbid``: about twice the attenuation, thicker haze, more depth
   noise; ``marine_snow``: clear water with 300 particles per cubic metre (about 6 % of the pixels);
