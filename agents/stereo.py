@@ -7,10 +7,12 @@ per-image sensor noise; then ``cv2.StereoSGBM`` (uniqueness, left-right check, s
 ``d`` per left pixel and the depth ``z = fx * baseline / d``. The result is the same organised
 :class:`agents.camera.Frame` as the fast camera's, in the **left** camera's optical frame: xyz NaN where there is
 no disparity, rgb from the left image, labels from the left raycast. The cloud so carries stereo's own
-artefacts rather than a model of them: holes on dark, hazy or textureless surfaces (the white box, the
-water surface, far walls in turbid water) and in the occluded band beside a foreground object, foreground
-fattened over the background at depth edges, disparity quantised to 1/16 px with SGBM's sub-pixel bias
-(depth steps growing as ``z**2``), and speckle that the speckle filter leaves.
+artefacts rather than a model of them: holes on hazy or featureless surfaces (the water surface's bright
+underside, far walls in turbid water), in the left band the disparity search cannot reach and in the occluded
+band beside a foreground object; foreground fattened over the background at depth edges and thin parts lost;
+disparity quantised to 1/16 px with SGBM's sub-pixel bias (depth steps growing as ``z**2``); wrong matches and
+speckle that the speckle filter leaves (marine snow's disparity dragged over the background). The small white
+box, though plain, is mostly filled in from its edges by SGBM's smoothness terms.
 
 Labels: a valid pixel takes the label its left ray hit (``Label.SNOW`` where a particle is in front). Near a
 depth edge of the ground truth (within the matching window), a pixel whose stereo depth is off the surface its

@@ -5,7 +5,7 @@ surface of :mod:`agents.scene` gets a :class:`Texture` (by its label, :data:`age
 modulates its albedo with solid (3-D) value noise evaluated at the hit point in world coordinates, so both
 cameras of a rig see the same pattern on the same spot:
 
-- ``plain``: the albedo unchanged (a textureless surface, e.g. the white box: stereo leaves holes there);
+- ``plain``: the albedo unchanged (a textureless surface, e.g. the white box);
 - ``mottle``: paint with a soft blotchy variation of +-``contrast`` at feature size ``scale``;
 - ``concrete``: two octaves of fine noise (grain) on a coarse stain;
 - ``tiles``: square tiles of side ``scale`` in the plane of the surface, each a little lighter or darker,
