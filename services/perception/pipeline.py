@@ -714,6 +714,10 @@ def perceive_clouds(
     parts_xyz, parts_rgb, parts_origin, parts_thin, reasons = [], [], [], [], []
     used: list[str] = []
     colour_used = bool(clouds) and all(has_rgb) and cfg.colour.mode != "none"
+    if memo is not None and clouds and _tracking_due(memo, cfg):
+        tracked = _perceive_tracked(clouds, colour_used, cfg, memo, log)
+        if tracked is not None:
+            return tracked
     if clouds and not colour_used and any(has_rgb):
         log.warnings.append("some clouds have no colours: colours of all clouds ignored")
     for i, cloud in enumerate(clouds):
@@ -753,12 +757,10 @@ def perceive_clouds(
         fused = np.concatenate(parts_xyz)
         origins = np.concatenate(parts_origin)
         colour = _colour_stage(np.concatenate(parts_rgb) if colour_used else None, cfg, log)
-        sel, why = _track(fused, origins, cfg, memo, log) if memo is not None else (None, "")
-        if sel is None:
-            sel, why = _geometry(fused, origins, colour, cfg, log, np.concatenate(parts_thin))
-            if memo is not None:
-                memo.track, memo.since_detect = (log.model, 0) if not why else (None, 0)
-                memo.tracked_points = int(sel.size)
+        sel, why = _geometry(fused, origins, colour, cfg, log, np.concatenate(parts_thin))
+        if memo is not None:
+            memo.track, memo.since_detect = (log.model, 0) if not why else (None, 0)
+            memo.tracked_points = int(sel.size)
         if why:
             reasons.append(why)
             sel = sel[:0]
@@ -786,22 +788,72 @@ def perceive_clouds(
     )
 
 
+def _tracking_due(memo: SelectionMemo, cfg: PerceptionConfig) -> bool:
+    """A pipe to track, and not yet time for the periodic full detection."""
+    every = cfg.shape.redetect_every
+    return memo.track is not None and every > 0 and memo.since_detect + 1 < every
+
+
+def _track_box(model: PipeModel) -> tuple[np.ndarray, np.ndarray]:
+    """World box around the tracked pipe: its extent, widened by its radius, 4 bands and 0.1 m."""
+    a, b = (e.to_numpy() for e in model.ends)
+    margin = 4.0 * max(model.inlier_band, 0.002) + model.radius + 0.1
+    return np.minimum(a, b) - margin, np.maximum(a, b) + margin
+
+
+def _perceive_tracked(
+    clouds: list[CameraCloud], colour_used: bool, cfg: PerceptionConfig, memo: SelectionMemo, log: _Log
+) -> PipeCloud | None:
+    """The stream's fast path: each cloud's points inside the tracked pipe's box (tested in the camera's own
+    frame, so only those are moved to the world), then :func:`_track`. None when tracking fails (the full
+    detection runs instead)."""
+    assert memo.track is not None
+    log.start()
+    lo, hi = _track_box(memo.track)
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    xyz_parts, rgb_parts, origin_parts, n_in = [], [], [], 0
+    for cloud in clouds:
+        xyz_cam, rgb = _cloud_arrays(cloud)
+        n_in += xyz_cam.shape[0]
+        T = cloud.T_world_camera.to_matrix()
+        c_cam = (corners - T[:3, 3]) @ T[:3, :3]  # the box's corners in the camera frame
+        idx = _in_box(xyz_cam, c_cam.min(axis=0), c_cam.max(axis=0))  # NaN points fail every comparison
+        xyz_parts.append(_to_world(xyz_cam[idx], T))
+        rgb_parts.append(rgb[idx] if colour_used and rgb is not None else np.zeros((idx.size, 3), np.uint8))
+        origin_parts.append(np.broadcast_to(T[:3, 3], (idx.size, 3)))
+    fused = np.concatenate(xyz_parts)
+    log.done("track box", n_in, fused.shape[0], "points near the tracked pipe, each cloud in its own frame")
+    sel, _ = _track(fused, np.concatenate(origin_parts), cfg, memo, log)
+    if sel is None:
+        return None
+    source = np.concatenate([np.full(x.shape[0], i, dtype=np.uint8) for i, x in enumerate(xyz_parts)])[sel]
+    colours = np.concatenate(rgb_parts)[sel] if colour_used else None
+    return PipeCloud(
+        stamp=max(c.stamp for c in clouds),
+        sources=tuple(c.vehicle for c in clouds),
+        source_stamps=tuple(c.stamp for c in clouds),
+        found=True,
+        points=_pack(fused[sel], colours, source),
+        viewpoints=tuple(Vector3.of(c.T_world_camera.to_matrix()[:3, 3]) for c in clouds),
+        stages=tuple(log.stages),
+        warnings=tuple(log.warnings),
+    )
+
+
 def _track(
     xyz: np.ndarray, origins: np.ndarray, cfg: PerceptionConfig, memo: SelectionMemo, log: _Log
 ) -> tuple[np.ndarray | None, str]:
     """The pipe where it was last found: the points in the band of the last cylinder (within its extent and
-    a margin), refitted; (indices, '') when that still holds, (None, '') to run the full detection -- no
-    track, every ``shape.redetect_every`` frames, or when the band holds under ``track_share`` of the last
-    count or the refit strays (axis > 5 deg, radius out of the prior)."""
+    a margin), refitted; (indices, '') when that still holds, (None, '') to run the full detection -- when
+    the band holds under ``track_share`` of the last count or the refit strays (axis > 5 deg, radius out of
+    the prior)."""
     model = memo.track
     sc = cfg.shape
-    if model is None or sc.redetect_every <= 0 or memo.since_detect + 1 >= sc.redetect_every:
+    if model is None:
         return None, ""
     log.start()
     floor = 0.002
-    a, b = (e.to_numpy() for e in model.ends)
-    margin = 4.0 * max(model.inlier_band, floor) + model.radius + 0.1
-    box_lo, box_hi = np.minimum(a, b) - margin, np.maximum(a, b) + margin
+    box_lo, box_hi = _track_box(model)
     cand = _in_box(xyz, box_lo, box_hi)
     on = _on_surface(model, xyz[cand], origins[cand], floor)
     sel = cand[on]
