@@ -31,6 +31,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "perceive": ("services.perception.cli", "segment the pipe out of a point-cloud file"),
     "plan": ("services.planner.cli", "fit the pipe and plan grasp candidates on a file"),
     "assign": ("services.assignment.cli", "assign grasps from candidate and vehicle files"),
+    "ros2-bridge": ("services.ros2.bridge_cli", "bridge the mission to ROS 2 over rmw_zenoh, both ways"),
+    "export-ros2": ("services.ros2.export_cli", "write a recording as a ROS 2 (ros2-profile) MCAP"),
 }
 
 

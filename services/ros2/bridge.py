@@ -1,0 +1,246 @@
+"""The ROS 2 bridge service: twingrasp's messages out to an rmw_zenoh network, ROS camera clouds in.
+
+Two Zenoh sessions: the service's own on the mission bus, and a client session to the ROS side's router
+(rmw_zenohd). Export: every camera cloud, pipe cloud, candidate set, plan and vehicle state is translated
+(``convert.Translator``) and put on its rmw_zenoh key with the attachment, each publisher announced by its
+liveliness token under the bridge's node token. Import: each ``--camera VEHICLE=TOPIC`` is a subscription on
+the topic's key with any type hash; a sample is checked (type hash, attachment, CDR, PointCloud2 layout),
+placed in the world by ``--camera-pose`` or by TF, and republished as the vehicle's CameraCloud. A sample
+that fails a check is reported (ErrorReport with the numbers, the status' ``ros_rejected``) and dropped; the
+bridge keeps serving.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from schemas import topics
+from schemas.arrays import PackedPoints
+from schemas.geometry import Pose
+from schemas.messages import AgentState, CameraCloud, CameraIntrinsics, GraspAssignment, GraspCandidates, PipeCloud
+from services.ros2 import pointcloud, rostypes, wire
+from services.ros2.convert import TF_TOPIC, Translator
+from services.ros2.errors import NoCameraPose, Ros2Error
+from services.ros2.rosnode import RosNode
+from services.ros2.tfbuffer import TfBuffer
+from services.runtime import NewestWorker, Service
+from services.settings import BusSettings
+
+log = logging.getLogger(__name__)
+NAME = "ros2-bridge"
+DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
+
+
+@dataclass(frozen=True)
+class BridgeOptions:
+    ros: BusSettings = field(default_factory=lambda: BusSettings(mode="client", connect=(DEFAULT_ROUTER,)))
+    domain: int = 0
+    namespace: str = "/twingrasp"
+    node: str = "twingrasp_bridge"
+    cameras: tuple[tuple[str, str], ...] = ()  # (vehicle, ROS PointCloud2 topic)
+    camera_poses: tuple[tuple[str, Pose], ...] = ()  # (vehicle, fixed T_world_camera, NED)
+    tf_topic: str = TF_TOPIC  # where camera frames are looked up when a vehicle has no fixed pose
+    hfov_deg: float = 60.0  # nominal horizontal field of view for the intrinsics of imported clouds
+    export: bool = True
+
+
+@dataclass(frozen=True)
+class _Arrived:
+    key: str
+    payload: bytes
+    attachment: bytes | None
+    recv_ns: int
+
+
+def nominal_intrinsics(width: int, height: int, hfov_deg: float) -> CameraIntrinsics:
+    """A pinhole model of the cloud's organisation (ROS clouds carry none): perception uses positions only."""
+    f = 0.5 * width / float(np.tan(np.deg2rad(hfov_deg) / 2))
+    return CameraIntrinsics(width=width, height=height, fx=f, fy=f, cx=(width - 1) / 2, cy=(height - 1) / 2)
+
+
+class CameraImport:
+    """One ROS PointCloud2 topic feeding one vehicle's CameraCloud, newest sample first."""
+
+    def __init__(self, bridge: Bridge, vehicle: str, topic: str) -> None:
+        self.bridge = bridge
+        self.vehicle = vehicle
+        self.topic = topic
+        svc = bridge.svc
+        self.pub = svc.publisher(topics.CAMERA.key(svc.prefix, vehicle=vehicle), CameraCloud)
+        self.seq = 0
+        self.worker: NewestWorker[_Arrived] = NewestWorker(f"ros2:{vehicle}", self._handle, svc.stop_event)
+        self.worker.start()
+        ros = bridge.ros
+        self._sub = ros.session.declare_subscriber(
+            wire.data_wildcard(ros.domain, topic, rostypes.POINTCLOUD2), self._on_sample
+        )
+        ros.announce_subscription(topic, rostypes.POINTCLOUD2)
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        if sample.kind != zenoh.SampleKind.PUT:
+            return
+        att = sample.attachment
+        raw_att = None if att is None else att.to_bytes()
+        self.worker.offer(_Arrived(str(sample.key_expr), sample.payload.to_bytes(), raw_att, time.time_ns()))
+
+    def _handle(self, s: _Arrived) -> None:
+        svc = self.bridge.svc
+        try:
+            cloud = self.convert(s)
+        except Ros2Error as exc:
+            svc.counters["ros_rejected"] += 1
+            svc.report_error(s.key, exc, kind=exc.kind)
+            return
+        except Exception as exc:  # anything else about one sample is reported too; the next one is handled
+            log.exception("%s: converting a cloud failed", NAME)
+            svc.counters["ros_rejected"] += 1
+            svc.report_error(s.key, exc)
+            return
+        self.pub.put(cloud)
+        self.seq += 1
+        svc.counters["imported"] += 1
+        svc.counters["import_superseded"] = sum(c.worker.superseded for c in self.bridge.imports)
+
+    def convert(self, s: _Arrived) -> CameraCloud:
+        """Check one sample and make it a CameraCloud; a Ros2Error says what is wrong, with numbers."""
+        wire.check_type(s.key, rostypes.POINTCLOUD2)
+        att = wire.Attachment.decode(s.attachment)
+        arrays = pointcloud.decode(rostypes.deserialize(s.payload, rostypes.POINTCLOUD2))
+        frame = arrays.frame_id or f"{self.vehicle}/camera"
+        pose = self.bridge.camera_pose(self.vehicle, frame)
+        if pose is None:
+            raise NoCameraPose(
+                f"{self.topic}: frame {frame!r} has no pose in 'world' (no --camera-pose for {self.vehicle}; "
+                f"TF on {self.bridge.options.tf_topic} knows {len(self.bridge.tf.frames())} frames)"
+            )
+        stamp = arrays.stamp_ns or att.source_ns or s.recv_ns
+        return CameraCloud(
+            stamp=stamp,
+            seq=self.seq,
+            vehicle=self.vehicle,
+            frame_id=frame,
+            intrinsics=nominal_intrinsics(arrays.width, arrays.height, self.bridge.options.hfov_deg),
+            T_world_camera=pose,
+            points=PackedPoints.from_xyz_rgb(arrays.xyz, arrays.rgb),
+        )
+
+    def close(self) -> None:
+        self._sub.undeclare()
+        self.worker.close()
+
+
+class Bridge:
+    """Both directions of the bridge, on a service (the bus) and a ROS node (the ROS session)."""
+
+    def __init__(self, svc: Service, ros_session: zenoh.Session, options: BridgeOptions) -> None:
+        self.svc = svc
+        self.options = options
+        self.ros = RosNode(ros_session, options.domain, options.namespace, options.node)
+        self.poses = dict(options.camera_poses)
+        self.tf = TfBuffer()
+        self._lock = threading.Lock()
+        self.translator = Translator(svc.prefix, options.namespace, frozenset(v for v, _ in options.cameras))
+        exported = set(self.export_topics())
+        for vehicle, topic in options.cameras:
+            own = {"/" + wire.topic_chunk(self.translator.topic(v, "camera", "points")) for v, _ in options.cameras}
+            if "/" + wire.topic_chunk(topic) in exported | own:
+                raise ValueError(f"--camera {vehicle}={topic}: that is a topic the bridge exports (a loop)")
+        self._tf_sub = None
+        if any(v not in self.poses for v, _ in options.cameras):
+            self._tf_sub = ros_session.declare_subscriber(
+                wire.data_wildcard(options.domain, options.tf_topic, rostypes.TF_MESSAGE), self._on_tf
+            )
+            self.ros.announce_subscription(options.tf_topic, rostypes.TF_MESSAGE)
+        self.imports = [CameraImport(self, v, t) for v, t in options.cameras]
+        if options.export:
+            for topic, typename in self.export_topics().items():
+                self.ros.publisher(topic, typename)
+
+    def export_topics(self) -> dict[str, str]:
+        """The topics declared from the start (per-vehicle ones follow the vehicles)."""
+        t = Translator(self.svc.prefix, self.options.namespace)
+        return {
+            t.topic("perception", "pipe"): rostypes.POINTCLOUD2,
+            t.topic("planner", "candidates"): rostypes.POSE_ARRAY,
+            t.topic("scene"): rostypes.MARKER_ARRAY,
+            TF_TOPIC: rostypes.TF_MESSAGE,
+        }
+
+    def subscribe(self) -> None:
+        """The bus subscriptions of the export side (after the bridge is owned, so they close first)."""
+        if not self.options.export:
+            return
+        p = self.svc.prefix
+        self.svc.subscribe(topics.CAMERA.wildcard(p), CameraCloud, self.export, per_key=True)
+        self.svc.subscribe(topics.STATE.wildcard(p), AgentState, self.export, per_key=True)
+        self.svc.subscribe(topics.PIPE.key(p), PipeCloud, self.export, maxlen=2)
+        self.svc.subscribe(topics.CANDIDATES.key(p), GraspCandidates, self.export, maxlen=4)
+        self.svc.subscribe(topics.PLAN.key(p), GraspAssignment, self.export)
+
+    def export(self, key: str, message: Any) -> None:
+        if isinstance(message, CameraCloud):
+            outs = self.translator.translate(key, message)  # touches no shared state
+        else:
+            with self._lock:
+                outs = self.translator.translate(key, message)
+        for out in outs:
+            self.ros.publisher(out.topic, out.typename).put(out.message, source_ns=None)
+            self.svc.counters["exported"] += 1
+
+    def _on_tf(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        try:
+            wire.check_type(key, rostypes.TF_MESSAGE)
+            wire.Attachment.decode(None if sample.attachment is None else sample.attachment.to_bytes())
+            self.tf.add(rostypes.deserialize(sample.payload.to_bytes(), rostypes.TF_MESSAGE))
+        except Ros2Error as exc:
+            self.svc.counters["ros_rejected"] += 1
+            self.svc.report_error(key, exc, kind=exc.kind)
+
+    def camera_pose(self, vehicle: str, frame: str) -> Pose | None:
+        fixed = self.poses.get(vehicle)
+        return fixed if fixed is not None else self.tf.pose(frame)
+
+    def close(self) -> None:
+        for imp in self.imports:
+            imp.close()
+        if self._tf_sub is not None:
+            self._tf_sub.undeclare()
+        self.ros.close()
+
+
+def main(settings: BusSettings, options: BridgeOptions) -> None:
+    with Service(NAME, settings) as svc:
+        ros_session = zenoh.open(options.ros.zenoh_config())
+        try:
+            bridge = Bridge(svc, ros_session, options)
+        except BaseException:
+            ros_session.close()
+            raise
+        svc.own(_Closing(bridge, ros_session))
+        bridge.subscribe()
+        svc.detail = (
+            f"ROS domain {options.domain} via {', '.join(options.ros.connect) or 'its config'}; "
+            f"importing {', '.join(f'{v}={t}' for v, t in options.cameras) or 'nothing'}"
+        )
+        svc.run_until_stopped()
+
+
+class _Closing:
+    """Closes the bridge, then its ROS session (the service closes it after the bus subscriptions)."""
+
+    def __init__(self, bridge: Bridge, session: zenoh.Session) -> None:
+        self.bridge, self.session = bridge, session
+
+    def close(self) -> None:
+        try:
+            self.bridge.close()
+        finally:
+            self.session.close()
