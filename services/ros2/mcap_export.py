@@ -117,7 +117,7 @@ def export_recording(src: Path, dst: Path, namespace: str = "/twingrasp") -> Exp
                 report.skipped[m.topic] += 1
                 continue
             try:
-                message = codec.decode(m.data, m.zenoh_encoding)
+                message: Message = codec.decode(m.data, m.zenoh_encoding)
             except codec.DecodeError:
                 report.rejected[m.topic] += 1
                 continue
