@@ -1,0 +1,158 @@
+"""A stand-in ROS 2 node for tests and benchmarks, written from the rmw_zenoh facts rather than with the bridge's
+own helpers: it decodes with rosbags and, independently, with mcap-ros2-support, and publishes the rmw_zenoh
+way (CDR on the data key, the 33-byte attachment) without any liveliness helper of ours."""
+
+from __future__ import annotations
+
+import struct
+import threading
+import time
+from collections import defaultdict
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import zenoh
+from mcap.records import Schema
+from mcap_ros2.decoder import DecoderFactory
+
+from services.ros2 import rostypes
+from services.settings import BusSettings
+
+_DECODERS: dict[str, Any] = {}
+
+
+def decode_independently(typename: str, payload: bytes) -> Any:
+    """mcap-ros2-support's own CDR decoder, from the ros2msg definition text alone."""
+    dec = _DECODERS.get(typename)
+    if dec is None:
+        schema = Schema(id=1, data=rostypes.msgdef(typename).encode(), encoding="ros2msg", name=typename)
+        dec = DecoderFactory().decoder_for("cdr", schema)
+        assert dec is not None, typename
+        _DECODERS[typename] = dec
+    return dec(payload)
+
+
+def dds_to_type(dds: str) -> str:
+    pkg, kind, _, name = dds.split("::")
+    return f"{pkg}/{kind}/{name[:-1]}"
+
+
+@dataclass
+class Seen:
+    key: str
+    payload: bytes
+    attachment: bytes | None
+    recv_ns: int
+
+
+@dataclass
+class RosPeer:
+    """A Zenoh client of the ROS side's router that subscribes to every data key of a domain."""
+
+    endpoint: str
+    domain: int = 0
+    samples: dict[str, list[Seen]] = field(default_factory=lambda: defaultdict(list))
+
+    def __post_init__(self) -> None:
+        self.cond = threading.Condition()
+        self.session = zenoh.open(BusSettings(mode="client", connect=(self.endpoint,)).zenoh_config())
+        self._sub = self.session.declare_subscriber(f"{self.domain}/**", self._on)
+
+    def _on(self, s: zenoh.Sample) -> None:
+        att = s.attachment
+        seen = Seen(str(s.key_expr), s.payload.to_bytes(), None if att is None else att.to_bytes(), time.time_ns())
+        with self.cond:
+            self.samples[seen.key].append(seen)
+            self.cond.notify_all()
+
+    def topic_keys(self) -> dict[str, str]:
+        """topic (with leading slash) -> data key, of everything received."""
+        with self.cond:
+            return {"/" + "/".join(k.split("/")[1:-2]): k for k in self.samples}
+
+    def wait_topics(self, wanted: set[str], timeout: float) -> bool:
+        with self.cond:
+            return self.cond.wait_for(lambda: wanted <= set(self.topic_keys()), timeout)
+
+    def tokens(self, timeout: float = 5.0) -> list[str]:
+        """Every liveliness token of the domain, as ``ros2 topic list`` finds them."""
+        return [str(r.ok.key_expr) for r in self.session.liveliness().get(f"@ros2_lv/{self.domain}/**",
+                                                                          timeout=timeout) if r.ok is not None]  # fmt: skip
+
+    def put(self, topic: str, typename: str, payload: bytes, *, seq: int, gid: bytes = bytes(range(16)),
+            type_hash: str | None = None, attachment: bool | bytes = True) -> None:  # fmt: skip
+        """Publish as an rmw_zenoh publisher would (or, for fault tests, with another hash or attachment)."""
+        pkg, kind, name = typename.split("/")
+        key = f"{self.domain}/{topic.strip('/')}/{pkg}::{kind}::dds_::{name}_/{type_hash or rostypes.type_hash(typename)}"
+        if attachment is True:
+            att: bytes | None = struct.pack("<qqB", seq, time.time_ns(), 16) + gid
+        else:
+            att = attachment or None
+        self.session.put(key, payload, attachment=att, congestion_control=zenoh.CongestionControl.BLOCK)
+
+    def close(self) -> None:
+        self._sub.undeclare()
+        self.session.close()
+
+
+def pointcloud2(xyz: np.ndarray, rgb: np.ndarray | None, *, width: int, height: int, frame_id: str, stamp_ns: int,
+                xyz_type: str = "f4", colour: str = "packed", big_endian: bool = False, pad: int = 0,
+                row_pad: int = 0) -> Any:  # fmt: skip
+    """A PointCloud2 of any layout, built field by field with numpy (not with the bridge's encoder).
+
+    ``colour``: 'packed' (rgb float32 0x00RRGGBB), 'packed_u32' (rgba uint32), 'separate' (r, g, b uint8),
+    'float' (r, g, b float32 in [0, 1]) or 'none'. ``pad``: bytes of an extra 'intensity' + padding per point;
+    ``row_pad``: bytes of padding at the end of each row."""
+    order = ">" if big_endian else "<"
+    ros_type = {"f4": 7, "f8": 8}[xyz_type]
+    names: list[str] = ["x", "y", "z"]
+    formats: list[str] = [order + xyz_type] * 3
+    kinds = [ros_type] * 3
+    if colour in ("packed", "packed_u32"):
+        names.append("rgb" if colour == "packed" else "rgba")
+        formats.append(order + "u4")
+        kinds.append(7 if colour == "packed" else 6)
+    elif colour in ("separate", "float"):
+        names += ["r", "g", "b"]
+        formats += ["u1"] * 3 if colour == "separate" else [order + "f4"] * 3
+        kinds += [2] * 3 if colour == "separate" else [7] * 3
+    if pad:
+        names.append("intensity")
+        formats.append(order + "f4")
+        kinds.append(7)
+    dt = np.dtype({"names": names, "formats": formats})
+    step = dt.itemsize + (pad - 4 if pad > 4 else 0)
+    dt = np.dtype({"names": names, "formats": formats, "offsets": [dt.fields[n][1] for n in names], "itemsize": step})
+    n = width * height
+    rec = np.zeros(n, dtype=dt)
+    for k, c in enumerate("xyz"):
+        rec[c] = xyz[:, k]
+    if rgb is not None and colour in ("packed", "packed_u32"):
+        c = rgb.astype(np.uint32)
+        rec[names[3]] = (c[:, 0] << 16) | (c[:, 1] << 8) | c[:, 2] | (0xFF000000 if colour == "packed_u32" else 0)
+    elif rgb is not None and colour == "separate":
+        for k, c in enumerate("rgb"):
+            rec[c] = rgb[:, k]
+    elif rgb is not None and colour == "float":
+        for k, c in enumerate("rgb"):
+            rec[c] = rgb[:, k] / 255.0
+    rows = rec.view(np.uint8).reshape(height, width * step)
+    data = np.zeros((height, width * step + row_pad), dtype=np.uint8)
+    data[:, : width * step] = rows
+    Field = rostypes.msg("sensor_msgs/msg/PointField")
+    fields = [Field(name=nm, offset=int(dt.fields[nm][1]), datatype=kd, count=1) for nm, kd in zip(names, kinds)]
+    return rostypes.msg(rostypes.POINTCLOUD2)(
+        header=rostypes.msg("std_msgs/msg/Header")(
+            stamp=rostypes.msg("builtin_interfaces/msg/Time")(sec=stamp_ns // 10**9, nanosec=stamp_ns % 10**9),
+            frame_id=frame_id,
+        ),
+        height=height,
+        width=width,
+        fields=fields,
+        is_bigendian=big_endian,
+        point_step=step,
+        row_step=width * step + row_pad,
+        data=data.reshape(-1),
+        is_dense=False,
+    )
