@@ -77,14 +77,15 @@ class RosPeer:
 
     def tokens(self, timeout: float = 5.0) -> list[str]:
         """Every liveliness token of the domain, as ``ros2 topic list`` finds them."""
-        return [str(r.ok.key_expr) for r in self.session.liveliness().get(f"@ros2_lv/{self.domain}/**",
-                                                                          timeout=timeout) if r.ok is not None]  # fmt: skip
+        replies = self.session.liveliness().get(f"@ros2_lv/{self.domain}/**", timeout=timeout)
+        return [str(r.ok.key_expr) for r in replies if r.ok is not None]
 
     def put(self, topic: str, typename: str, payload: bytes, *, seq: int, gid: bytes = bytes(range(16)),
             type_hash: str | None = None, attachment: bool | bytes = True) -> None:  # fmt: skip
         """Publish as an rmw_zenoh publisher would (or, for fault tests, with another hash or attachment)."""
         pkg, kind, name = typename.split("/")
-        key = f"{self.domain}/{topic.strip('/')}/{pkg}::{kind}::dds_::{name}_/{type_hash or rostypes.type_hash(typename)}"
+        rihs = type_hash or rostypes.type_hash(typename)
+        key = f"{self.domain}/{topic.strip('/')}/{pkg}::{kind}::dds_::{name}_/{rihs}"
         if attachment is True:
             att: bytes | None = struct.pack("<qqB", seq, time.time_ns(), 16) + gid
         else:
@@ -141,7 +142,9 @@ def pointcloud2(xyz: np.ndarray, rgb: np.ndarray | None, *, width: int, height: 
     data = np.zeros((height, width * step + row_pad), dtype=np.uint8)
     data[:, : width * step] = rows
     Field = rostypes.msg("sensor_msgs/msg/PointField")
-    fields = [Field(name=nm, offset=int(dt.fields[nm][1]), datatype=kd, count=1) for nm, kd in zip(names, kinds)]
+    fields = [
+        Field(name=nm, offset=int(dt.fields[nm][1]), datatype=kd, count=1) for nm, kd in zip(names, kinds, strict=True)
+    ]
     return rostypes.msg(rostypes.POINTCLOUD2)(
         header=rostypes.msg("std_msgs/msg/Header")(
             stamp=rostypes.msg("builtin_interfaces/msg/Time")(sec=stamp_ns // 10**9, nanosec=stamp_ns % 10**9),

@@ -57,7 +57,8 @@ def test_any_layout_decodes_to_the_points_and_colours_it_was_made_of(width, heig
 def test_encode_is_xyz_float32_and_packed_rgb_and_reads_back():
     xyz, rgb = _cloud(12, 1)
     msg = pointcloud.encode(xyz, rgb, width=4, height=3, frame_id="alpha/camera", stamp_ns=5)
-    assert [(f.name, f.offset, f.datatype) for f in msg.fields] == [("x", 0, 7), ("y", 4, 7), ("z", 8, 7), ("rgb", 12, 7)]
+    layout = [(f.name, f.offset, f.datatype) for f in msg.fields]
+    assert layout == [("x", 0, 7), ("y", 4, 7), ("z", 8, 7), ("rgb", 12, 7)]
     assert (msg.point_step, msg.row_step, msg.is_bigendian, msg.is_dense) == (16, 64, False, False)
     back = pointcloud.decode(_through_cdr(msg))
     np.testing.assert_array_equal(back.rgb, rgb)

@@ -69,7 +69,8 @@ def test_attachment_layout_and_a_published_example():
     gid = bytes(i * 7 for i in range(16))
     a = wire.Attachment(42, 1_793_854_588_123_456_789, gid)
     raw = a.encode()
-    assert len(raw) == 33 and raw == struct.pack("<q", 42) + struct.pack("<q", 1_793_854_588_123_456_789) + b"\x10" + gid
+    assert len(raw) == 33
+    assert raw == struct.pack("<q", 42) + struct.pack("<q", 1_793_854_588_123_456_789) + b"\x10" + gid
     # the same example as a public rmw_zenoh client's test (hex of its attachment for these three values)
     assert raw.hex() == "2a0000000000000015a5cd5f3e0de5181000070e151c232a31383f464d545b6269"
     assert wire.Attachment.decode(raw) == a
@@ -106,7 +107,8 @@ def test_liveliness_tokens():
     )
     parsed = wire.parse_token(tok)
     assert parsed is not None
-    assert (parsed.kind, parsed.namespace, parsed.node, parsed.topic) == ("MP", "/twingrasp", "bridge", "/twingrasp/scene")
+    assert (parsed.kind, parsed.namespace, parsed.node) == ("MP", "/twingrasp", "bridge")
+    assert parsed.topic == "/twingrasp/scene"
     assert parsed.typename == rostypes.MARKER_ARRAY and parsed.hash == rostypes.type_hash(rostypes.MARKER_ARRAY)
     assert wire.parse_token(node.token()) is None
     root = wire.Node(0, "a1b2", 0, "", "bridge")
