@@ -57,7 +57,23 @@ class RosPeer:
     def __post_init__(self) -> None:
         self.cond = threading.Condition()
         self.session = zenoh.open(BusSettings(mode="client", connect=(self.endpoint,)).zenoh_config())
+        self.alive: set[str] = set()
         self._sub = self.session.declare_subscriber(f"{self.domain}/**", self._on)
+        self._lv = self.session.liveliness().declare_subscriber(f"@ros2_lv/{self.domain}/**", self._on_token,
+                                                                history=True)  # fmt: skip
+
+    def _on_token(self, s: zenoh.Sample) -> None:
+        with self.cond:
+            if s.kind == zenoh.SampleKind.PUT:
+                self.alive.add(str(s.key_expr))
+            else:
+                self.alive.discard(str(s.key_expr))
+            self.cond.notify_all()
+
+    def wait_token(self, part: str, timeout: float) -> bool:
+        """Wait for a liveliness token whose key contains ``part`` (e.g. a mangled topic name)."""
+        with self.cond:
+            return self.cond.wait_for(lambda: any(part in k for k in self.alive), timeout)
 
     def _on(self, s: zenoh.Sample) -> None:
         att = s.attachment
@@ -93,6 +109,7 @@ class RosPeer:
         self.session.put(key, payload, attachment=att, congestion_control=zenoh.CongestionControl.BLOCK)
 
     def close(self) -> None:
+        self._lv.undeclare()
         self._sub.undeclare()
         self.session.close()
 

@@ -185,13 +185,15 @@ class Bridge:
         self.svc.subscribe(topics.PLAN.key(p), GraspAssignment, self.export)
 
     def export(self, key: str, message: Any) -> None:
-        if isinstance(message, CameraCloud):
-            outs = self.translator.translate(key, message)  # touches no shared state
-        else:
-            with self._lock:
-                outs = self.translator.translate(key, message)
+        if isinstance(message, CameraCloud):  # the big one touches no shared state: no lock
+            self._send(self.translator.translate(key, message))
+            return
+        with self._lock:  # translated and sent in one go, so the newest scene is the last one sent
+            self._send(self.translator.translate(key, message))
+
+    def _send(self, outs: list[Any]) -> None:
         for out in outs:
-            self.ros.publisher(out.topic, out.typename).put(out.message, source_ns=None)
+            self.ros.publisher(out.topic, out.typename).put(out.message)
             self.svc.counters["exported"] += 1
 
     def _on_tf(self, sample: zenoh.Sample) -> None:
