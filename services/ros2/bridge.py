@@ -21,10 +21,11 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from schemas import topics
+from schemas import codec, topics
 from schemas.arrays import PackedPoints
 from schemas.geometry import Pose
 from schemas.messages import AgentState, CameraCloud, CameraIntrinsics, GraspAssignment, GraspCandidates, PipeCloud
+from services import bus
 from services.ros2 import pointcloud, rostypes, wire
 from services.ros2.convert import TF_TOPIC, Translator
 from services.ros2.errors import NoCameraPose, Ros2Error
@@ -178,11 +179,26 @@ class Bridge:
         if not self.options.export:
             return
         p = self.svc.prefix
-        self.svc.subscribe(topics.CAMERA.wildcard(p), CameraCloud, self.export, per_key=True)
+        # camera clouds arrive raw: those of imported vehicles (not sent back) are never decoded
+        self.svc.own(bus.Subscription(self.svc.session, topics.CAMERA.wildcard(p), self._on_camera, raw=True,
+                                      per_key=True))  # fmt: skip
         self.svc.subscribe(topics.STATE.wildcard(p), AgentState, self.export, per_key=True)
         self.svc.subscribe(topics.PIPE.key(p), PipeCloud, self.export, maxlen=2)
         self.svc.subscribe(topics.CANDIDATES.key(p), GraspCandidates, self.export, maxlen=4)
         self.svc.subscribe(topics.PLAN.key(p), GraspAssignment, self.export)
+
+    def _on_camera(self, key: str, sample: bus.RawSample) -> None:
+        names = topics.CAMERA.match(key, self.svc.prefix)
+        if names is None or names["vehicle"] in self.translator.skip_cameras:
+            return
+        self.svc.counters["received"] += 1
+        try:
+            cloud = codec.decode(sample.payload, CameraCloud)
+        except codec.DecodeError as exc:
+            self.svc.counters["rejected"] += 1
+            self.svc.report_error(key, exc, count=False)
+            return
+        self.export(key, cloud)
 
     def export(self, key: str, message: Any) -> None:
         if isinstance(message, CameraCloud):  # the big one touches no shared state: no lock
