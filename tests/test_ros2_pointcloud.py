@@ -110,3 +110,42 @@ def _field(name: str, offset: int, datatype: int, count: int = 1) -> object:
 def test_inconsistent_clouds_are_refused_with_the_numbers(change, message):
     with pytest.raises(BadPointCloud, match=message):
         pointcloud.decode(_good(**change))
+
+
+@settings(max_examples=25, deadline=None)
+@given(n=st.integers(1, 300), seed=st.integers(0, 1000), with_inf=st.booleans())
+def test_the_word_fast_paths_give_what_the_general_paths_give(n, seed, with_inf):
+    from schemas.arrays import PackedPoints
+    from services.ros2 import fastpath
+
+    xyz, rgb = _cloud(n, seed)
+    if with_inf:
+        xyz[0] = [np.inf, 0.0, 1.0]
+    points = PackedPoints.from_xyz_rgb(xyz, rgb)
+    words = fastpath.camera_words(points)
+    assert words is not None
+    fast = fastpath.pointcloud2_data(words)
+    general = pointcloud.encode(xyz, rgb, width=n, height=1, frame_id="f", stamp_ns=0).data
+    assert fast.tobytes() == general.tobytes()
+    # and back: a standard PointCloud2 -> twingrasp points, equal to the general decode's
+    msg = _through_cdr(pointcloud2(xyz, rgb, width=n, height=1, frame_id="f", stamp_ns=0))
+    assert fastpath.is_standard(msg)
+    back = fastpath.packed_points(msg)
+    slow = pointcloud.decode(msg)
+    np.testing.assert_array_equal(back.xyz(), slow.xyz.astype(np.float64))
+    np.testing.assert_array_equal(back.rgb(), slow.rgb)
+    assert back.field_names() == points.field_names()
+    assert not fastpath.is_standard(_through_cdr(pointcloud2(xyz, rgb, width=n, height=1, frame_id="f", stamp_ns=0,
+                                                             big_endian=True)))  # fmt: skip
+    assert fastpath.camera_words(PackedPoints.from_xyz_rgb(xyz)) is None
+
+
+def test_the_spliced_json_is_the_codecs_byte_for_byte():
+    from schemas import codec
+    from services.ros2 import fastpath
+
+    c = camera_cloud(5, width=16, height=8)
+    assert fastpath.message_json(c) == codec.encode(c)
+    odd = c.model_copy(update={"frame_id": 'cam "data":"" x'})  # a quote in a string is escaped: still one key
+    assert fastpath.message_json(odd) == codec.encode(odd)
+    assert codec.decode(fastpath.message_json(odd), type(c)) == odd

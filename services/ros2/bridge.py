@@ -26,7 +26,7 @@ from schemas.arrays import PackedPoints
 from schemas.geometry import Pose
 from schemas.messages import AgentState, CameraCloud, CameraIntrinsics, GraspAssignment, GraspCandidates, PipeCloud
 from services import bus
-from services.ros2 import pointcloud, rostypes, wire
+from services.ros2 import fastpath, pointcloud, rostypes, wire
 from services.ros2.convert import TF_TOPIC, Translator
 from services.ros2.errors import NoCameraPose, Ros2Error
 from services.ros2.rosnode import RosNode
@@ -104,7 +104,7 @@ class CameraImport:
             svc.counters["ros_rejected"] += 1
             svc.report_error(s.key, exc)
             return
-        self.pub.put(cloud)
+        self.pub.put_raw(fastpath.message_json(cloud))  # == codec.encode(cloud), 10x faster on 640x480
         self.seq += 1
         svc.counters["imported"] += 1
         svc.counters["import_superseded"] = sum(c.worker.superseded for c in self.bridge.imports)
@@ -113,23 +113,28 @@ class CameraImport:
         """Check one sample and make it a CameraCloud; a Ros2Error says what is wrong, with numbers."""
         wire.check_type(s.key, rostypes.POINTCLOUD2)
         att = wire.Attachment.decode(s.attachment)
-        arrays = pointcloud.decode(rostypes.deserialize(s.payload, rostypes.POINTCLOUD2))
-        frame = arrays.frame_id or f"{self.vehicle}/camera"
+        msg = rostypes.deserialize(s.payload, rostypes.POINTCLOUD2)
+        if fastpath.is_standard(msg):
+            points = fastpath.packed_points(msg)
+        else:
+            arrays = pointcloud.decode(msg)
+            points = PackedPoints.from_xyz_rgb(arrays.xyz, arrays.rgb)
+        frame = msg.header.frame_id or f"{self.vehicle}/camera"
         pose = self.bridge.camera_pose(self.vehicle, frame)
         if pose is None:
             raise NoCameraPose(
                 f"{self.topic}: frame {frame!r} has no pose in 'world' (no --camera-pose for {self.vehicle}; "
                 f"TF on {self.bridge.options.tf_topic} knows {len(self.bridge.tf.frames())} frames)"
             )
-        stamp = arrays.stamp_ns or att.source_ns or s.recv_ns
+        stamp = rostypes.ns_of(msg.header.stamp) or att.source_ns or s.recv_ns
         return CameraCloud(
             stamp=stamp,
             seq=self.seq,
             vehicle=self.vehicle,
             frame_id=frame,
-            intrinsics=nominal_intrinsics(arrays.width, arrays.height, self.bridge.options.hfov_deg),
+            intrinsics=nominal_intrinsics(int(msg.width), int(msg.height), self.bridge.options.hfov_deg),
             T_world_camera=pose,
-            points=PackedPoints.from_xyz_rgb(arrays.xyz, arrays.rgb),
+            points=points,
         )
 
     def close(self) -> None:
@@ -180,8 +185,8 @@ class Bridge:
             return
         p = self.svc.prefix
         # camera clouds arrive raw: those of imported vehicles (not sent back) are never decoded
-        self.svc.own(bus.Subscription(self.svc.session, topics.CAMERA.wildcard(p), self._on_camera, raw=True,
-                                      per_key=True))  # fmt: skip
+        self._cameras = self.svc.own(bus.Subscription(self.svc.session, topics.CAMERA.wildcard(p), self._on_camera,
+                                                      raw=True, per_key=True))  # fmt: skip
         self.svc.subscribe(topics.STATE.wildcard(p), AgentState, self.export, per_key=True)
         self.svc.subscribe(topics.PIPE.key(p), PipeCloud, self.export, maxlen=2)
         self.svc.subscribe(topics.CANDIDATES.key(p), GraspCandidates, self.export, maxlen=4)
@@ -199,6 +204,7 @@ class Bridge:
             self.svc.report_error(key, exc, count=False)
             return
         self.export(key, cloud)
+        self.svc.counters["export_superseded"] = self._cameras.inbox.dropped
 
     def export(self, key: str, message: Any) -> None:
         if isinstance(message, CameraCloud):  # the big one touches no shared state: no lock

@@ -35,7 +35,7 @@ from schemas.messages import (
     PipeCloud,
     PipeModel,
 )
-from services.ros2 import pointcloud, rostypes
+from services.ros2 import fastpath, pointcloud, rostypes
 from services.ros2.rostypes import MARKER_ARRAY, POINTCLOUD2, POSE_ARRAY, POSE_STAMPED, TF_MESSAGE, msg
 
 WORLD, WORLD_ENU = "world", "world_enu"
@@ -199,7 +199,21 @@ def _xyz_rgb(points: PackedPoints) -> tuple[np.ndarray, np.ndarray | None]:
     return points.xyz().astype(np.float32), points.rgb()
 
 
+def _fast(points: PackedPoints, width: int, height: int, frame_id: str, stamp_ns: int) -> Any | None:
+    words = fastpath.camera_words(points)
+    if words is None:
+        return None
+    fin = np.isfinite(words.view("<f4"))  # the whole contiguous array: strided reductions are much slower
+    dense = bool(fin[:, 0].all() and fin[:, 1].all() and fin[:, 2].all())
+    return pointcloud.message(fastpath.pointcloud2_data(words), True, width=width, height=height, frame_id=frame_id,
+                              stamp_ns=stamp_ns, dense=dense)  # fmt: skip
+
+
 def camera_cloud(cloud: CameraCloud) -> Any:
+    w, h = cloud.intrinsics.width, cloud.intrinsics.height
+    fast = _fast(cloud.points, w, h, cloud.frame_id, cloud.stamp)
+    if fast is not None:
+        return fast
     xyz, rgb = _xyz_rgb(cloud.points)
     return pointcloud.encode(xyz, rgb, width=cloud.intrinsics.width, height=cloud.intrinsics.height,
                              frame_id=cloud.frame_id, stamp_ns=cloud.stamp)  # fmt: skip
@@ -207,6 +221,9 @@ def camera_cloud(cloud: CameraCloud) -> Any:
 
 def pipe_cloud(pipe: PipeCloud) -> Any:
     n = pipe.points.count
+    fast = _fast(pipe.points, n, 1, pipe.frame_id, pipe.stamp)
+    if fast is not None:
+        return fast
     xyz, rgb = _xyz_rgb(pipe.points)
     return pointcloud.encode(xyz, rgb, width=n, height=1, frame_id=pipe.frame_id,
                              stamp_ns=pipe.stamp)  # fmt: skip

@@ -131,12 +131,20 @@ def encode(xyz: np.ndarray, rgb: np.ndarray | None, *, width: int, height: int, 
     xyz = np.asarray(xyz, dtype=np.float32).reshape(-1, 3)
     if xyz.shape[0] != width * height:
         raise ValueError(f"{xyz.shape[0]} points for a {width}x{height} cloud")
-    Field = rostypes.msg("sensor_msgs/msg/PointField")
-    fields = [Field(name=n, offset=4 * k, datatype=FLOAT32, count=1) for k, n in enumerate("xyz")]
     raw = np.zeros((xyz.shape[0], 16), dtype=np.uint8)
     raw[:, :12] = xyz.astype("<f4", copy=False).view(np.uint8).reshape(-1, 12)
     if rgb is not None:
         raw[:, 12:15] = np.asarray(rgb, dtype=np.uint8).reshape(-1, 3)[:, ::-1]  # blue in the lowest byte
+    return message(raw.reshape(-1), rgb is not None, width=width, height=height, frame_id=frame_id, stamp_ns=stamp_ns,
+                   dense=bool(np.isfinite(xyz).all()))  # fmt: skip
+
+
+def message(data: np.ndarray, has_rgb: bool, *, width: int, height: int, frame_id: str, stamp_ns: int,
+            dense: bool) -> Any:  # fmt: skip
+    """The PointCloud2 of 16-byte points already laid out as ``encode`` lays them out."""
+    Field = rostypes.msg("sensor_msgs/msg/PointField")
+    fields = [Field(name=n, offset=4 * k, datatype=FLOAT32, count=1) for k, n in enumerate("xyz")]
+    if has_rgb:
         fields.append(Field(name="rgb", offset=12, datatype=FLOAT32, count=1))
     return rostypes.msg(rostypes.POINTCLOUD2)(
         header=rostypes.header(stamp_ns, frame_id),
@@ -146,6 +154,6 @@ def encode(xyz: np.ndarray, rgb: np.ndarray | None, *, width: int, height: int, 
         is_bigendian=False,
         point_step=16,
         row_step=16 * width,
-        data=raw.reshape(-1),
-        is_dense=bool(np.isfinite(xyz).all()),
+        data=data,
+        is_dense=dense,
     )

@@ -1,0 +1,252 @@
+"""The ROS 2 bridge: throughput both ways, and what it adds to frame -> plan as the camera source.
+
+    python benchmarks/bench_ros2.py [--quick] [--seconds 30] [--frames 40]
+
+Throughput: real processes (the mission's router, a second router standing in for rmw_zenohd, the bridge).
+For ``--seconds`` this script publishes two 640x480 CameraClouds at 10 Hz on the bus (exported to ROS) and
+two 640x480 PointCloud2s at 10 Hz on the ROS side (imported), all at once, and counts what arrives on the other
+side and how late (receive time minus the message's own stamp, one clock).
+
+Latency: the mission of bench_mission.py (recorder, perception, planner, assignment, two agents with their
+cameras off) plus the bridge importing each vehicle's camera topic. Frames alternate, in one run, between the
+direct path (CameraCloud on the bus) and the bridge (the same frame as a PointCloud2 on the ROS side); each
+frame's latency is its plan's receive time minus the frame's publish time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import statistics
+import struct
+import sys
+import tempfile
+import threading
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests"))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from bench_mission import PREFIX, Rig, frames  # noqa: E402
+from procs import Proc, free_port, wait_alive, wait_port  # noqa: E402
+from ros2_peer import RosPeer  # noqa: E402
+from timing import Table  # noqa: E402
+
+from schemas import codec, topics  # noqa: E402
+from schemas.messages import CameraCloud, ServiceStatus  # noqa: E402
+from services import bus  # noqa: E402
+from services.ros2 import convert, rostypes  # noqa: E402
+from services.settings import BusSettings  # noqa: E402
+
+_STAMP = re.compile(rb'"stamp":(\d+)')
+
+
+def cdr_with_stamp(cdr: bytes, stamp_ns: int) -> bytes:
+    """A serialised message whose Header (its first field, right after the 4-byte CDR header) gets a new stamp."""
+    return cdr[:4] + struct.pack("<iI", stamp_ns // 10**9, stamp_ns % 10**9) + cdr[12:]
+
+
+def json_with_stamp(payload: bytes, stamp_ns: int) -> bytes:
+    """An encoded message with another (19-digit) top-level stamp: the load generator does not re-encode 6.6 MB."""
+    m = _STAMP.search(payload[:200])
+    assert m is not None and len(m.group(1)) == len(str(stamp_ns))
+    return payload[: m.start(1)] + str(stamp_ns).encode() + payload[m.end(1) :]
+
+
+def ros_cloud_cdr(cloud: CameraCloud) -> bytes:
+    return rostypes.serialize(convert.camera_cloud(cloud), rostypes.POINTCLOUD2)
+
+
+def _stats(xs: list[float]) -> str:
+    if not xs:
+        return "none"
+    return f"median {statistics.median(xs) * 1e3:.0f} ms, p95 {np.percentile(xs, 95) * 1e3:.0f} ms"
+
+
+def _pose(c: CameraCloud) -> str:
+    p, q = c.T_world_camera.position, c.T_world_camera.orientation
+    return ",".join(repr(v) for v in (p.x, p.y, p.z, q.x, q.y, q.z, q.w))
+
+
+# ----------------------------------------------------------------------------------------------- work
+
+
+def work(cloud: CameraCloud, reps: int) -> None:
+    """The bridge's own work per 640x480 cloud, in this process (no bus): what bounds its throughput."""
+    from services.ros2 import fastpath
+
+    raw = codec.encode(cloud)
+    cdr = ros_cloud_cdr(cloud)
+
+    def export() -> bytes:
+        c = codec.decode(raw, CameraCloud)
+        return rostypes.serialize(convert.camera_cloud(c), rostypes.POINTCLOUD2)
+
+    def import_() -> bytes:
+        msg = rostypes.deserialize(cdr, rostypes.POINTCLOUD2)
+        return fastpath.message_json(cloud.model_copy(update={"points": fastpath.packed_points(msg)}))
+
+    t = Table()
+    ex = t.timed("export: JSON decode, convert, CDR", export, reps, 1e3, "ms")
+    im = t.timed("import: CDR, twingrasp points, JSON", import_, reps, 1e3, "ms")
+    t.print()
+    per_s = 20 * (statistics.median(ex) + statistics.median(im))
+    print(f"  2 clouds at 10 Hz each way: {per_s:.2f} s of this work per second")
+
+
+# ----------------------------------------------------------------------------------------------- throughput
+
+
+def throughput(tmp: Path, clouds: dict[str, list[CameraCloud]], seconds: float, rate: float) -> None:
+    bus_port, ros_port = free_port(), free_port()
+    endpoint, ros_endpoint = f"tcp/127.0.0.1:{bus_port}", f"tcp/127.0.0.1:{ros_port}"
+    procs = [Proc(["router", "--listen", endpoint], tmp, "t-router"),
+             Proc(["router", "--listen", ros_endpoint, "--prefix", "rmw"], tmp, "t-rmw")]  # fmt: skip
+    wait_port(bus_port)
+    wait_port(ros_port)
+    session = bus.open_session(BusSettings(connect=(endpoint,), prefix=PREFIX))
+    ros = RosPeer(ros_endpoint)
+    imported: dict[str, list[float]] = defaultdict(list)
+    lock = threading.Lock()
+    status: list[ServiceStatus] = []
+
+    def on_import(key: str, s: bus.RawSample) -> None:
+        m = _STAMP.search(s.payload[:200])
+        with lock:
+            imported[key.split("/")[1]].append((s.recv_ns - int(m.group(1))) / 1e9 if m else float("nan"))
+
+    subs = [bus.Subscription(session, topics.CAMERA.wildcard(PREFIX), on_import, raw=True),
+            bus.Subscription(session, topics.STATUS.key(PREFIX, service="ros2-bridge"),
+                             lambda _k, m: status.append(m), model=ServiceStatus)]  # fmt: skip
+    g, d = clouds["alpha"][0], clouds["beta"][0]
+    bridge = Proc(["ros2-bridge", "--connect", endpoint, "--prefix", PREFIX, "--ros-connect", ros_endpoint,
+                   "--camera", "gamma=/gamma/points", "--camera-pose", f"gamma={_pose(g)}",
+                   "--camera", "delta=/delta/points", "--camera-pose", f"delta={_pose(d)}"],
+                  tmp, "t-bridge")  # fmt: skip
+    procs.append(bridge)
+    try:
+        wait_alive(session, PREFIX, "ros2-bridge", timeout=60)
+        assert ros.wait_token("%gamma%points", 20) and ros.wait_token("%delta%points", 20)
+        pubs = {v: bus.Publisher(session, topics.CAMERA.key(PREFIX, vehicle=v), CameraCloud) for v in ("alpha", "beta")}
+        cdr = {"gamma": ros_cloud_cdr(g), "delta": ros_cloud_cdr(d)}
+        now = time.time_ns()
+        encoded = {v: [codec.encode(c.model_copy(update={"stamp": now})) for c in clouds[v]] for v in ("alpha", "beta")}
+        sent = 0
+        t0 = time.monotonic()
+        k = 0
+        while time.monotonic() - t0 < seconds:
+            time.sleep(max(0.0, t0 + k / rate - time.monotonic()))  # pacing the load generator
+            for v in ("alpha", "beta"):
+                pubs[v].put_raw(json_with_stamp(encoded[v][k % len(encoded[v])], time.time_ns()))
+            for v in ("gamma", "delta"):
+                ros.put(f"/{v}/points", rostypes.POINTCLOUD2, cdr_with_stamp(cdr[v], time.time_ns()), seq=k + 1)
+            sent += 1
+            k += 1
+        elapsed = time.monotonic() - t0
+        time.sleep(3.0)  # the measurement window's tail: what is still in flight arrives (not synchronisation)
+        for p in pubs.values():
+            p.close()
+        keys = ros.topic_keys()
+        print(f"throughput: {sent} frames per stream in {elapsed:.1f} s ({sent / elapsed:.1f} Hz), 4 streams at once")
+        for v in ("alpha", "beta"):
+            got = ros.samples.get(keys.get(f"/twingrasp/{v}/camera/points", ""), [])
+            lat = [(s.recv_ns - (struct.unpack_from("<iI", s.payload, 4)[0] * 10**9
+                                 + struct.unpack_from("<iI", s.payload, 4)[1])) / 1e9 for s in got]  # fmt: skip
+            print(f"  export {v:<6} bus -> ROS: {len(got)}/{sent} received, latency {_stats(lat)}")
+        with lock:
+            for v in ("gamma", "delta"):
+                print(f"  import {v:<6} ROS -> bus: {len(imported[v])}/{sent} received, latency {_stats(imported[v])}")
+        if status:
+            c = status[-1].counters
+            print(f"  bridge status: exported {c.get('exported', 0)}, imported {c.get('imported', 0)}, "
+                  f"superseded (newest kept) on import {c.get('import_superseded', 0)}, on export "
+                  f"{c.get('export_superseded', 0)}, rejected {c.get('ros_rejected', 0)}")  # fmt: skip
+    finally:
+        for s in subs:
+            s.close()
+        ros.close()
+        session.close()
+        for p in reversed(procs):
+            p.stop()
+
+
+# ----------------------------------------------------------------------------------------------- latency
+
+
+def latency(tmp: Path, clouds: dict[str, list[CameraCloud]], n: int) -> None:
+    rig = Rig(tmp)
+    ros_port = free_port()
+    ros_endpoint = f"tcp/127.0.0.1:{ros_port}"
+    rmw = Proc(["router", "--listen", ros_endpoint, "--prefix", "rmw"], tmp, "rmw")
+    wait_port(ros_port)
+    ros = RosPeer(ros_endpoint)
+    a, b = clouds["alpha"][0], clouds["beta"][0]
+    bridge = Proc(["ros2-bridge", "--connect", rig.endpoint, "--prefix", PREFIX, "--ros-connect", ros_endpoint,
+                   "--camera", "alpha=/alpha/points", "--camera-pose", f"alpha={_pose(a)}",
+                   "--camera", "beta=/beta/points", "--camera-pose", f"beta={_pose(b)}"], tmp, "bridge")  # fmt: skip
+    try:
+        wait_alive(rig.session, PREFIX, "ros2-bridge", timeout=60)
+        assert ros.wait_token("%alpha%points", 20) and ros.wait_token("%beta%points", 20)
+        cdr = {v: [ros_cloud_cdr(c) for c in clouds[v]] for v in ("alpha", "beta")}
+        out: dict[str, list[float]] = {"direct": [], "bridge": []}
+        missed = {"direct": 0, "bridge": 0}
+        for i in range(n):
+            v = ("alpha", "beta")[i % 2]
+            mode = ("direct", "bridge")[(i // 2) % 2]
+            j = (i // 2) % len(clouds[v])
+            with rig.lock:
+                n_plans = len(rig.plans)
+            if mode == "direct":
+                stamp = rig.publish(clouds[v][j])
+            else:
+                stamp = time.time_ns()
+                ros.put(f"/{v}/points", rostypes.POINTCLOUD2, cdr_with_stamp(cdr[v][j], stamp), seq=i + 1)
+            with rig.lock:
+                ok = rig.lock.wait_for(
+                    lambda s=stamp, k=n_plans: any(rig.source_of(p) == s for _, p in rig.plans[k:]), 30
+                )
+                if not ok:
+                    missed[mode] += 1
+                    continue
+                t_plan = next(t for t, p in rig.plans[n_plans:] if rig.source_of(p) == stamp)
+            out[mode].append((t_plan - stamp) / 1e9)
+        d, r = out["direct"], out["bridge"]
+        print(f"frame -> plan, one run, frames alternating (640x480, recorder on), {n} frames:")
+        print(f"  direct (CameraCloud on the bus):   {len(d)} plans, {_stats(d)}, missed {missed['direct']}")
+        print(f"  bridge (PointCloud2 on ROS side):  {len(r)} plans, {_stats(r)}, missed {missed['bridge']}")
+        if d and r:
+            print(f"  added by the bridge: median {(statistics.median(r) - statistics.median(d)) * 1e3:+.1f} ms")
+    finally:
+        ros.close()
+        bridge.stop()
+        rig.close()
+        rmw.stop()
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--seconds", type=float, default=30.0)
+    ap.add_argument("--frames", type=int, default=40)
+    ap.add_argument("--rate", type=float, default=10.0)
+    a = ap.parse_args()
+    seconds, n = (3.0, 4) if a.quick else (a.seconds, a.frames)
+    clouds = frames(1 if a.quick else 2)
+    with open("/proc/loadavg") as f:
+        print(f"load before: {f.read().strip()}")
+    work(clouds["alpha"][0], 5 if a.quick else 30)
+    with tempfile.TemporaryDirectory() as tmp:
+        throughput(Path(tmp), clouds, seconds, a.rate)
+        latency(Path(tmp), clouds, n)
+    with open("/proc/loadavg") as f:
+        print(f"load after: {f.read().strip()}")
+
+
+if __name__ == "__main__":
+    main()
