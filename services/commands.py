@@ -69,6 +69,7 @@ def add_record_arguments(p: argparse.ArgumentParser) -> None:
         help="draw each key's Foxglove view at most this often [Hz] (plans: always; 0: every message)",
     )
     p.add_argument("--metadata", action="append", default=[], metavar="KEY=VALUE", help="mission metadata")
+    p.add_argument("--ros2", type=Path, metavar="OUT.mcap", help="also write a ROS 2 (ros2-profile) MCAP")
     add_bus_arguments(p)
 
 
@@ -88,6 +89,10 @@ def run_record(args: argparse.Namespace) -> int:
     with Service("recorder", settings) as svc:
         recorder = Recorder(svc.session, settings, options)
         svc.own(recorder)
+        if args.ros2 is not None:
+            from services.ros2.mcap_export import LiveRos2Recorder
+
+            svc.own(LiveRos2Recorder(svc.session, settings.prefix, args.ros2))
         svc.announce()
         install_stop_signals(svc.stop_event)
         print(f"recording {', '.join(options.key_exprs or (settings.prefix + '/**',))} to {args.out}", flush=True)
