@@ -72,11 +72,11 @@ class Ros2McapWriter:
     def write(self, out: RosOut, log_time: int) -> None:
         self.write_cdr(out.topic, out.typename, rostypes.serialize(out.message, out.typename), log_time, out.stamp_ns)
 
-    def write_cdr(self, topic: str, typename: str, data: bytes, log_time: int, publish_time: int) -> None:
+    def write_cdr(self, topic: str, typename: str, data: bytes | bytearray, log_time: int, publish_time: int) -> None:
         with self._lock:
             cid = self._channel(topic, typename)
             self._seq[topic] += 1
-            self._writer.add_message(cid, log_time, data, publish_time or log_time, self._seq[topic])
+            self._writer.add_message(cid, log_time, bytes(data), publish_time or log_time, self._seq[topic])
             self.counts[topic] += 1
 
     def finish(self) -> None:

@@ -35,7 +35,7 @@ class RosPublisher:
         self.put_cdr(payload, source_ns)
         return len(payload)
 
-    def put_cdr(self, payload: bytes, source_ns: int | None = None) -> None:
+    def put_cdr(self, payload: bytes | bytearray, source_ns: int | None = None) -> None:
         with self._lock:
             self.sent += 1
             att = wire.Attachment(self.sent, time.time_ns() if source_ns is None else source_ns, self.gid)

@@ -57,9 +57,14 @@ def type_of_dds(dds: str) -> str:
     return f"{parts[0]}/{parts[1]}/{parts[3][:-1]}"
 
 
-def serialize(message: Any, typename: str) -> bytes:
-    """CDR (little endian, with its 4-byte encapsulation header) of a typestore message."""
-    return bytes(store().serialize_cdr(message, typename))
+def serialize(message: Any, typename: str) -> bytes | bytearray:
+    """CDR (little endian, with its 4-byte encapsulation header) of a typestore message: rosbags' own buffer when
+    it is a whole bytearray (Zenoh takes it as it is: no second copy of a 5 MB cloud)."""
+    view = store().serialize_cdr(message, typename)
+    obj = view.obj
+    if isinstance(obj, bytes | bytearray) and len(obj) == view.nbytes:
+        return obj
+    return bytes(view)
 
 
 def deserialize(data: bytes | memoryview, typename: str) -> Any:
