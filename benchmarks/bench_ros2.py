@@ -190,10 +190,20 @@ def latency(tmp: Path, clouds: dict[str, list[CameraCloud]], n: int) -> None:
     bridge = Proc(["ros2-bridge", "--connect", rig.endpoint, "--prefix", PREFIX, "--ros-connect", ros_endpoint,
                    "--camera", "alpha=/alpha/points", "--camera-pose", f"alpha={_pose(a)}",
                    "--camera", "beta=/beta/points", "--camera-pose", f"beta={_pose(b)}"], tmp, "bridge")  # fmt: skip
+    arrived: dict[int, int] = {}  # camera stamp -> when its CameraCloud reached this process [ns]
+
+    def on_camera(_key: str, s: bus.RawSample) -> None:
+        m = _STAMP.search(s.payload[:200])
+        if m:
+            with rig.lock:
+                arrived[int(m.group(1))] = s.recv_ns
+
+    cam_sub = bus.Subscription(rig.session, topics.CAMERA.wildcard(PREFIX), on_camera, raw=True)
     try:
         wait_alive(rig.session, PREFIX, "ros2-bridge", timeout=60)
         assert ros.wait_token("%alpha%points", 20) and ros.wait_token("%beta%points", 20)
         cdr = {v: [ros_cloud_cdr(c) for c in clouds[v]] for v in ("alpha", "beta")}
+        hop: dict[str, list[float]] = {"direct": [], "bridge": []}
         out: dict[str, list[float]] = {"direct": [], "bridge": []}
         missed = {"direct": 0, "bridge": 0}
         for i in range(n):
@@ -215,6 +225,8 @@ def latency(tmp: Path, clouds: dict[str, list[CameraCloud]], n: int) -> None:
                     missed[mode] += 1
                     continue
                 t_plan = next(t for t, p in rig.plans[n_plans:] if rig.source_of(p) == stamp)
+                if stamp in arrived:
+                    hop[mode].append((arrived[stamp] - stamp) / 1e9)
             out[mode].append((t_plan - stamp) / 1e9)
         d, r = out["direct"], out["bridge"]
         print(f"frame -> plan, one run, frames alternating (640x480, recorder on), {n} frames:")
@@ -222,7 +234,13 @@ def latency(tmp: Path, clouds: dict[str, list[CameraCloud]], n: int) -> None:
         print(f"  bridge (PointCloud2 on ROS side):  {len(r)} plans, {_stats(r)}, missed {missed['bridge']}")
         if d and r:
             print(f"  added by the bridge: median {(statistics.median(r) - statistics.median(d)) * 1e3:+.1f} ms")
+        hd, hr = hop["direct"], hop["bridge"]
+        print("  the camera hop alone (publish -> CameraCloud at a subscriber on the bus), same frames:")
+        print(f"    direct {_stats(hd)}; bridge {_stats(hr)}")
+        if hd and hr:
+            print(f"    added by the bridge: median {(statistics.median(hr) - statistics.median(hd)) * 1e3:+.1f} ms")
     finally:
+        cam_sub.close()
         ros.close()
         bridge.stop()
         rig.close()
@@ -235,15 +253,19 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=30.0)
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--rate", type=float, default=10.0)
+    ap.add_argument("--only", choices=("work", "throughput", "latency"), help="run one part")
     a = ap.parse_args()
     seconds, n = (3.0, 4) if a.quick else (a.seconds, a.frames)
     clouds = frames(1 if a.quick else 2)
     with open("/proc/loadavg") as f:
         print(f"load before: {f.read().strip()}")
-    work(clouds["alpha"][0], 5 if a.quick else 30)
+    if a.only in (None, "work"):
+        work(clouds["alpha"][0], 5 if a.quick else 30)
     with tempfile.TemporaryDirectory() as tmp:
-        throughput(Path(tmp), clouds, seconds, a.rate)
-        latency(Path(tmp), clouds, n)
+        if a.only in (None, "throughput"):
+            throughput(Path(tmp), clouds, seconds, a.rate)
+        if a.only in (None, "latency"):
+            latency(Path(tmp), clouds, n)
     with open("/proc/loadavg") as f:
         print(f"load after: {f.read().strip()}")
 
