@@ -227,6 +227,9 @@ class Bridge:
         except Ros2Error as exc:
             self.svc.counters["ros_rejected"] += 1
             self.svc.report_error(key, exc, kind=exc.kind)
+        except Exception as exc:  # never out of a Zenoh callback: reported, and the next TF message is read
+            self.svc.counters["ros_rejected"] += 1
+            self.svc.report_error(key, exc)
 
     def camera_pose(self, vehicle: str, frame: str) -> Pose | None:
         fixed = self.poses.get(vehicle)

@@ -291,13 +291,3 @@ class Translator:
             markers += vehicle_markers(state)
         return RosOut(self.topic("scene"), MARKER_ARRAY, msg(MARKER_ARRAY)(markers=markers), stamp_ns)
 
-
-def topics_for(prefix: str, namespace: str) -> dict[str, str]:
-    """Documentation helper: the fixed ROS topics and their types."""
-    t = Translator(prefix, namespace)
-    return {
-        t.topic("perception", "pipe"): POINTCLOUD2,
-        t.topic("planner", "candidates"): POSE_ARRAY,
-        t.topic("scene"): MARKER_ARRAY,
-        TF_TOPIC: TF_MESSAGE,
-    }

@@ -168,13 +168,16 @@ def parse_token(key: str) -> Token | None:
     def unmangle(s: str) -> str:
         return "" if s == "%" else s.replace("%", "/")
 
-    return Token(
-        domain=int(parts[1]),
-        kind=parts[5],
-        namespace=unmangle(parts[7]),
-        node=parts[8],
-        topic=unmangle(parts[9]),
-        typename=type_of_dds(parts[10]),
-        hash=parts[11],
-        qos=parts[12],
-    )
+    try:
+        return Token(
+            domain=int(parts[1]),
+            kind=parts[5],
+            namespace=unmangle(parts[7]),
+            node=parts[8],
+            topic=unmangle(parts[9]),
+            typename=type_of_dds(parts[10]),
+            hash=parts[11],
+            qos=parts[12],
+        )
+    except ValueError:
+        return None
