@@ -75,7 +75,7 @@ def packed_points(cloud: Any) -> PackedPoints:
     words[:, 3] = twingrasp_of_pcl_rgb(np.ascontiguousarray(words[:, 3]))
     template = PackedPoints.from_xyz_rgb(np.zeros((0, 3)), np.zeros((0, 3), np.uint8))
     return PackedPoints(point_stride=16, fields=template.fields,
-                        data=pybase64.b64encode(words.tobytes()).decode("ascii"))  # fmt: skip
+                        data=pybase64.b64encode_as_string(words.tobytes()))  # fmt: skip
 
 
 _EMPTY_DATA = b'"data":""'
