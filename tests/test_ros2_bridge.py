@@ -256,9 +256,14 @@ def test_a_camera_pose_comes_from_tf(rig: Rig):
     rig.ros.put("/tf", rostypes.TF_MESSAGE, rostypes.serialize(tf, rostypes.TF_MESSAGE), seq=1)
     msg, _, _ = _gamma_cloud(2)
     msg = dataclasses.replace(msg, header=rostypes.header(7, "delta/camera"))  # type: ignore[type-var]
-    n_err = len(rig.errors)
-    _put(rig, "/delta/points", msg, 1)
-    rig.wait(lambda: rig.clouds["delta"] or len(rig.errors) > n_err, 20, "delta's camera cloud")
+    # TF and the cloud travel on different keys, which Zenoh may deliver in either order: while the bridge says
+    # it has no pose for the frame yet (NoCameraPose), send the cloud again
+    for seq in range(1, 11):
+        n_err = len(rig.errors)
+        _put(rig, "/delta/points", msg, seq)
+        rig.wait(lambda n=n_err: rig.clouds["delta"] or len(rig.errors) > n, 20, "delta's camera cloud")
+        if rig.clouds["delta"] or rig.errors[-1].kind != "NoCameraPose":
+            break
     assert rig.clouds["delta"], [e.detail for e in rig.errors[n_err:]]
     p = rig.clouds["delta"][-1].T_world_camera.position
     assert (p.x, p.y, p.z) == pytest.approx((5.5, 0.0, 2.25))
