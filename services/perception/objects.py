@@ -79,10 +79,16 @@ def judge(
 
     A refused cluster wider than the object may hold it together with what it touches (a pipe lying on its
     bar, ropes): its dominant straight line (RANSAC) is judged again on its own."""
+    r0 = cfg.prior.radius[0]
+    spread = shape_stats(xyz).extents if xyz.shape[0] >= 3 else np.zeros(3)
+    if spread[1] < 0.8 * r0 or spread[0] < r0:  # a rope, a speck: no fit needed to refuse it
+        return ClusterVerdict(label, xyz.shape[0], None, 0.0, (
+            f"{spread[0]:.2f} x {1000 * spread[1]:.0f} mm across: thinner than the smallest expected radius "
+            f"{1000 * r0:.0f} mm"
+        ))  # fmt: skip
     first = _judge(label, xyz, origins, colour_share, cfg, pcfg, rng)
     if not first.why or xyz.shape[0] < 60:
         return first
-    spread = shape_stats(xyz).extents
     if spread[1] <= 4.0 * cfg.prior.radius[1]:
         return first
     line = dominant_line(xyz, 1.5 * cfg.prior.radius[1], cfg.cluster.tolerance, rng)
