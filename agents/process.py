@@ -5,6 +5,11 @@ It holds a liveliness token ``<vehicle>/alive``, publishes AgentState at 10 Hz o
 stereo camera on ``<vehicle>/camera/points`` when it is placed in a simulated tank, and carries out the
 ``assignment/plan``: the approach (pre-grasp) pose first, then the grasp, reporting its phase and joints.
 
+Before an arm moves the plan passes every check of ``agents.plan_check`` (well formed, fresh, for candidates
+this vehicle answered, within limits, on target by its own kinematics); a plan that fails one is refused: an
+ErrorReport on ``<vehicle>/error``, phase ``refused`` with the reason, and the arms stay where they are. One
+executor drives the arms: a withdrawal stops the running motion and waits for it before anything else moves.
+
 The station of a vehicle in the vehicle file is given for the reference pipe centre ``REFERENCE_PIPE_CENTRE``;
 in a simulated tank the vehicle hovers at the same place relative to the tank's pipe.
 """
@@ -12,6 +17,7 @@ in a simulated tank the vehicle hovers at the same place relative to the tank's 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import logging
 import threading
 import time
@@ -22,9 +28,18 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from agents.body import hull_capsules, link_capsules
+from agents.executor import Executor
 from agents.kinematics import from_reported
 from agents.missions import load_mission
-from agents.reach import ReachError, ReachMemory, execute_plan_steps, reach_maps_for, reach_report
+from agents.plan_check import AnsweredSets, PlanLimits, PlanRefused, check_plan
+from agents.reach import (
+    ReachError,
+    ReachMemory,
+    UnsupportedFrameError,
+    execute_plan_steps,
+    reach_maps_for,
+    reach_report,
+)
 from agents.vehicle import DEFAULT_VEHICLES_FILE, ArmConfig, VehicleConfig, load_vehicles, vehicle_by_name
 from schemas import topics
 from schemas.geometry import Capsule, Pose
@@ -64,6 +79,7 @@ class AgentOptions:
     state_rate: float = 10.0  # Hz
     execution_steps: int = 20
     step_period: float = 0.05  # s between commanded arm configurations while executing
+    max_plan_age: float = 10.0  # a plan stamped longer ago than this is refused [s]
 
 
 class SimCamera:
@@ -117,14 +133,16 @@ class Agent:
         self.plan_seq: int | None = None
         self.detail = ""
         self._lock = threading.Lock()
-        self._abort = threading.Event()
-        self._executor: threading.Thread | None = None
+        self.executor = Executor(f"{vehicle.name}:execute")
+        self.limits = PlanLimits(max_age_s=options.max_plan_age)
+        self.answered = AnsweredSets()  # the reachable answers given, per candidate set: plans must match them
+        self._plan_stamp = 0  # stamp of the plan being carried out (older withdrawals are ignored)
         p = svc.prefix
         self.state_pub = svc.publisher(topics.STATE.key(p, vehicle=vehicle.name), AgentState)
         self.camera_pub = svc.publisher(topics.CAMERA.key(p, vehicle=vehicle.name), CameraCloud)
         self.state_seq = 0
         self.camera_seq = 0
-        self._reach_cache: dict[tuple[int, int, int], ReachReport] = {}
+        self._reach_cache: dict[tuple[int, int, str], ReachReport] = {}
         self._memory = ReachMemory()  # warm starts from the last answer per candidate id
 
     # ------------------------------------------------------------------------------------ state, camera
@@ -192,12 +210,22 @@ class Agent:
 
     def on_reach(self, query: ReachQuery) -> ReachReport:
         """Answer a reach query; the same candidate set asked again (plan loop and solve queries) is answered
-        from a small cache instead of solving IK twice."""
+        from a small cache instead of solving IK twice. The cache is keyed on the poses themselves (a digest of
+        the packed records), so a query that reuses a set's seq and stamp with other poses is solved afresh."""
         self.svc.counters["reach_queries"] += 1
-        ident = (query.candidates_seq, query.candidates_stamp, query.count)
+        if query.frame_id != "world":
+            exc = UnsupportedFrameError(
+                f"vehicle {self.vehicle.name!r} places candidates in 'world' only, got frame_id {query.frame_id!r}"
+            )
+            self.svc.report_error(topics.REACH.key(self.svc.prefix, vehicle=self.vehicle.name), exc)
+            raise exc
+        digest = hashlib.sha256(query.poses.to_records().tobytes()).hexdigest()
+        ident = (query.candidates_seq, query.candidates_stamp, digest)
         cached = self._reach_cache.get(ident)
         if cached is not None:
             self.svc.counters["reach_cache_hits"] += 1
+            with self._lock:
+                self.answered.note(query.candidates_seq, query.candidates_stamp, cached)
             return cached
         try:
             report = reach_report(
@@ -207,6 +235,8 @@ class Agent:
             self.svc.report_error(topics.REACH.key(self.svc.prefix, vehicle=self.vehicle.name), exc)
             raise
         self._reach_cache[ident] = report
+        with self._lock:
+            self.answered.note(query.candidates_seq, query.candidates_stamp, report)
         while len(self._reach_cache) > 8:
             self._reach_cache.pop(next(iter(self._reach_cache)))
         self.svc.counters["reach_ms"] = int(report.seconds * 1e3)
@@ -214,47 +244,80 @@ class Agent:
 
     # ------------------------------------------------------------------------------------ plans
 
-    def on_plan(self, _key: str, plan: GraspAssignment) -> None:
-        mine = [a for a in plan.arms if a.vehicle == self.vehicle.name]
+    def on_plan(self, key: str, plan: GraspAssignment) -> None:
         if plan.status != AssignmentStatus.OPTIMAL:
-            if self._executor is not None and self._executor.is_alive():
-                self._abort.set()
-            with self._lock:
-                if self.phase in (TaskPhase.APPROACHING, TaskPhase.GRASPING, TaskPhase.GRASPED):
-                    self.phase = TaskPhase.ABORTED
-                    self.detail = f"plan {plan.seq} {plan.status.value}: {'; '.join(plan.reasons)}"
+            self._on_void(plan)
             return
-        if not mine:
+        if not any(a.vehicle == self.vehicle.name for a in plan.arms):
             return
         with self._lock:
             busy = self.phase in (TaskPhase.APPROACHING, TaskPhase.GRASPING, TaskPhase.GRASPED)
         if busy:
+            self.svc.counters["plans_while_busy"] += 1
             return  # one grasp at a time: a newer optimal plan does not interrupt a running execution
-        self._abort.clear()
-        self._executor = threading.Thread(
-            target=self._execute, args=(plan, mine), daemon=True, name=f"{self.vehicle.name}:execute"
-        )
-        self._executor.start()
+        try:
+            with self._lock:
+                mine = check_plan(self.vehicle, plan, self.answered, time.time_ns(), self.limits)
+        except PlanRefused as exc:
+            self.refuse(key, plan, exc)
+            return
+        self.executor.replace(lambda abort: self._execute(key, plan, mine, abort))
+        self.svc.counters["motions"] = self.executor.started
+        self.svc.counters["most_motions_at_once"] = self.executor.most_running
 
-    def _execute(self, plan: GraspAssignment, mine: list) -> None:  # type: ignore[type-arg]
+    def refuse(self, key: str, plan: GraspAssignment, exc: Exception) -> None:
+        """Refuse a plan: the arms do not move; the reason is in the state and an ErrorReport."""
+        with self._lock:
+            self.phase = TaskPhase.REFUSED
+            self.plan_seq = plan.seq
+            self.detail = f"plan {plan.seq} refused: {exc}"
+        self.svc.counters["plans_refused"] += 1
+        self.svc.report_error(key, exc, kind="PlanRefused")
+        self.state_pub.put(self.state())
+
+    def _on_void(self, plan: GraspAssignment) -> None:
+        """A plan with no grasp (withdrawn, infeasible): stop the running motion, wait for it, then report."""
+        with self._lock:
+            if plan.stamp < self._plan_stamp:
+                self.svc.counters["void_plans_older_than_motion"] += 1
+                return  # older than the plan being carried out: it voids an earlier plan, not this one
+        stopped = self.executor.stop()
+        with self._lock:
+            if stopped or self.phase in (TaskPhase.APPROACHING, TaskPhase.GRASPING, TaskPhase.GRASPED):
+                self.phase = TaskPhase.ABORTED
+                self.detail = f"plan {plan.seq} {plan.status.value}: {'; '.join(plan.reasons)}"
+
+    def _execute(self, key: str, plan: GraspAssignment, mine: list, abort: threading.Event) -> None:  # type: ignore[type-arg]
         with self._lock:
             self.plan_seq = plan.seq
+            self._plan_stamp = plan.stamp
         results = []
-        steppers = [
-            execute_plan_steps(self.vehicle, a, self.joints[a.arm], steps=self.options.execution_steps) for a in mine
-        ]
-        for a, steps in zip(mine, steppers, strict=True):
-            for step in steps:
-                if self._abort.is_set():
-                    return
-                with self._lock:
-                    self.joints[a.arm] = step.joints
-                    self.phase = step.phase
-                    self.detail = step.detail
-                if step.done:
-                    results.append(bool(step.success))
-                    break
-                self.svc.stop_event.wait(self.options.step_period)
+        try:
+            steppers = [
+                execute_plan_steps(self.vehicle, a, self.joints[a.arm], steps=self.options.execution_steps)
+                for a in mine
+            ]
+            for a, steps in zip(mine, steppers, strict=True):
+                for step in steps:
+                    if abort.is_set():
+                        return
+                    with self._lock:
+                        self.joints[a.arm] = step.joints
+                        self.phase = step.phase
+                        self.detail = step.detail
+                    if step.done:
+                        results.append(bool(step.success))
+                        break
+                    if abort.wait(self.options.step_period) or self.svc.stop_event.is_set():
+                        return
+        except Exception as exc:  # a motion that cannot go on stops where it is and says why
+            with self._lock:
+                self.phase = TaskPhase.FAILED
+                self.detail = f"plan {plan.seq}: execution stopped: {type(exc).__name__}: {exc}"
+            self.svc.counters["failed"] += 1
+            self.svc.report_error(key, exc, kind="ExecutionFailed")
+            self.state_pub.put(self.state())
+            return
         with self._lock:
             self.phase = TaskPhase.GRASPED if all(results) else TaskPhase.FAILED
         self.svc.counters["grasped" if all(results) else "failed"] += 1
@@ -278,6 +341,7 @@ def main(settings: BusSettings, options: AgentOptions) -> None:
         for t in threads:
             t.start()
         svc.run_until_stopped()
+        agent.executor.stop()
         for t in threads:
             t.join(5.0)
 
@@ -289,6 +353,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--camera-rate", type=float, default=2.0, help="camera frames per second (0: no camera)")
     p.add_argument("--resolution", default="640x480", choices=("640x480", "1280x720"))
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--max-plan-age", type=float, default=10.0, help="refuse plans stamped longer ago than this [s]")
     add_bus_arguments(p)
 
 
@@ -300,6 +365,7 @@ def run(args: argparse.Namespace) -> int:
         camera_rate=args.camera_rate,
         resolution=args.resolution,
         seed=args.seed,
+        max_plan_age=args.max_plan_age,
     )
     main(settings_from_args(args), options)
     return 0

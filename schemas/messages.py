@@ -103,6 +103,7 @@ class TaskPhase(StrEnum):
     GRASPED = "grasped"
     FAILED = "failed"
     ABORTED = "aborted"
+    REFUSED = "refused"  # the vehicle refused the plan (AgentState.detail says why); its arms did not move
 
 
 class ArmState(BaseModel):
@@ -159,6 +160,18 @@ class PipeCloud(Message):
     warnings: tuple[str, ...] = Field(
         default=(), description="input problems that did not stop the run (subsampled, refused clouds), with numbers"
     )
+
+    @model_validator(mode="after")
+    def _found_has_points(self) -> PipeCloud:
+        if self.found:
+            try:
+                xyz = self.points.xyz()
+            except KeyError as exc:
+                raise ValueError(f"found=true but the points have no x, y, z: {exc}") from exc
+            finite = int(np.isfinite(xyz).all(axis=1).sum()) if xyz.size else 0
+            if finite == 0:
+                raise ValueError(f"found=true but none of its {self.points.count} points is finite")
+        return self
 
 
 # ------------------------------------------------------------------------------------------------- planner

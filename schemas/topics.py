@@ -70,8 +70,14 @@ ERROR = Topic("{service}/error", ErrorReport, "inputs a service rejected, and wh
 REACH = Topic("{vehicle}/reach", ReachReport, "queryable: which candidates the vehicle's arms reach", ReachQuery)
 PLAN_QUERY = Topic("planner/plan", GraspCandidates, "queryable: plan on a pipe cloud", PlanRequest)
 SOLVE_QUERY = Topic("assignment/solve", GraspAssignment, "queryable: solve an assignment", SolveRequest)
+REACH_ASKED = Topic("assignment/reach_query", ReachQuery, "every reach query the assignment sent (for the record)")
+REACH_ANSWER = Topic(
+    "assignment/reach_answer/{vehicle}",
+    ReachReport,
+    "every reach answer the assignment received, by the vehicle whose key it came on (taken or refused)",
+)
 
-PUBLICATIONS: tuple[Topic, ...] = (CAMERA, STATE, PIPE, CANDIDATES, PLAN, STATUS, ERROR)
+PUBLICATIONS: tuple[Topic, ...] = (CAMERA, STATE, PIPE, CANDIDATES, PLAN, STATUS, ERROR, REACH_ASKED, REACH_ANSWER)
 QUERYABLES: tuple[Topic, ...] = (REACH, PLAN_QUERY, SOLVE_QUERY)
 ALL_TOPICS: tuple[Topic, ...] = PUBLICATIONS + QUERYABLES
 

@@ -319,6 +319,51 @@ def gather(
     return good, errors
 
 
+@dataclass(frozen=True)
+class Answer(Generic[M]):
+    """One reply to ``ask_each``: the key asked, the key the reply came on, and the message or why there is none."""
+
+    asked: str
+    key: str
+    message: M | None
+    error: str = ""
+
+
+def ask_each(
+    session: zenoh.Session, keys: list[str], message: Message, reply_model: type[M], *, timeout: float = 5.0
+) -> list[Answer[M]]:
+    """Send ``message`` to each key in turn without waiting, then collect every reply of each (all of them: a
+    second replier on one key shows as a second answer) until each query is done or ``timeout`` ran out."""
+    payload = codec.encode(message)
+    encoding = codec.encoding_of(message)
+    pending = [
+        (
+            key,
+            session.get(
+                key,
+                payload=payload,
+                encoding=encoding,
+                timeout=timeout,
+                congestion_control=zenoh.CongestionControl.BLOCK,
+                consolidation=zenoh.ConsolidationMode.NONE,
+            ),
+        )
+        for key in keys
+    ]
+    out: list[Answer[M]] = []
+    for key, replies in pending:
+        for reply in replies:
+            if reply.ok is not None:
+                where = str(reply.ok.key_expr)
+                try:
+                    out.append(Answer(key, where, codec.decode(reply.ok.payload.to_bytes(), reply_model)))
+                except codec.DecodeError as exc:
+                    out.append(Answer(key, where, None, f"{where}: {exc}"))
+            elif reply.err is not None:
+                out.append(Answer(key, key, None, reply.err.payload.to_bytes().decode("utf-8", "replace")))
+    return out
+
+
 class Liveliness:
     """Tracks which names hold a liveliness token under ``<prefix>/*/alive``."""
 
