@@ -41,11 +41,18 @@ def add_router_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run_router(args: argparse.Namespace) -> int:
+    from services.settings import BusConfigError, listen_endpoints, read_config_file
+
     s = settings_from_args(args)
-    listen = s.listen or (() if s.config_file else ("tcp/127.0.0.1:7447",))
+    try:
+        sets_listen = bool(s.config_file) and "endpoints" in read_config_file(s.config_file).get("listen", {})
+    except BusConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    listen = s.listen or (() if sets_listen else ("tcp/127.0.0.1:7447",))
     settings = BusSettings("router", s.connect, listen, s.config_file, s.prefix)
     with Service("router", settings) as svc:
-        print(f"twingrasp router listening on {', '.join(listen) or 'the endpoints of its config'}", flush=True)
+        print(f"twingrasp router listening on {', '.join(listen_endpoints(settings))}", flush=True)
         svc.run_until_stopped()
     return 0
 

@@ -3,7 +3,8 @@
 Each vehicle's newest cloud is kept (a slow frame never builds a backlog); a new cloud is fused with the other
 vehicles' clouds that are fresh (within ``--fresh`` seconds of it) and segmented. A frame that yields no pipe
 publishes a PipeCloud with ``found=false`` and the reason, and the reason shows in the status; a malformed
-frame is reported as an error and the next one is processed.
+frame is reported as an error and the next one is processed. Only clouds of the configured vehicles
+(``--vehicles``), each on its own vehicle's key, are fused; any other is reported and left out.
 """
 
 from __future__ import annotations
@@ -22,6 +23,11 @@ from services.runtime import NewestWorker, Service
 from services.settings import BusSettings, add_bus_arguments, settings_from_args
 
 NAME = "perception"
+DEFAULT_VEHICLES = ("alpha", "beta")  # the default mission's vehicles (agents/default_vehicles.toml)
+
+
+class CloudRefused(PerceptionError):
+    """A camera cloud that is not fused: an unconfigured vehicle, or a vehicle's name on another's key."""
 
 
 class PerceptionNode:
@@ -32,8 +38,16 @@ class PerceptionNode:
     cloud still reaches the recorder: the cap bounds perception's CPU, not what is recorded.
     """
 
-    def __init__(self, svc: Service, config: PerceptionConfig, fresh_s: float, max_rate: float = 10.0) -> None:
+    def __init__(
+        self,
+        svc: Service,
+        config: PerceptionConfig,
+        fresh_s: float,
+        max_rate: float = 10.0,
+        vehicles: tuple[str, ...] = DEFAULT_VEHICLES,
+    ) -> None:
         self.svc = svc
+        self.vehicles = frozenset(vehicles)
         self.config = config
         self.fresh_ns = int(fresh_s * 1e9)
         self.latest: dict[str, CameraCloud] = {}
@@ -53,6 +67,18 @@ class PerceptionNode:
         self.worker.close()
 
     def on_cloud(self, key: str, cloud: CameraCloud) -> None:
+        names = topics.CAMERA.match(key, self.svc.prefix)
+        if names is None or names["vehicle"] != cloud.vehicle:
+            self.svc.counters["clouds_refused"] += 1
+            raise CloudRefused(
+                f"a cloud naming vehicle {cloud.vehicle!r} on {key}: clouds are fused only from their own vehicle's key"
+            )
+        if cloud.vehicle not in self.vehicles:
+            self.svc.counters["clouds_refused"] += 1
+            raise CloudRefused(
+                f"a cloud from vehicle {cloud.vehicle!r}, not one of the configured vehicles {sorted(self.vehicles)}: "
+                "not fused"
+            )
         with self._lock:
             self.latest[cloud.vehicle] = cloud
         self.worker.offer((key, cloud))
@@ -90,9 +116,9 @@ class PerceptionNode:
 
 
 def main(settings: BusSettings, config: PerceptionConfig | None = None, fresh_s: float = 1.0,
-         max_rate: float = 10.0) -> None:  # fmt: skip
+         max_rate: float = 10.0, vehicles: tuple[str, ...] = DEFAULT_VEHICLES) -> None:  # fmt: skip
     with Service(NAME, settings) as svc:
-        node = PerceptionNode(svc, config or PerceptionConfig(), fresh_s, max_rate)
+        node = PerceptionNode(svc, config or PerceptionConfig(), fresh_s, max_rate, vehicles)
         svc.subscribe(topics.CAMERA.wildcard(svc.prefix), CameraCloud, node.on_cloud, per_key=True)
         svc.own(node)  # closed before its publisher: owned later, closed earlier
         node.start()
@@ -105,12 +131,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--max-rate", type=float, default=10.0, help="fuse at most this often [Hz]; 0: every cloud (default 10)"
     )
+    p.add_argument(
+        "--vehicles",
+        nargs="+",
+        metavar="NAME",
+        default=list(DEFAULT_VEHICLES),
+        help="fuse clouds from these vehicles only (default: %(default)s)",
+    )
     add_bus_arguments(p)
 
 
 def run(args: argparse.Namespace) -> int:
     config = load_config(args.perception_config) if args.perception_config else PerceptionConfig()
-    main(settings_from_args(args), config, args.fresh, args.max_rate)
+    main(settings_from_args(args), config, args.fresh, args.max_rate, tuple(args.vehicles))
     return 0
 
 
