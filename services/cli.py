@@ -31,6 +31,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "perceive": ("services.perception.cli", "segment the pipe out of a point-cloud file"),
     "plan": ("services.planner.cli", "fit the pipe and plan grasp candidates on a file"),
     "assign": ("services.assignment.cli", "assign grasps from candidate and vehicle files"),
+    "secure": ("services.secure", "make a mission CA, identities and mutual-TLS Zenoh configs with access control"),
 }
 
 

@@ -4,6 +4,9 @@ The demo process is the embedded Zenoh router (a Python session in router mode o
 recorder, perception, planner, assignment and two vehicle agents as child processes connected to it, watches
 the mission through the bus alone, stops everything cleanly, and prints a summary (pipe against ground truth,
 chosen grasps, margins, timings, the recording) and draws a PNG.
+
+With ``--secure`` the mission runs on a secured bus: a fresh CA and identities (``twingrasp secure init``) in
+the log directory, the router on mutual TLS with access control by certificate, every process its client.
 """
 
 from __future__ import annotations
@@ -114,13 +117,23 @@ def run_mission(args: argparse.Namespace) -> int:
     logdir = out.with_suffix(".logs")
     logdir.mkdir(exist_ok=True)
     port = free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
     prefix = args.prefix
-    settings = BusSettings(mode="router", listen=(endpoint,), prefix=prefix)
+    vehicles = mission.vehicles
+    config: dict[str, list[str]] = {}  # child name -> its --config arguments
+    if args.secure:
+        from services.secure import init as secure_init
+
+        secdir = logdir / "secure"
+        secure_init(secdir, tuple(vehicles), ("127.0.0.1",), port, prefix, force=True)
+        endpoint = f"tls/127.0.0.1:{port}"
+        settings = BusSettings(mode="router", config_file=secdir / "router.json5", prefix=prefix)
+        config = {n: ["--config", str(secdir / f"{n}.json5")] for n in ("recorder", *SERVICES, *vehicles)}
+    else:
+        endpoint = f"tcp/127.0.0.1:{port}"
+        settings = BusSettings(mode="router", listen=(endpoint,), prefix=prefix)
     stop = threading.Event()
     install_stop_signals(stop)
     watch = Watch()
-    vehicles = mission.vehicles
     children = Children(endpoint, prefix, logdir)
     t0 = time.monotonic()
     lost_at: float | None = None
@@ -136,13 +149,16 @@ def run_mission(args: argparse.Namespace) -> int:
         alive = svc.liveliness()
         svc.announce()
         say(f"mission {mission.name}: {mission.description}")
-        children.start("recorder", ["record", str(out), "--metadata", f"mission={args.scenario}"])
+        children.start(
+            "recorder", ["record", str(out), "--metadata", f"mission={args.scenario}", *config.get("recorder", [])]
+        )
         if not alive.wait_for({"recorder"}, 30):
             print("error: the recorder did not start; see " + str(logdir), file=sys.stderr)
             children.stop_all()
             return 1
         for name in SERVICES:
-            extra = ["--vehicles", *vehicles] if name == "assignment" else []
+            extra = ["--vehicles", *vehicles] if name in ("assignment", "perception") else []
+            extra += config.get(name, [])
             overrides = getattr(mission, name)
             if overrides:
                 cfg = logdir / f"{name}.json"
@@ -160,7 +176,7 @@ def run_mission(args: argparse.Namespace) -> int:
             str(mission.seed),
         ]
         for v in vehicles:
-            children.start(v, ["agent", "--name", v, *agent_args])
+            children.start(v, ["agent", "--name", v, *agent_args, *config.get(v, [])])
         outcome = "timeout"
         last_line = -5.0
         try:
@@ -195,7 +211,8 @@ def run_mission(args: argparse.Namespace) -> int:
                     withdrawn_after = watch.plans[-1][0] - lost_at
                 if lost_at is not None and not restarted and time.monotonic() - lost_at >= mission.lost_for:
                     assert mission.lose_vehicle is not None
-                    children.start(mission.lose_vehicle, ["agent", "--name", mission.lose_vehicle, *agent_args])
+                    lost = mission.lose_vehicle
+                    children.start(lost, ["agent", "--name", lost, *agent_args, *config.get(lost, [])])
                     restarted = True
                 if mission.expect == "infeasible" and plan is not None and plan.status == AssignmentStatus.INFEASIBLE:
                     outcome = "infeasible"
@@ -237,6 +254,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--timeout", type=float, default=240.0, help="give up after this many seconds")
     p.add_argument("--prefix", default="twingrasp", help="key prefix of the mission")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument(
+        "--secure",
+        action="store_true",
+        help="mutual TLS and access control by certificate (a fresh CA in the log directory)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
