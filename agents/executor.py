@@ -66,9 +66,10 @@ class Executor:
             stopped = self._stop_locked()
             abort = threading.Event()
             self._abort = abort
-            self._thread = threading.Thread(target=self._run, args=(motion, abort), daemon=True, name=self.name)
+            t = threading.Thread(target=self._run, args=(motion, abort), daemon=True, name=self.name)
             self.started += 1
-            self._thread.start()
+            t.start()
+            self._thread = t  # only a started thread is ever seen by busy and join
             return stopped
 
     def stop(self) -> bool:
