@@ -64,6 +64,9 @@ def role_rules(role: str, prefix: str, vehicles: tuple[str, ...]) -> list[Rule]:
         Rule(f"{role}-own-token", IN, ("liveliness_token",), (f"{P}/{role}/alive",)),
         Rule(f"{role}-watch-alive", IN, ("declare_liveliness_subscriber", "liveliness_query"), (f"{P}/*/alive",)),
         Rule(f"{role}-hear-alive", OUT, ("liveliness_token", "reply"), (f"{P}/*/alive",)),
+        # Zenoh filters on the writer's side: a publisher (querier) that never hears of a matching subscriber
+        # (queryable) sends nothing. Declarations carry key expressions only, so every role may hear them all.
+        Rule(f"{role}-hear-declarations", OUT, ("declare_subscriber", "declare_queryable"), (f"{P}/**",)),
     ]
 
     def sub(name: str, *keys: str) -> list[Rule]:
