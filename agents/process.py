@@ -9,6 +9,7 @@ Before an arm moves the plan passes every check of ``agents.plan_check`` (well f
 this vehicle answered, within limits, on target by its own kinematics); a plan that fails one is refused: an
 ErrorReport on ``<vehicle>/error``, phase ``refused`` with the reason, and the arms stay where they are. One
 executor drives the arms: a withdrawal stops the running motion and waits for it before anything else moves.
+An infeasible plan (no plan for the newest candidates) leaves a running or finished grasp as it is.
 
 The station of a vehicle in the vehicle file is given for the reference pipe centre ``REFERENCE_PIPE_CENTRE``;
 in a simulated tank the vehicle hovers at the same place relative to the tank's pipe.
@@ -245,8 +246,12 @@ class Agent:
     # ------------------------------------------------------------------------------------ plans
 
     def on_plan(self, key: str, plan: GraspAssignment) -> None:
-        if plan.status != AssignmentStatus.OPTIMAL:
+        if plan.status == AssignmentStatus.WITHDRAWN:
             self._on_void(plan)
+            return
+        if plan.status != AssignmentStatus.OPTIMAL:
+            # no plan for the newest candidates (a bad frame, say) does not void the grasp being carried out
+            self.svc.counters[f"plans_{plan.status.value}"] += 1
             return
         if not any(a.vehicle == self.vehicle.name for a in plan.arms):
             return
@@ -276,7 +281,7 @@ class Agent:
         self.state_pub.put(self.state())
 
     def _on_void(self, plan: GraspAssignment) -> None:
-        """A plan with no grasp (withdrawn, infeasible): stop the running motion, wait for it, then report."""
+        """A withdrawal: stop the running motion, wait for it, then report."""
         with self._lock:
             if plan.stamp < self._plan_stamp:
                 self.svc.counters["void_plans_older_than_motion"] += 1
