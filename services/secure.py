@@ -72,7 +72,7 @@ def role_rules(role: str, prefix: str, vehicles: tuple[str, ...]) -> list[Rule]:
     def sub(name: str, *keys: str) -> list[Rule]:
         return [
             Rule(f"{role}-sub-{name}", IN, ("declare_subscriber",), keys),
-            Rule(f"{role}-get-{name}", OUT, ("put",), keys),
+            Rule(f"{role}-get-{name}", OUT, ("put", "delete"), keys),
         ]
 
     def serve(name: str, key: str) -> list[Rule]:

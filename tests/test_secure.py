@@ -169,15 +169,20 @@ def test_only_the_assignment_gets_a_plan_through(secured: Secured) -> None:
     with secured.cond:
         assert not any(k == key and b"test 101" in d for k, d in secured.seen)
     deletes: list[str] = []
-    watcher = secured.viz.declare_subscriber(
-        key, lambda s: deletes.append(str(s.key_expr)) if s.kind == zenoh.SampleKind.DELETE else None
-    )
+    deleted = threading.Event()
+
+    def on_delete(sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.DELETE:
+            deletes.append(str(sample.key_expr))
+            deleted.set()
+
+    watcher = secured.viz.declare_subscriber(key, on_delete)
     try:
         secured.client("recorder").delete(key)  # deleting the plan is the assignment's alone too
         assignment.delete(key)
-        assert secured.wait(lambda: len(deletes) >= 1, 20)
-        with secured.cond:
-            secured.cond.wait(0.5)  # a second delete, had the recorder's passed, would be in by now
+        assert deleted.wait(20)
+        _put(assignment, key, _plan(103))  # sent after both deletes by the same router: seen after them
+        assert secured.wait(lambda: any(k == key and b"test 103" in d for k, d in secured.seen), 20)
         assert deletes == [key]
     finally:
         watcher.undeclare()
