@@ -1,6 +1,7 @@
 """End to end: camera frame published -> its plan published, and a 10 Hz two-vehicle stream with the recorder on.
 
     python benchmarks/bench_mission.py [--quick] [--frames 100] [--stream-seconds 60]
+    python benchmarks/bench_mission.py --secure [--frames 40]   # frame -> plan, plain and secured, one run
 
 Real processes on one router: recorder, perception, planner, assignment, and the two vehicle agents (their
 cameras off: this script publishes pre-rendered 640x480 frames of the clean tank with fresh stamps, so rendering
@@ -19,6 +20,7 @@ import threading
 import time
 from collections import Counter
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -65,12 +67,27 @@ def frames(n: int) -> dict[str, list[CameraCloud]]:
 
 
 class Rig:
-    def __init__(self, tmp: Path) -> None:
+    def __init__(self, tmp: Path, secure: bool = False) -> None:
         port = free_port()
-        self.endpoint = f"tcp/127.0.0.1:{port}"
-        self.procs = {"router": Proc(["router", "--listen", self.endpoint], tmp, "router")}
-        wait_port(port)
-        self.session = bus.open_session(BusSettings(connect=(self.endpoint,), prefix=PREFIX))
+        self.extra: list[Any] = []  # the camera sessions of a secured rig
+        if secure:  # mutual TLS + access control (twingrasp secure init); this process takes viz's identity
+            from services.secure import init
+
+            sec = tmp / "secure"
+            init(sec, ("alpha", "beta"), ("127.0.0.1",), port, PREFIX)
+            self.endpoint = f"tls/127.0.0.1:{port}"
+            self.procs = {"router": Proc(["router", "--config", str(sec / "router.json5")], tmp, "router")}
+            wait_port(port, timeout=90)
+            self.session = bus.open_session(BusSettings(config_file=sec / "viz.json5", prefix=PREFIX))
+            cams = {v: bus.open_session(BusSettings(config_file=sec / f"{v}.json5", prefix=PREFIX)) for v in "ab"}
+            self.extra = list(cams.values())
+            cam_session = {"alpha": cams["a"], "beta": cams["b"]}
+        else:
+            self.endpoint = f"tcp/127.0.0.1:{port}"
+            self.procs = {"router": Proc(["router", "--listen", self.endpoint], tmp, "router")}
+            wait_port(port)
+            self.session = bus.open_session(BusSettings(connect=(self.endpoint,), prefix=PREFIX))
+            cam_session = {"alpha": self.session, "beta": self.session}
         self.recording = tmp / "bench.mcap"
         common = ["--connect", self.endpoint, "--prefix", PREFIX]
         args = {
@@ -82,7 +99,8 @@ class Rig:
             "beta": ["agent", "--name", "beta", "--scenario", "clean", "--camera-rate", "0"],
         }
         for name, a in args.items():
-            self.procs[name] = Proc([*a, *common], tmp, name)
+            conf = ["--config", str(tmp / "secure" / f"{name}.json5")] if secure else []
+            self.procs[name] = Proc([*a, *common, *conf], tmp, name)
         wait_alive(self.session, PREFIX, *args, timeout=120)
         self.lock = threading.Condition()
         # Pipes and candidates are kept raw (only their linking integers read) and decoded after the run: the
@@ -103,7 +121,8 @@ class Rig:
         self.got: Counter[str] = Counter()  # messages this process received, per key
         self.backlog: list[tuple[float, int]] = []  # (monotonic time, the recorder's backlog) from its status
         self.pubs = {
-            v: bus.Publisher(self.session, topics.CAMERA.key(PREFIX, vehicle=v), CameraCloud) for v in ("alpha", "beta")
+            v: bus.Publisher(cam_session[v], topics.CAMERA.key(PREFIX, vehicle=v), CameraCloud)
+            for v in ("alpha", "beta")
         }
         self.sent: Counter[str] = Counter()
         self.recorder_drain_s = float("nan")
@@ -156,6 +175,8 @@ class Rig:
         if rc != 0:
             print(f"recorder exited {rc}: {self.procs['recorder'].stderr[-1500:]}", file=sys.stderr)
         self.session.close()
+        for extra in self.extra:
+            extra.close()
         self.procs["router"].stop()
 
 
@@ -262,9 +283,13 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=100)
     ap.add_argument("--stream-seconds", type=float, default=60.0)
     ap.add_argument("--rate", type=float, default=10.0)
+    ap.add_argument("--secure", action="store_true", help="frame -> plan on a plain and on a secured bus, one run")
     a = ap.parse_args()
     n_frames, seconds = (6, 3.0) if a.quick else (a.frames, a.stream_seconds)
     clouds = frames(2 if a.quick else 4)
+    if a.secure:
+        secure_vs_plain(clouds, n_frames)
+        return
     with tempfile.TemporaryDirectory() as tmp:
         rig = Rig(Path(tmp))
         try:
@@ -298,6 +323,27 @@ def main() -> None:
         f"recording: {cam_rec} of {cam_sent} camera frames published; "
         f"{sum(counts.values())} messages on {len(counts)} channels; "
         f"the recorder finished {rig.recorder_drain_s:.1f} s after SIGINT"
+    )
+
+
+def secure_vs_plain(clouds: dict[str, list[CameraCloud]], n: int) -> None:
+    """frame -> plan on a plain rig, then on a secured one (mutual TLS, ACL), then plain again: same frames."""
+    got: dict[str, list[float]] = {"plain": [], "secured": []}
+    for name in ("plain", "secured", "plain"):
+        with tempfile.TemporaryDirectory() as tmp:
+            rig = Rig(Path(tmp), secure=name == "secured")
+            try:
+                lat, _ = latency(rig, clouds, n)
+            finally:
+                rig.close()
+        got[name] += lat
+        print(f"  {name:<8} {len(lat)} frames: median {statistics.median(lat) * 1e3:.0f} ms", flush=True)
+    plain, sec = (np.array(got[k]) for k in ("plain", "secured"))
+    print(
+        f"frame -> plan (640x480, recorder on), plain {len(plain)} frames: median {np.median(plain) * 1e3:.0f} ms, "
+        f"p95 {np.percentile(plain, 95) * 1e3:.0f} ms; secured (mutual TLS + ACL) {len(sec)} frames: median "
+        f"{np.median(sec) * 1e3:.0f} ms, p95 {np.percentile(sec, 95) * 1e3:.0f} ms; "
+        f"ratio of medians {np.median(sec) / np.median(plain):.2f}"
     )
 
 

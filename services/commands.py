@@ -45,7 +45,7 @@ def run_router(args: argparse.Namespace) -> int:
 
     s = settings_from_args(args)
     try:
-        sets_listen = bool(s.config_file) and "endpoints" in read_config_file(s.config_file).get("listen", {})
+        sets_listen = s.config_file is not None and "endpoints" in read_config_file(s.config_file).get("listen", {})
     except BusConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -85,7 +85,7 @@ class Rig:
 
     def _on(self, key: str, s: bus.RawSample) -> None:
         try:
-            m = codec.decode(s.payload, s.encoding)
+            m: object = codec.decode(s.payload, s.encoding)
         except codec.DecodeError:
             return
         with self.cond:
@@ -237,15 +237,11 @@ def test_injected_plans_are_refused_and_nothing_moves(rig: Rig, alpha_answer) ->
     for name, (plan, why) in cases.items():
         n = len(rig.errors)
         rig.put(topics.PLAN.key(P), plan)
-        rig.wait(
-            lambda p=plan: rig.state("alpha").phase == TaskPhase.REFUSED and rig.state("alpha").plan_seq == p.seq,
-            15,
-            f"alpha refusing the {name} plan",
-        )
-        rig.wait(lambda n0=n: any(e.kind == "PlanRefused" for e in rig.errors[n0:]), 10, f"an ErrorReport ({name})")
+        rig.wait(lambda p=plan: rig.state("alpha").plan_seq == p.seq, 15, f"alpha taking up the {name} plan")
         st = rig.state("alpha")
+        assert st.arms[0].joints == before and st.phase.value == "refused", f"alpha moved on the {name} plan"
         assert why in st.detail, (name, st.detail)
-        assert st.arms[0].joints == before, f"alpha moved on the {name} plan"
+        rig.wait(lambda n0=n: any(e.kind == "PlanRefused" for e in rig.errors[n0:]), 10, f"an ErrorReport ({name})")
     with rig.cond:
         assert all(s.arms[0].joints == before for _, s in rig.states["alpha"])
         assert not any(s.phase in (TaskPhase.APPROACHING, TaskPhase.GRASPING) for _, s in rig.states["alpha"])
