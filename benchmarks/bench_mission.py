@@ -79,9 +79,11 @@ class Rig:
             self.procs = {"router": Proc(["router", "--config", str(sec / "router.json5")], tmp, "router")}
             wait_port(port, timeout=90)
             self.session = bus.open_session(BusSettings(config_file=sec / "viz.json5", prefix=PREFIX))
-            cams = {v: bus.open_session(BusSettings(config_file=sec / f"{v}.json5", prefix=PREFIX)) for v in "ab"}
-            self.extra = list(cams.values())
-            cam_session = {"alpha": cams["a"], "beta": cams["b"]}
+            cam_session = {
+                v: bus.open_session(BusSettings(config_file=sec / f"{v}.json5", prefix=PREFIX))
+                for v in ("alpha", "beta")
+            }
+            self.extra = list(cam_session.values())
         else:
             self.endpoint = f"tcp/127.0.0.1:{port}"
             self.procs = {"router": Proc(["router", "--listen", self.endpoint], tmp, "router")}
