@@ -290,7 +290,7 @@ def main() -> None:
     n_frames, seconds = (6, 3.0) if a.quick else (a.frames, a.stream_seconds)
     clouds = frames(2 if a.quick else 4)
     if a.secure:
-        secure_vs_plain(clouds, n_frames)
+        secure_vs_plain(clouds, 2 if a.quick else n_frames, ("plain", "secured") if a.quick else None)
         return
     with tempfile.TemporaryDirectory() as tmp:
         rig = Rig(Path(tmp))
@@ -328,10 +328,10 @@ def main() -> None:
     )
 
 
-def secure_vs_plain(clouds: dict[str, list[CameraCloud]], n: int) -> None:
+def secure_vs_plain(clouds: dict[str, list[CameraCloud]], n: int, order: tuple[str, ...] | None = None) -> None:
     """frame -> plan on a plain rig, then on a secured one (mutual TLS, ACL), then plain again: same frames."""
     got: dict[str, list[float]] = {"plain": [], "secured": []}
-    for name in ("plain", "secured", "plain"):
+    for name in order or ("plain", "secured", "plain"):
         with tempfile.TemporaryDirectory() as tmp:
             rig = Rig(Path(tmp), secure=name == "secured")
             try:

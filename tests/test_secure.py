@@ -226,3 +226,18 @@ def test_real_mission_completes_secured(tmp_path: Path) -> None:
 
     channels = {c["topic"] for c in mcapfile.info(out)["channels"]}
     assert {"twingrasp/assignment/plan", "twingrasp/alpha/state", "twingrasp/assignment/reach_query"} <= channels
+
+
+@pytest.mark.service
+@pytest.mark.slow
+def test_bench_secure_vs_plain_smoke() -> None:
+    out = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "bench_mission.py"), "--secure", "--quick"],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        cwd=ROOT,
+    )
+    assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
+    line = next(x for x in out.stdout.splitlines() if x.startswith("frame -> plan"))
+    assert "plain 2 frames" in line and "secured (mutual TLS + ACL) 2 frames" in line and "ratio of medians" in line
