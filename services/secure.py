@@ -30,6 +30,7 @@ from services.errors import TwingraspError
 SERVICES = ("recorder", "perception", "planner", "assignment", "viz")
 DEFAULT_VEHICLES = ("alpha", "beta")
 VALID_DAYS = 365
+BUS_NAME = {"viz": "viz_bridge"}  # a role whose service announces itself under another name (services/viz_live.py)
 
 
 class SecureInitError(TwingraspError):
@@ -59,9 +60,10 @@ IN, OUT = ("ingress",), ("egress",)
 def role_rules(role: str, prefix: str, vehicles: tuple[str, ...]) -> list[Rule]:
     """What one role may do through the router (everything else is denied)."""
     P = prefix
+    me = BUS_NAME.get(role, role)
     r = [
-        Rule(f"{role}-own-status", IN, ("put",), (f"{P}/{role}/status", f"{P}/{role}/error")),
-        Rule(f"{role}-own-token", IN, ("liveliness_token",), (f"{P}/{role}/alive",)),
+        Rule(f"{role}-own-status", IN, ("put",), (f"{P}/{me}/status", f"{P}/{me}/error")),
+        Rule(f"{role}-own-token", IN, ("liveliness_token",), (f"{P}/{me}/alive",)),
         Rule(f"{role}-watch-alive", IN, ("declare_liveliness_subscriber", "liveliness_query"), (f"{P}/*/alive",)),
         Rule(f"{role}-hear-alive", OUT, ("liveliness_token", "reply"), (f"{P}/*/alive",)),
         # Zenoh filters on the writer's side: a publisher (querier) that never hears of a matching subscriber
