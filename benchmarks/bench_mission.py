@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import zenoh
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -331,15 +332,24 @@ def main() -> None:
 def secure_vs_plain(clouds: dict[str, list[CameraCloud]], n: int, order: tuple[str, ...] | None = None) -> None:
     """frame -> plan on a plain rig, then on a secured one (mutual TLS, ACL), then plain again: same frames."""
     got: dict[str, list[float]] = {"plain": [], "secured": []}
+    hops: dict[str, list[float]] = {"plain": [], "secured": []}
+    payload = codec.encode(clouds["alpha"][0])
     for name in order or ("plain", "secured", "plain"):
         with tempfile.TemporaryDirectory() as tmp:
+            hops[name] += one_hop(Path(tmp), name == "secured", payload, 5 if n <= 2 else 30)
             rig = Rig(Path(tmp), secure=name == "secured")
             try:
                 lat, _ = latency(rig, clouds, n)
+                plans = Counter(p.status.value for _, p in rig.plans)
             finally:
                 rig.close()
         got[name] += lat
-        print(f"  {name:<8} {len(lat)} frames: median {statistics.median(lat) * 1e3:.0f} ms", flush=True)
+        print(
+            f"  {name:<8} {len(lat)} frames: median {statistics.median(lat) * 1e3:.0f} ms; plans {dict(plans)}; "
+            f"one camera frame ({len(payload) / 1e6:.1f} MB) publisher -> router -> subscriber: median "
+            f"{statistics.median(hops[name][-(5 if n <= 2 else 30) :]) * 1e3:.1f} ms",
+            flush=True,
+        )
     plain, sec = (np.array(got[k]) for k in ("plain", "secured"))
     print(
         f"frame -> plan (640x480, recorder on), plain {len(plain)} frames: median {np.median(plain) * 1e3:.0f} ms, "
@@ -347,6 +357,56 @@ def secure_vs_plain(clouds: dict[str, list[CameraCloud]], n: int, order: tuple[s
         f"{np.median(sec) * 1e3:.0f} ms, p95 {np.percentile(sec, 95) * 1e3:.0f} ms; "
         f"ratio of medians {np.median(sec) / np.median(plain):.2f}"
     )
+    hp, hs = np.array(hops["plain"]), np.array(hops["secured"])
+    print(
+        f"one {len(payload) / 1e6:.1f} MB camera frame, publisher -> router -> subscriber (no services running): plain "
+        f"median {np.median(hp) * 1e3:.1f} ms (p95 {np.percentile(hp, 95) * 1e3:.1f}), secured median "
+        f"{np.median(hs) * 1e3:.1f} ms (p95 {np.percentile(hs, 95) * 1e3:.1f}); "
+        f"ratio {np.median(hs) / np.median(hp):.2f}"
+    )
+
+
+def one_hop(tmp: Path, secure: bool, payload: bytes, n: int) -> list[float]:
+    """Seconds for ``payload`` from one client through a router process to another client, ``n`` times."""
+    port = free_port()
+    if secure:
+        from services.secure import init
+
+        sec = tmp / "hop"
+        init(sec, ("alpha", "beta"), ("127.0.0.1",), port, PREFIX)
+        router = Proc(["router", "--config", str(sec / "router.json5")], tmp, "hop-router")
+        pub_s, sub_s = (BusSettings(config_file=sec / f"{r}.json5", prefix=PREFIX) for r in ("alpha", "viz"))
+    else:
+        router = Proc(["router", "--listen", f"tcp/127.0.0.1:{port}"], tmp, "hop-router")
+        pub_s = sub_s = BusSettings(connect=(f"tcp/127.0.0.1:{port}",), prefix=PREFIX)
+    wait_port(port, timeout=90)
+    key = topics.CAMERA.key(PREFIX, vehicle="alpha")
+    got = threading.Condition()
+    arrived: list[int] = []
+    out: list[float] = []
+    with bus.open_session(pub_s) as pub_session, bus.open_session(sub_s) as sub_session:
+
+        def on_frame(_sample: zenoh.Sample) -> None:
+            with got:
+                arrived.append(time.perf_counter_ns())
+                got.notify_all()
+
+        sub = sub_session.declare_subscriber(key, on_frame)
+        pub = pub_session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+        for i in range(n + 1):
+            with got:
+                k = len(arrived)
+            t0 = time.perf_counter_ns()
+            pub.put(payload)
+            with got:
+                if not got.wait_for(lambda k=k: len(arrived) > k, 30):
+                    raise TimeoutError("a frame did not arrive within 30 s")
+                if i:  # the first one also sets up the route
+                    out.append((arrived[k] - t0) / 1e9)
+        pub.undeclare()
+        sub.undeclare()
+    router.stop()
+    return out
 
 
 if __name__ == "__main__":
