@@ -50,6 +50,7 @@ class AssignmentNode:
         self._answer_pubs: dict[str, bus.Publisher[ReachReport]] = {}
         self.watch = VehicleWatch(timeout=heartbeat)
         self._why_lost: dict[str, str] = {}
+        self.state_sub: bus.Subscription | None = None  # the vehicles' states: their heartbeat
         self.seq = 0
         self.plan: GraspAssignment | None = None
         self.planned_vehicles: set[str] = set()  # vehicles of the last optimal plan, kept after a withdrawal
@@ -102,6 +103,8 @@ class AssignmentNode:
             self._tick_locked()
 
     def _tick_locked(self) -> None:
+        if self.state_sub is not None and len(self.state_sub.inbox):
+            return  # states wait to be handled: this process is behind, not the vehicles silent
         now = time.monotonic()
         with self._watch_lock:
             changes = self.watch.changes(now)
@@ -233,7 +236,7 @@ def main(
 ) -> None:
     with Service(NAME, settings) as svc:
         node = AssignmentNode(svc, config or AssignmentConfig(), reach_timeout, heartbeat)
-        svc.subscribe(topics.STATE.wildcard(svc.prefix), AgentState, node.on_state, per_key=True)
+        node.state_sub = svc.subscribe(topics.STATE.wildcard(svc.prefix), AgentState, node.on_state, per_key=True)
         svc.subscribe(topics.CANDIDATES.key(svc.prefix), GraspCandidates, node.on_candidates, maxlen=1)
         svc.serve(topics.SOLVE_QUERY.key(svc.prefix), SolveRequest, node.on_request)
         svc.own(node)  # closed before its publisher: owned later, closed earlier
