@@ -114,7 +114,7 @@ def pipe_cloud(xyz: np.ndarray, rgb: np.ndarray | None = None) -> PipeCloud:
         stamp=STAMP,
         sources=("alpha",),
         source_stamps=(STAMP,),
-        found=True,
+        found=len(xyz) > 0,  # found=true needs a finite point (issue 12); an empty cloud is "no pipe"
         points=PackedPoints.from_xyz_rgb(xyz, rgb),
         stages=(),
     )
