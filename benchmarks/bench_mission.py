@@ -1,6 +1,7 @@
 """End to end: camera frame published -> its plan published, and a 10 Hz two-vehicle stream with the recorder on.
 
     python benchmarks/bench_mission.py [--quick] [--frames 100] [--stream-seconds 60]
+    python benchmarks/bench_mission.py --secure [--frames 40]   # frame -> plan, plain and secured, one run
 
 Real processes on one router: recorder, perception, planner, assignment, and the two vehicle agents (their
 cameras off: this script publishes pre-rendered 640x480 frames of the clean tank with fresh stamps, so rendering
@@ -19,8 +20,10 @@ import threading
 import time
 from collections import Counter
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+import zenoh
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -65,12 +68,29 @@ def frames(n: int) -> dict[str, list[CameraCloud]]:
 
 
 class Rig:
-    def __init__(self, tmp: Path) -> None:
+    def __init__(self, tmp: Path, secure: bool = False) -> None:
         port = free_port()
-        self.endpoint = f"tcp/127.0.0.1:{port}"
-        self.procs = {"router": Proc(["router", "--listen", self.endpoint], tmp, "router")}
-        wait_port(port)
-        self.session = bus.open_session(BusSettings(connect=(self.endpoint,), prefix=PREFIX))
+        self.extra: list[Any] = []  # the camera sessions of a secured rig
+        if secure:  # mutual TLS + access control (twingrasp secure init); this process takes viz's identity
+            from services.secure import init
+
+            sec = tmp / "secure"
+            init(sec, ("alpha", "beta"), ("127.0.0.1",), port, PREFIX)
+            self.endpoint = f"tls/127.0.0.1:{port}"
+            self.procs = {"router": Proc(["router", "--config", str(sec / "router.json5")], tmp, "router")}
+            wait_port(port, timeout=90)
+            self.session = bus.open_session(BusSettings(config_file=sec / "viz.json5", prefix=PREFIX))
+            cam_session = {
+                v: bus.open_session(BusSettings(config_file=sec / f"{v}.json5", prefix=PREFIX))
+                for v in ("alpha", "beta")
+            }
+            self.extra = list(cam_session.values())
+        else:
+            self.endpoint = f"tcp/127.0.0.1:{port}"
+            self.procs = {"router": Proc(["router", "--listen", self.endpoint], tmp, "router")}
+            wait_port(port)
+            self.session = bus.open_session(BusSettings(connect=(self.endpoint,), prefix=PREFIX))
+            cam_session = {"alpha": self.session, "beta": self.session}
         self.recording = tmp / "bench.mcap"
         common = ["--connect", self.endpoint, "--prefix", PREFIX]
         args = {
@@ -82,7 +102,8 @@ class Rig:
             "beta": ["agent", "--name", "beta", "--scenario", "clean", "--camera-rate", "0"],
         }
         for name, a in args.items():
-            self.procs[name] = Proc([*a, *common], tmp, name)
+            conf = ["--config", str(tmp / "secure" / f"{name}.json5")] if secure else []
+            self.procs[name] = Proc([*a, *common, *conf], tmp, name)
         wait_alive(self.session, PREFIX, *args, timeout=120)
         self.lock = threading.Condition()
         # Pipes and candidates are kept raw (only their linking integers read) and decoded after the run: the
@@ -103,7 +124,8 @@ class Rig:
         self.got: Counter[str] = Counter()  # messages this process received, per key
         self.backlog: list[tuple[float, int]] = []  # (monotonic time, the recorder's backlog) from its status
         self.pubs = {
-            v: bus.Publisher(self.session, topics.CAMERA.key(PREFIX, vehicle=v), CameraCloud) for v in ("alpha", "beta")
+            v: bus.Publisher(cam_session[v], topics.CAMERA.key(PREFIX, vehicle=v), CameraCloud)
+            for v in ("alpha", "beta")
         }
         self.sent: Counter[str] = Counter()
         self.recorder_drain_s = float("nan")
@@ -156,6 +178,8 @@ class Rig:
         if rc != 0:
             print(f"recorder exited {rc}: {self.procs['recorder'].stderr[-1500:]}", file=sys.stderr)
         self.session.close()
+        for extra in self.extra:
+            extra.close()
         self.procs["router"].stop()
 
 
@@ -262,9 +286,13 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=100)
     ap.add_argument("--stream-seconds", type=float, default=60.0)
     ap.add_argument("--rate", type=float, default=10.0)
+    ap.add_argument("--secure", action="store_true", help="frame -> plan on a plain and on a secured bus, one run")
     a = ap.parse_args()
     n_frames, seconds = (6, 3.0) if a.quick else (a.frames, a.stream_seconds)
     clouds = frames(2 if a.quick else 4)
+    if a.secure:
+        secure_vs_plain(clouds, 2 if a.quick else n_frames, ("plain", "secured") if a.quick else None)
+        return
     with tempfile.TemporaryDirectory() as tmp:
         rig = Rig(Path(tmp))
         try:
@@ -299,6 +327,86 @@ def main() -> None:
         f"{sum(counts.values())} messages on {len(counts)} channels; "
         f"the recorder finished {rig.recorder_drain_s:.1f} s after SIGINT"
     )
+
+
+def secure_vs_plain(clouds: dict[str, list[CameraCloud]], n: int, order: tuple[str, ...] | None = None) -> None:
+    """frame -> plan on a plain rig, then on a secured one (mutual TLS, ACL), then plain again: same frames."""
+    got: dict[str, list[float]] = {"plain": [], "secured": []}
+    hops: dict[str, list[float]] = {"plain": [], "secured": []}
+    payload = codec.encode(clouds["alpha"][0])
+    for name in order or ("plain", "secured", "plain"):
+        with tempfile.TemporaryDirectory() as tmp:
+            hops[name] += one_hop(Path(tmp), name == "secured", payload, 5 if n <= 2 else 30)
+            rig = Rig(Path(tmp), secure=name == "secured")
+            try:
+                lat, _ = latency(rig, clouds, n)
+                plans = Counter(p.status.value for _, p in rig.plans)
+            finally:
+                rig.close()
+        got[name] += lat
+        print(
+            f"  {name:<8} {len(lat)} frames: median {statistics.median(lat) * 1e3:.0f} ms; plans {dict(plans)}; "
+            f"one camera frame ({len(payload) / 1e6:.1f} MB) publisher -> router -> subscriber: median "
+            f"{statistics.median(hops[name][-(5 if n <= 2 else 30) :]) * 1e3:.1f} ms",
+            flush=True,
+        )
+    plain, sec = (np.array(got[k]) for k in ("plain", "secured"))
+    print(
+        f"frame -> plan (640x480, recorder on), plain {len(plain)} frames: median {np.median(plain) * 1e3:.0f} ms, "
+        f"p95 {np.percentile(plain, 95) * 1e3:.0f} ms; secured (mutual TLS + ACL) {len(sec)} frames: median "
+        f"{np.median(sec) * 1e3:.0f} ms, p95 {np.percentile(sec, 95) * 1e3:.0f} ms; "
+        f"ratio of medians {np.median(sec) / np.median(plain):.2f}"
+    )
+    hp, hs = np.array(hops["plain"]), np.array(hops["secured"])
+    print(
+        f"one {len(payload) / 1e6:.1f} MB camera frame, publisher -> router -> subscriber (no services running): plain "
+        f"median {np.median(hp) * 1e3:.1f} ms (p95 {np.percentile(hp, 95) * 1e3:.1f}), secured median "
+        f"{np.median(hs) * 1e3:.1f} ms (p95 {np.percentile(hs, 95) * 1e3:.1f}); "
+        f"ratio {np.median(hs) / np.median(hp):.2f}"
+    )
+
+
+def one_hop(tmp: Path, secure: bool, payload: bytes, n: int) -> list[float]:
+    """Seconds for ``payload`` from one client through a router process to another client, ``n`` times."""
+    port = free_port()
+    if secure:
+        from services.secure import init
+
+        sec = tmp / "hop"
+        init(sec, ("alpha", "beta"), ("127.0.0.1",), port, PREFIX)
+        router = Proc(["router", "--config", str(sec / "router.json5")], tmp, "hop-router")
+        pub_s, sub_s = (BusSettings(config_file=sec / f"{r}.json5", prefix=PREFIX) for r in ("alpha", "viz"))
+    else:
+        router = Proc(["router", "--listen", f"tcp/127.0.0.1:{port}"], tmp, "hop-router")
+        pub_s = sub_s = BusSettings(connect=(f"tcp/127.0.0.1:{port}",), prefix=PREFIX)
+    wait_port(port, timeout=90)
+    key = topics.CAMERA.key(PREFIX, vehicle="alpha")
+    got = threading.Condition()
+    arrived: list[int] = []
+    out: list[float] = []
+    with bus.open_session(pub_s) as pub_session, bus.open_session(sub_s) as sub_session:
+
+        def on_frame(_sample: zenoh.Sample) -> None:
+            with got:
+                arrived.append(time.perf_counter_ns())
+                got.notify_all()
+
+        sub = sub_session.declare_subscriber(key, on_frame)
+        pub = pub_session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+        for i in range(n + 1):
+            with got:
+                k = len(arrived)
+            t0 = time.perf_counter_ns()
+            pub.put(payload)
+            with got:
+                if not got.wait_for(lambda k=k: len(arrived) > k, 30):
+                    raise TimeoutError("a frame did not arrive within 30 s")
+                if i:  # the first one also sets up the route
+                    out.append((arrived[k] - t0) / 1e9)
+        pub.undeclare()
+        sub.undeclare()
+    router.stop()
+    return out
 
 
 if __name__ == "__main__":

@@ -103,6 +103,7 @@ class TaskPhase(StrEnum):
     GRASPED = "grasped"
     FAILED = "failed"
     ABORTED = "aborted"
+    REFUSED = "refused"  # the vehicle refused the plan (AgentState.detail says why); its arms did not move
 
 
 class ArmState(BaseModel):
@@ -174,6 +175,17 @@ class PipeCloud(Message):
         if source.size and (source.min() < 0 or source.max() >= len(self.viewpoints)):
             raise ValueError(f"point sources {int(source.min())}..{int(source.max())} name no viewpoint")
         return np.array([v.to_numpy() for v in self.viewpoints])[source]
+    @model_validator(mode="after")
+    def _found_has_points(self) -> PipeCloud:
+        if self.found:
+            try:
+                xyz = self.points.xyz()
+            except KeyError as exc:
+                raise ValueError(f"found=true but the points have no x, y, z: {exc}") from exc
+            finite = int(np.isfinite(xyz).all(axis=1).sum()) if xyz.size else 0
+            if finite == 0:
+                raise ValueError(f"found=true but none of its {self.points.count} points is finite")
+        return self
 
 
 # ------------------------------------------------------------------------------------------------- planner

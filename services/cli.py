@@ -33,6 +33,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "assign": ("services.assignment.cli", "assign grasps from candidate and vehicle files"),
     "ros2-bridge": ("services.ros2.bridge_cli", "bridge the mission to ROS 2 over rmw_zenoh, both ways"),
     "export-ros2": ("services.ros2.export_cli", "write a recording as a ROS 2 (ros2-profile) MCAP"),
+    "secure": ("services.secure", "make a mission CA, identities and mutual-TLS Zenoh configs with access control"),
 }
 
 
