@@ -256,3 +256,22 @@ def test_a_quantised_pole_is_a_cylinder_on_its_own_noise_scale():
     q = np.round(p / 0.016) * 0.016
     m = fit_pipe(q, PlannerConfig(max_radius=0.5))
     assert m.shape == ShapeKind.CYLINDER and m.inlier_ratio > 0.9 and abs(m.radius - 0.1) < 0.01
+
+
+def test_the_ray_refinement_survives_points_at_their_camera_and_degenerate_systems():
+    """Found by the accuracy benchmark on stereo frames (a LinAlgError from the Gauss-Newton solve): points at
+    zero range and systems of one repeated ray must stop the refinement, never raise or go non-finite."""
+    import warnings
+
+    from services.planner.cylinder import Cylinder
+    from services.planner.noise import NoiseModel, refine_along_rays
+
+    cyl = Cylinder(np.array([2.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]), 0.04)
+    rng = np.random.default_rng(0)
+    good = np.c_[np.full(50, 1.96), rng.uniform(-0.5, 0.5, 50), rng.uniform(-0.01, 0.01, 50)]
+    cases = [np.vstack([good, np.zeros((5, 3))]), np.tile([1.96, 0.0, 0.0], (20, 1))]
+    for p in cases:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            out, res = refine_along_rays(p, np.zeros_like(p), cyl, NoiseModel(0.005, 2.0, "test"))
+        assert np.isfinite(out.c).all() and np.isfinite(out.d).all() and np.isfinite(out.r)

@@ -219,7 +219,14 @@ def refine_cylinder(p: np.ndarray, cyl: Cylinder, iterations: int, huber: float)
         a = np.abs(res)
         wgt = np.where(a <= huber, 1.0, huber / np.maximum(a, 1e-12))
         JW = J.T * wgt  # (5, N)
-        step = np.linalg.solve(JW @ J + 1e-9 * np.eye(5), -(JW @ res))
+        A = JW @ J
+        A += (1e-9 + 1e-12 * float(np.trace(A))) * np.eye(5)
+        if not np.isfinite(A).all():
+            break
+        try:
+            step = np.linalg.solve(A, -(JW @ res))
+        except np.linalg.LinAlgError:
+            break
         d = d + step[0] * e1 + step[1] * e2
         d /= np.linalg.norm(d)
         c = c + step[2] * e1 + step[3] * e2

@@ -145,11 +145,17 @@ def refine_along_rays(
     """Gauss-Newton on the range residuals of (N, 3) points ``p`` seen from (N, 3) ray origins ``o``, each
     weighted by its sigma (``noise``), Huber weights beyond ``huber`` sigmas, points beyond ``cutoff`` sigmas
     left out. Parameters: axis tilt and shift in the plane perpendicular to the axis, and the radius
-    (:func:`ray_jacobian`). Returns the cylinder and the final (N,) range residuals [m]."""
+    (:func:`ray_jacobian`). Points at zero range are left out. Returns the cylinder and the final range
+    residuals [m] of the points used (all of them unless some sat at their camera)."""
     v = p - o
     t_meas = np.linalg.norm(v, axis=1)
-    u = v / np.maximum(t_meas, 1e-12)[:, None]
-    sigma = noise.sigma(t_meas, p.shape[0])
+    keep = t_meas > 1e-6  # a point at its own camera has no ray
+    if not keep.all():
+        p, o, v, t_meas = p[keep], o[keep], v[keep], t_meas[keep]
+    if p.shape[0] < 6:
+        return cyl, np.zeros(0)
+    u = v / t_meas[:, None]
+    sigma = np.maximum(noise.sigma(t_meas, p.shape[0]), 1e-6)
     mid = float(np.median((p - cyl.c) @ cyl.d))
     current = Cylinder(cyl.c + mid * cyl.d, cyl.d, cyl.r)  # tilt about the middle of the points
     res, J = ray_jacobian(current, o, u, t_meas)
@@ -161,7 +167,14 @@ def refine_along_rays(
             break
         Jw = J / sigma[:, None]
         JW = Jw.T * w
-        step = np.linalg.solve(JW @ Jw + 1e-9 * np.eye(5), -(JW @ z))
+        A = JW @ Jw
+        A += (1e-9 + 1e-12 * float(np.trace(A))) * np.eye(5)  # damping on the system's own scale
+        if not np.isfinite(A).all():
+            break
+        try:
+            step = np.linalg.solve(A, -(JW @ z))
+        except np.linalg.LinAlgError:  # one repeated ray, say: nothing more to learn from these points
+            break
         new = _step(current, step)
         if not (np.isfinite(new.c).all() and np.isfinite(new.r)) or new.r <= 0:
             break
