@@ -16,6 +16,8 @@ import numpy as np
 import pybase64
 from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, model_validator
 
+from schemas.ints import U63
+
 
 class NumericType(IntEnum):
     """foxglove.NumericType."""
@@ -48,7 +50,7 @@ class PackedField(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
     name: str = Field(description="field name, e.g. 'x', 'red'")
-    offset: int = Field(ge=0, description="byte offset of the field inside a record [bytes]")
+    offset: U63 = Field(ge=0, description="byte offset of the field inside a record [bytes]")
     type: NumericType = Field(description="numeric type (foxglove.NumericType numbering)")
 
 
@@ -72,7 +74,7 @@ class PackedPoints(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    point_stride: int = Field(gt=0, description="bytes per point record [bytes]")
+    point_stride: U63 = Field(gt=0, description="bytes per point record [bytes]")
     fields: tuple[PackedField, ...] = Field(description="layout of one record")
     data: str = Field(description="standard base64 of count * point_stride bytes")
     _decoded: _DecodeCache = PrivateAttr(default_factory=_DecodeCache)

@@ -16,11 +16,12 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from schemas.arrays import PackedPoints
 from schemas.geometry import Capsule, Pose, Vector3, matrices_of, pose_array
+from schemas.ints import I64, U63
 
 SCHEMA_VERSION = 1
 
-Stamp = Annotated[int, Field(ge=0, description="time of the data, integer nanoseconds since the Unix epoch")]
-Seq = Annotated[int, Field(ge=0, description="per-publisher message counter, starting at 0")]
+Stamp = Annotated[U63, Field(description="time of the data, integer nanoseconds since the Unix epoch")]
+Seq = Annotated[U63, Field(description="per-publisher message counter, starting at 0")]
 
 
 class Message(BaseModel):
@@ -31,7 +32,7 @@ class Message(BaseModel):
     SCHEMA: ClassVar[str]
     VERSION: ClassVar[int] = SCHEMA_VERSION
 
-    schema_version: int = Field(default=SCHEMA_VERSION, description="version of this message's schema")
+    schema_version: I64 = Field(default=SCHEMA_VERSION, description="version of this message's schema")
     stamp: Stamp = 0
     seq: Seq = 0
 
@@ -58,8 +59,8 @@ class CameraIntrinsics(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
-    width: int = Field(gt=0, description="image width [px]")
-    height: int = Field(gt=0, description="image height [px]")
+    width: U63 = Field(gt=0, description="image width [px]")
+    height: U63 = Field(gt=0, description="image height [px]")
     fx: float = Field(gt=0, description="focal length along x [px]")
     fy: float = Field(gt=0, description="focal length along y [px]")
     cx: float = Field(description="principal point x [px]")
@@ -127,7 +128,7 @@ class AgentState(Message):
     hull: tuple[Capsule, ...] = Field(default=(), description="hull collision capsules at T_world_vehicle, world [m]")
     health: Health = Field(default=Health.OK, description="overall health")
     phase: TaskPhase = Field(default=TaskPhase.IDLE, description="progress on the current plan")
-    plan_seq: int | None = Field(default=None, description="seq of the GraspAssignment being carried out")
+    plan_seq: I64 | None = Field(default=None, description="seq of the GraspAssignment being carried out")
     detail: str = Field(default="", description="human-readable note on health or phase")
 
 
@@ -140,8 +141,8 @@ class StageReport(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
     name: str = Field(description="stage name, e.g. 'voxel', 'colour', 'planes'")
-    points_in: int = Field(ge=0, description="points entering the stage")
-    points_out: int = Field(ge=0, description="points leaving the stage")
+    points_in: U63 = Field(ge=0, description="points entering the stage")
+    points_out: U63 = Field(ge=0, description="points leaving the stage")
     seconds: float = Field(ge=0, description="wall time spent in the stage [s]")
     note: str = Field(default="", description="what the stage found, with numbers")
 
@@ -151,7 +152,7 @@ class PipeCloud(Message):
 
     frame_id: str = Field(default="world", description="frame of the points")
     sources: tuple[str, ...] = Field(description="vehicles whose clouds were fused")
-    source_stamps: tuple[int, ...] = Field(description="stamps of the fused camera clouds [ns], same order")
+    source_stamps: tuple[U63, ...] = Field(description="stamps of the fused camera clouds [ns], same order")
     found: bool = Field(description="whether a pipe-like cluster was found")
     reason: str = Field(default="", description="when not found: why, with numbers")
     points: PackedPoints = Field(description="pipe points x,y,z float32 [m, frame_id], colours when known")
@@ -188,7 +189,7 @@ class PipeModel(BaseModel):
     visible_arc: float = Field(ge=0, description="angle of the circumference covered by points [rad]")
     residual: float = Field(ge=0, description="RMS distance of inliers to the fitted surface [m]")
     inlier_ratio: float = Field(ge=0, le=1, description="share of points within the inlier threshold")
-    point_count: int = Field(ge=0, description="points the fit used")
+    point_count: U63 = Field(ge=0, description="points the fit used")
     note: str = Field(default="", description="why the shape is not a cylinder, with numbers")
 
 
@@ -213,7 +214,7 @@ class GraspCandidate(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
-    id: int = Field(ge=0, description="stable id: axial index * angular bins + angular index")
+    id: U63 = Field(ge=0, description="stable id: axial index * angular bins + angular index")
     T_frame_grasp: Pose = Field(description="grasp pose (tool point frame) in the candidates' frame [m]")
     approach: Vector3 = Field(description="unit approach direction, towards the pipe, candidates' frame")
     closing: Vector3 = Field(description="unit jaw closing direction, perpendicular to the pipe axis")
@@ -230,7 +231,7 @@ class GraspCandidates(Message):
     frame_id: str = Field(default="world", description="frame of the pipe model and every pose")
     pipe: PipeModel = Field(description="the fitted pipe")
     candidates: tuple[GraspCandidate, ...] = Field(description="grasp candidates, possibly empty")
-    pipe_stamp: int = Field(default=0, ge=0, description="stamp of the PipeCloud planned on [ns]")
+    pipe_stamp: U63 = Field(default=0, ge=0, description="stamp of the PipeCloud planned on [ns]")
     seconds: float = Field(default=0.0, ge=0, description="planning time [s]")
     note: str = Field(default="", description="why there are no candidates, with numbers")
 
@@ -330,7 +331,7 @@ class CandidateReach(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
-    candidate_id: int = Field(ge=0, description="GraspCandidate.id")
+    candidate_id: U63 = Field(ge=0, description="GraspCandidate.id")
     reachable: bool = Field(description="grasp and pre-grasp both solved within joint limits")
     grasp_joints: tuple[float, ...] = Field(default=(), description="joint solution at the grasp [rad]")
     pregrasp_joints: tuple[float, ...] = Field(default=(), description="joint solution at the pre-grasp [rad]")
@@ -412,7 +413,7 @@ class ReachReport(Message):
 
     vehicle: str = Field(description="vehicle name")
     frame_id: Literal["world"] = Field(default="world", description="frame of every geometric field")
-    candidates_seq: int = Field(ge=0, description="seq of the GraspCandidates answered")
+    candidates_seq: U63 = Field(ge=0, description="seq of the GraspCandidates answered")
     T_world_vehicle: Pose = Field(description="vehicle pose the answer assumes [m]")
     hull: tuple[Capsule, ...] = Field(description="hull capsules at that pose, world [m]")
     arms: tuple[ArmReach, ...] = Field(description="per-arm answers")
@@ -450,7 +451,7 @@ class ArmAssignment(BaseModel):
 
     vehicle: str = Field(description="vehicle name")
     arm: str = Field(description="arm name")
-    candidate_id: int = Field(ge=0, description="GraspCandidate.id")
+    candidate_id: U63 = Field(ge=0, description="GraspCandidate.id")
     T_world_grasp: Pose = Field(description="grasp pose, world [m]")
     T_world_pregrasp: Pose = Field(description="pre-grasp pose, world [m]")
     grasp_joints: tuple[float, ...] = Field(description="joint solution at the grasp [rad]")
@@ -482,8 +483,8 @@ class GraspAssignment(Message):
     arms: tuple[ArmAssignment, ...] = Field(default=(), description="one per arm when optimal")
     margins: tuple[Margin, ...] = Field(default=(), description="slack of every constraint at the plan")
     objective: ObjectiveTerms | None = Field(default=None, description="objective terms when optimal")
-    candidates_seq: int = Field(default=0, ge=0, description="seq of the GraspCandidates solved")
-    candidates_stamp: int = Field(default=0, ge=0, description="stamp of the GraspCandidates solved [ns]")
+    candidates_seq: U63 = Field(default=0, ge=0, description="seq of the GraspCandidates solved")
+    candidates_stamp: U63 = Field(default=0, ge=0, description="stamp of the GraspCandidates solved [ns]")
     vehicles: tuple[str, ...] = Field(default=(), description="vehicles taken into account")
     missing: tuple[str, ...] = Field(default=(), description="expected vehicles that are not alive")
     solver: str = Field(default="", description="solver used")
@@ -518,7 +519,7 @@ class ServiceStatus(Message):
     service: str = Field(description="service name")
     state: ServiceState = Field(description="up, degraded (recent errors or missing inputs) or stopping")
     uptime: float = Field(ge=0, description="time since start [s]")
-    counters: dict[str, int] = Field(default_factory=dict, description="monotonic counters, e.g. 'received'")
+    counters: dict[str, I64] = Field(default_factory=dict, description="monotonic counters, e.g. 'received'")
     last_error: str = Field(default="", description="most recent error, human readable")
     detail: str = Field(default="", description="current situation, e.g. 'vehicle beta missing'")
 

@@ -11,8 +11,9 @@ from pathlib import Path
 from schemas import codec, topics
 from schemas.messages import MESSAGE_TYPES
 from services import mcapfile
-from services.recorder import COMPRESSIONS, DEFAULT_COMPRESSION, Recorder, RecordOptions
-from services.replay import ReplayOptions, replay
+from services.recorder import COMPRESSIONS, DEFAULT_COMPRESSION, McapSink, Recorder, RecorderError, RecordOptions
+from services.recordqueue import DEFAULT_BUDGET, DEFAULT_MAX_LAG
+from services.replay import ReplayOptions, dry_run, replay
 from services.runtime import Service, install_stop_signals
 from services.settings import BusSettings, add_bus_arguments, settings_from_args
 
@@ -27,9 +28,13 @@ def _pair(text: str) -> tuple[str, str]:
 def _size(text: str) -> int:
     units = {"k": 1e3, "m": 1e6, "g": 1e9}
     t = text.strip().lower().rstrip("b")
-    if t and t[-1] in units:
-        return int(float(t[:-1]) * units[t[-1]])
-    return int(t)
+    try:
+        n = int(float(t[:-1]) * units[t[-1]]) if t and t[-1] in units else int(t)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a size: {text!r} (e.g. 4000000, 500M, 2G)") from None
+    if n <= 0:
+        raise argparse.ArgumentTypeError(f"a size must be positive, got {text!r}")
+    return n
 
 
 # ---------------------------------------------------------------------------------------------- router
@@ -69,6 +74,19 @@ def add_record_arguments(p: argparse.ArgumentParser) -> None:
         help="draw each key's Foxglove view at most this often [Hz] (plans: always; 0: every message)",
     )
     p.add_argument("--metadata", action="append", default=[], metavar="KEY=VALUE", help="mission metadata")
+    p.add_argument("--overwrite", action="store_true", help="replace OUT if it exists (default: refuse)")
+    p.add_argument(
+        "--memory-budget",
+        type=_size,
+        default=DEFAULT_BUDGET,
+        help="bytes the recorder may hold in memory (default 512 MiB); beyond it the newest camera frames are shed",
+    )
+    p.add_argument(
+        "--max-lag",
+        type=float,
+        default=DEFAULT_MAX_LAG,
+        help="seconds the writer may fall behind before the newest camera frames are shed (default 0.5)",
+    )
     add_bus_arguments(p)
 
 
@@ -84,29 +102,56 @@ def run_record(args: argparse.Namespace) -> int:
         metadata=tuple(_pair(m) for m in args.metadata),
         viz=not args.no_viz,
         viz_rate=args.viz_rate,
+        overwrite=args.overwrite,
+        memory_budget=args.memory_budget,
+        max_lag=args.max_lag,
     )
+    try:
+        sink = McapSink(options, settings.prefix)  # the file first: a bad path fails before the bus is opened
+    except RecorderError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    failure = ""
     with Service("recorder", settings) as svc:
-        recorder = Recorder(svc.session, settings, options)
-        svc.own(recorder)
-        svc.announce()
-        install_stop_signals(svc.stop_event)
-        print(f"recording {', '.join(options.key_exprs or (settings.prefix + '/**',))} to {args.out}", flush=True)
-        deadline = None if args.duration is None else time.monotonic() + args.duration
-        while not svc.stop_event.wait(0.5):
-            own = {
-                topics.STATUS.key(settings.prefix, service="recorder"),
-                topics.ERROR.key(settings.prefix, service="recorder"),
-            }
-            svc.counters["recorded"] = sum(n for k, n in recorder.sink.counts.items() if k not in own)
-            svc.counters["rejected_recorded"] = sum(recorder.sink.rejected.values())
-            svc.counters["backlog"] = recorder.backlog
-            svc.counters["viz_skipped"] = recorder.sink.viz_skipped
-            if deadline is not None and time.monotonic() >= deadline:
-                break
+        recorder = Recorder(svc.session, settings, sink)
+        try:
+            svc.announce()
+            install_stop_signals(svc.stop_event)
+            print(f"recording {', '.join(options.key_exprs or (settings.prefix + '/**',))} to {args.out}", flush=True)
+            deadline = None if args.duration is None else time.monotonic() + args.duration
+            while not svc.stop_event.wait(0.5) and not recorder.failed.is_set():
+                _record_counters(svc, recorder, settings.prefix)
+                if deadline is not None and time.monotonic() >= deadline:
+                    break
+        finally:
+            try:
+                recorder.close()
+            except RecorderError as exc:
+                failure = str(exc)
+        _record_counters(svc, recorder, settings.prefix)
+        if failure:
+            svc.degraded_reasons.add(failure)
+            svc.report_error(str(args.out), failure, kind="WriteFailed")
+            svc.publish_status()
     total = sum(recorder.sink.counts.values())
     files = ", ".join(str(f) for f in recorder.sink.files)
-    print(f"recorded {total} messages on {len(recorder.sink.counts)} keys to {files}", flush=True)
+    shed = sum(recorder.queue.stats.shed.values())
+    if failure:
+        print(f"error: {failure}; {total} messages recorded before it", file=sys.stderr)
+        return 1
+    print(
+        f"recorded {total} messages on {len(recorder.sink.counts)} keys to {files}; shed {shed} camera frames",
+        flush=True,
+    )
     return 0
+
+
+def _record_counters(svc: Service, recorder: Recorder, prefix: str) -> None:
+    own = {topics.STATUS.key(prefix, service="recorder"), topics.ERROR.key(prefix, service="recorder")}
+    svc.counters["recorded"] = sum(n for k, n in recorder.sink.counts.items() if k not in own)
+    svc.counters["rejected_recorded"] = sum(recorder.sink.rejected.values())
+    svc.counters["viz_skipped"] = recorder.sink.viz_skipped
+    svc.counters.update(recorder.counters())
 
 
 # ---------------------------------------------------------------------------------------------- info
@@ -120,7 +165,7 @@ def add_info_arguments(p: argparse.ArgumentParser) -> None:
 def run_info(args: argparse.Namespace) -> int:
     try:
         d = mcapfile.info(args.file)
-    except (mcapfile.RecordingError, OSError) as exc:
+    except mcapfile.RecordingError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
     print(json.dumps(d, indent=2) if args.json else mcapfile.format_info(d))
@@ -146,6 +191,8 @@ def add_replay_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--remap", action="append", type=_remap, default=[], metavar="FROM:TO")
     p.add_argument("--linger", type=float, default=1.0, help="seconds to stay connected after the last message")
     p.add_argument("--through-services", action="store_true", help="re-run the camera clouds through the services")
+    p.add_argument("--dry-run", action="store_true", help="read and check the file, say what would be published")
+    p.add_argument("--ignore-crc", action="store_true", help="replay a file whose chunks fail their CRC check")
     from services.regression import add_regression_arguments
 
     add_regression_arguments(p)
@@ -164,7 +211,6 @@ def run_replay(args: argparse.Namespace) -> int:
         from services.regression import run_regression
 
         return run_regression(args)
-    settings = settings_from_args(args)
     options = ReplayOptions(
         path=args.file,
         rate=args.rate,
@@ -172,7 +218,21 @@ def run_replay(args: argparse.Namespace) -> int:
         start_offset=args.start_offset,
         key_exprs=tuple(args.topics),
         remap=tuple(args.remap),
+        check_crc=not args.ignore_crc,
     )
+    try:
+        if not args.ignore_crc:
+            mcapfile.info(args.file)  # the whole file checked before anything is published
+        if args.dry_run:
+            counts = dry_run(options)
+            for topic, n in sorted(counts.items()):
+                print(f"  {topic}  {n}")
+            print(f"would replay {sum(counts.values())} messages on {len(counts)} topics from {args.file}")
+            return 0
+    except (mcapfile.RecordingError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    settings = settings_from_args(args)
     with Service("replay", settings) as svc:
         if args.wait_for:
             alive = svc.liveliness()
@@ -183,7 +243,7 @@ def run_replay(args: argparse.Namespace) -> int:
         install_stop_signals(svc.stop_event)
         try:
             sent = replay(svc.session, options, stop=svc.stop_event)
-        except mcapfile.RecordingError as exc:
+        except (mcapfile.RecordingError, ValueError) as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 1
         # Closing a session can drop what is still queued in it: give the last messages time to leave.
@@ -202,11 +262,18 @@ def add_recover_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run_recover(args: argparse.Namespace) -> int:
-    report = mcapfile.recover(args.broken, args.fixed)
+    try:
+        report = mcapfile.recover(args.broken, args.fixed)
+    except mcapfile.RecordingError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
     if args.json:
         print(json.dumps({**report.__dict__, "bytes_lost": report.bytes_lost}))
     else:
         print(report.summary())
+    if report.messages == 0:
+        print(f"error: nothing recovered from {args.broken}", file=sys.stderr)
+        return 1
     return 0
 
 

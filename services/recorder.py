@@ -1,31 +1,45 @@
 """The mission recorder: every message under the prefix into MCAP, one channel per key expression.
 
 Log time is the receive time, publish time the message's own stamp. A message that does not decode is still
-written, on a channel of its key flagged ``twingrasp.rejected=true``: nothing received is lost. The writer
-flushes at least once a second, and a flush waits for the file's own writer thread (``WriteBehindFile``) to
-hand everything to the OS, so a recorder killed with -9 loses at most its last second (and ``recover`` salvages
-the rest).
+written, on a channel of its key flagged ``twingrasp.rejected=true``: nothing received is lost silently.
+
+Memory is bounded (``RecordOptions.memory_budget``, default 512 MiB): samples wait in a ``SampleQueue`` whose
+policy (services/recordqueue.py) sheds the newest camera frame when the budget is reached or the writer is
+``max_lag`` seconds behind, keeps every other message, and records a marker of each shed frame on a channel of
+its key flagged ``twingrasp.shed=true``. The counts per key are in the status and, at the end of each file, in
+its ``twingrasp.recorder`` metadata record.
+
+Durability: the file's bytes go to the OS from their own thread as soon as they are written
+(``WriteBehindFile``), and the open chunk is closed every ``flush_period`` (0.25 s), so a recorder killed with
+-9 loses about its last half second (``recover`` salvages the rest). A write error (full disk, EIO) stops the
+recorder with the reason (``Recorder.failure``); ``twingrasp record`` then reports it and exits non-zero.
 """
 
 from __future__ import annotations
 
-import collections
 import json
 import logging
 import platform
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, cast
 
+import zenoh
 from mcap.writer import CompressionType, Writer
 
 from schemas import codec, topics
 from schemas.messages import Message
 from services import bus
+from services.errors import TwingraspError
+from services.recordqueue import DEFAULT_BUDGET, DEFAULT_MAX_LAG, SampleQueue, ShedMarker
 from services.settings import BusSettings
 from services.viz import FOXGLOVE_SCHEMAS, to_foxglove
+from services.writebehind import WriteBehindFile
+
+__all__ = ["McapSink", "RecordOptions", "Recorder", "RecorderError", "WriteBehindFile"]
 
 log = logging.getLogger(__name__)
 
@@ -33,6 +47,13 @@ COMPRESSIONS = {"none": CompressionType.NONE, "lz4": CompressionType.LZ4, "zstd"
 DEFAULT_COMPRESSION = "none"  # benchmarks/RESULTS.md: lz4 saves ~7% on clouds at half the speed
 PROFILE = "twingrasp"
 REJECTED = "twingrasp.rejected"
+SHED = "twingrasp.shed"
+RECORDER_METADATA = "twingrasp.recorder"
+U64 = 2**64
+
+
+class RecorderError(TwingraspError):
+    """The recording cannot be written: a bad path, an existing file, a write error."""
 
 
 @dataclass(frozen=True)
@@ -41,7 +62,10 @@ class RecordOptions:
     key_exprs: tuple[str, ...] = ()  # default: everything under the prefix
     compression: str = DEFAULT_COMPRESSION
     chunk_size: int = 4 * 1024 * 1024
-    flush_period: float = 1.0  # seconds between forced flushes
+    flush_period: float = 0.25  # seconds between closing the open chunk (what a kill -9 can lose)
+    memory_budget: int = DEFAULT_BUDGET  # bytes: queued samples plus the file's write-behind buffer
+    max_lag: float = DEFAULT_MAX_LAG  # seconds the writer may fall behind before camera frames are shed
+    overwrite: bool = False  # replace an existing file (otherwise: RecorderError)
     split_size: int | None = None  # bytes
     split_duration: float | None = None  # seconds
     metadata: tuple[tuple[str, str], ...] = ()  # extra mission metadata, e.g. (("mission", "clean"),)
@@ -52,85 +76,7 @@ class RecordOptions:
 @dataclass
 class _Channels:
     schemas: dict[str, int] = field(default_factory=dict)  # schema name -> id
-    channels: dict[tuple[str, bool], int] = field(default_factory=dict)  # (key, rejected) -> id
-
-
-class WriteBehindFile:
-    """A binary file whose writes go to the disk from a thread of their own.
-
-    Writing a 6.6 MB camera cloud costs the kernel ~10 ms of CPU on a growing file; done here, outside the
-    GIL, it overlaps with decoding the next message. ``tell`` counts the bytes accepted, ``flush`` returns once
-    everything accepted is in the file (and the OS), ``close`` writes the rest first. At most ``max_pending``
-    bytes wait in memory; a writer beyond that blocks. A write error is raised by the next call.
-    """
-
-    def __init__(self, path: Path, max_pending: int = 64 * 1024 * 1024) -> None:
-        self._file = open(path, "wb")  # noqa: SIM115 - closed in close()
-        self._pending: collections.deque[bytes] = collections.deque()
-        self._pending_bytes = 0
-        self._max_pending = max_pending
-        self._offset = 0
-        self._cond = threading.Condition()
-        self._closing = False
-        self._busy = False  # the disk thread holds a chunk it has not written yet
-        self._error: OSError | None = None
-        self._thread = threading.Thread(target=self._run, name="recorder:file", daemon=True)
-        self._thread.start()
-
-    def write(self, data: bytes | bytearray | memoryview) -> int:
-        chunk = data if isinstance(data, bytes) else bytes(data)
-        with self._cond:
-            self._raise_error()
-            while self._pending_bytes > self._max_pending and self._error is None:
-                self._cond.wait()
-            self._pending.append(chunk)
-            self._pending_bytes += len(chunk)
-            self._offset += len(chunk)
-            self._cond.notify_all()
-        return len(chunk)
-
-    def tell(self) -> int:
-        return self._offset
-
-    def flush(self) -> None:
-        with self._cond:
-            while (self._pending or self._busy) and self._error is None:
-                self._cond.wait()
-            self._raise_error()
-        self._file.flush()
-
-    def close(self) -> None:
-        try:
-            self.flush()
-        finally:
-            with self._cond:
-                self._closing = True
-                self._cond.notify_all()
-            self._thread.join()
-            self._file.close()
-
-    def _run(self) -> None:
-        while True:
-            with self._cond:
-                while not self._pending and not self._closing:
-                    self._cond.wait()
-                if not self._pending:
-                    return
-                chunk = self._pending.popleft()
-                self._busy = True
-            try:
-                self._file.write(chunk)
-            except OSError as exc:
-                with self._cond:
-                    self._error = exc
-            with self._cond:
-                self._busy = False
-                self._pending_bytes -= len(chunk)
-                self._cond.notify_all()
-
-    def _raise_error(self) -> None:
-        if self._error is not None:
-            raise self._error
+    channels: dict[tuple[str, str], int] = field(default_factory=dict)  # (key, ''/'rejected'/'shed') -> id
 
 
 class McapSink:
@@ -144,6 +90,10 @@ class McapSink:
         self.files: list[Path] = []
         self.counts: dict[str, int] = {}
         self.rejected: dict[str, int] = {}
+        self.shed: dict[str, int] = {}  # key -> shed frames recorded as markers
+        self.policy = "no shedding (the sink alone)"
+        self.describe: Callable[[], dict[str, str]] | None = None  # more metadata for the end of each file
+        self._encodings: dict[str, str] = {}  # key -> Zenoh encoding of its first sample
         self.last_rejection: dict[str, str] = {}
         self._viz_last: dict[str, int] = {}  # key -> receive time of its last drawn view [ns]
         self.viz_skipped = 0
@@ -162,8 +112,17 @@ class McapSink:
 
     def _open_next(self) -> None:
         path = self._path(len(self.files))
-        path.parent.mkdir(parents=True, exist_ok=True)
-        self._stream = WriteBehindFile(path)  # closed in _finish_file
+        mode = "wb" if self.options.overwrite else "xb"
+        pending = max(1 << 20, min(64 << 20, self.options.memory_budget // 8))
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            self._stream = WriteBehindFile(path, max_pending=pending, mode=mode)  # closed in _finish_file
+        except FileExistsError:
+            raise RecorderError(f"{path} exists; pass --overwrite to replace it") from None
+        except IsADirectoryError:
+            raise RecorderError(f"{path} is a directory; give a file name") from None
+        except OSError as exc:
+            raise RecorderError(f"cannot write {path}: {exc.strerror or exc}") from None
         self._writer = Writer(
             cast(IO[bytes], self._stream),  # the file-like subset the writer uses: write, tell, flush, close
             chunk_size=self.options.chunk_size,
@@ -174,6 +133,8 @@ class McapSink:
         self._ch = _Channels()
         self._file_start = time.monotonic()
         self._bytes = 0
+        self._file_counts: dict[str, int] = {}
+        self._file_shed: dict[str, int] = {}
         self.files.append(path)
 
     def _metadata(self, index: int) -> dict[str, str]:
@@ -191,28 +152,47 @@ class McapSink:
         }
 
     def write(self, sample: bus.RawSample) -> None:
+        """One received sample into the file (decoded to learn its schema, stamp and seq; kept if it does not)."""
         model, message, error = self._classify(sample)
+        publish = message.stamp if message is not None else sample.recv_ns
+        seq = message.seq if message is not None else 0
         with self._lock:
             assert self._writer is not None
             self._maybe_split()
-            channel_id = self._channel(sample, model, rejected=error is not None)
-            publish = message.stamp if message is not None else sample.recv_ns
-            seq = message.seq if message is not None else 0
-            self._writer.add_message(
-                channel_id=channel_id,
-                log_time=sample.recv_ns,
-                data=sample.payload,
-                publish_time=publish,
-                sequence=seq % 2**32,
-            )
+            self._encodings.setdefault(sample.key, sample.encoding)
+            channel_id = self._channel(sample.key, model, rejected=error is not None)
+            self._add(channel_id, sample.recv_ns, sample.payload, publish, seq)
             if message is not None and self.options.viz and self._viz_due(sample):
                 self._write_viz(sample, message)
             self._dirty = True
             self._bytes += len(sample.payload)
             self.counts[sample.key] = self.counts.get(sample.key, 0) + 1
+            self._file_counts[sample.key] = self._file_counts.get(sample.key, 0) + 1
             if error is not None:
                 self.rejected[sample.key] = self.rejected.get(sample.key, 0) + 1
                 self.last_rejection[sample.key] = f"{error.kind}: {error}"[:500]
+
+    def write_shed(self, marker: ShedMarker) -> None:
+        """The marker of a shed camera frame: an empty message on the key's ``twingrasp.shed`` channel."""
+        with self._lock:
+            assert self._writer is not None
+            self._maybe_split()
+            channel_id = self._channel(marker.key, None, shed=True)
+            self._add(channel_id, marker.recv_ns, b"", marker.stamp, marker.seq)
+            self._dirty = True
+            self.shed[marker.key] = self.shed.get(marker.key, 0) + 1
+            self._file_shed[marker.key] = self._file_shed.get(marker.key, 0) + 1
+
+    def _add(self, channel_id: int, log_time: int, data: bytes, publish_time: int, seq: int) -> None:
+        """``Writer.add_message`` with every field checked first: a value the MCAP record cannot hold would
+        otherwise fail half-way through the record and corrupt the chunk around it."""
+        assert self._writer is not None
+        if not (0 <= log_time < U64 and 0 <= channel_id < 2**16):
+            raise RecorderError(f"cannot record log time {log_time} on channel {channel_id}")
+        publish = publish_time if 0 <= publish_time < U64 else log_time
+        self._writer.add_message(
+            channel_id=channel_id, log_time=log_time, data=data, publish_time=publish, sequence=seq % 2**32
+        )
 
     def _classify(self, sample: bus.RawSample) -> tuple[type[Message] | None, Message | None, codec.DecodeError | None]:
         topic = topics.topic_for_key(sample.key, self.prefix)
@@ -224,24 +204,26 @@ class McapSink:
         except codec.DecodeError as exc:
             return model, None, exc
 
-    def _channel(self, sample: bus.RawSample, model: type[Message] | None, *, rejected: bool) -> int:
+    def _channel(self, key: str, model: type[Message] | None, *, rejected: bool = False, shed: bool = False) -> int:
         assert self._writer is not None
-        ident = (sample.key, rejected)
+        ident = (key, "rejected" if rejected else "shed" if shed else "")
         if ident in self._ch.channels:
             return self._ch.channels[ident]
         schema_id = 0
-        if model is not None and not rejected:
+        if model is not None and not (rejected or shed):
             schema_id = self._ch.schemas.get(model.SCHEMA, 0)
             if not schema_id:
                 data = json.dumps(codec.json_schema(model)).encode()
                 schema_id = self._writer.register_schema(name=model.SCHEMA, encoding="jsonschema", data=data)
                 self._ch.schemas[model.SCHEMA] = schema_id
-        metadata = {"zenoh_encoding": sample.encoding}
+        metadata = {"zenoh_encoding": "" if shed else self._encodings.get(key, "")}
         if rejected:
             metadata[REJECTED] = "true"
+        if shed:
+            metadata[SHED] = "true"
         channel_id = self._writer.register_channel(
-            topic=sample.key,
-            message_encoding="json" if not rejected else "",
+            topic=key,
+            message_encoding="json" if not (rejected or shed) else "",
             schema_id=schema_id,
             metadata=metadata,
         )
@@ -267,7 +249,7 @@ class McapSink:
         """The Foxglove views of a message, on their own channels (log time: the source's receive time)."""
         assert self._writer is not None
         for vm in to_foxglove(sample.key, message, self.prefix):
-            ident = (vm.topic, False)
+            ident = (vm.topic, "")
             channel_id = self._ch.channels.get(ident)
             if channel_id is None:
                 schema_id = self._ch.schemas.get(vm.schema_name, 0)
@@ -279,13 +261,7 @@ class McapSink:
                     topic=vm.topic, message_encoding="json", schema_id=schema_id, metadata={"twingrasp.viz": "true"}
                 )
                 self._ch.channels[ident] = channel_id
-            self._writer.add_message(
-                channel_id=channel_id,
-                log_time=sample.recv_ns,
-                data=vm.encode(),
-                publish_time=message.stamp,
-                sequence=message.seq % 2**32,
-            )
+            self._add(channel_id, sample.recv_ns, vm.encode(), message.stamp, message.seq)
 
     def _maybe_split(self) -> None:
         o = self.options
@@ -296,68 +272,175 @@ class McapSink:
             self._open_next()
 
     def flush_if_due(self) -> None:
+        """Close the open chunk and hand it to the disk thread (which writes it to the OS without being waited
+        for); raises a write error of the file."""
         with self._lock:
-            if self._dirty and self._writer is not None:
-                self._writer.flush()
+            if self._writer is not None:
+                if self._dirty:
+                    self._writer.flush()
+                    self._dirty = False
                 assert self._stream is not None
                 self._stream.flush()
-                self._dirty = False
+
+    @property
+    def pending_bytes(self) -> int:
+        """Bytes written and not yet in the OS."""
+        stream = self._stream
+        return stream.pending_bytes if stream is not None else 0
 
     def _finish_file(self) -> None:
         assert self._writer is not None and self._stream is not None
-        if self.rejected:
-            self._writer.add_metadata(
-                REJECTED, {key: f"{n} rejected; last: {self.last_rejection[key]}" for key, n in self.rejected.items()}
-            )
-        self._writer.finish()
-        self._stream.close()
+        writer, stream = self._writer, self._stream
         self._writer = None
         self._stream = None
+        try:
+            if self.rejected:
+                writer.add_metadata(
+                    REJECTED,
+                    {key: f"{n} rejected; last: {self.last_rejection[key]}" for key, n in self.rejected.items()},
+                )
+            writer.add_metadata(RECORDER_METADATA, self._recorder_metadata())
+            writer.finish()
+        finally:
+            stream.close()
+
+    def _recorder_metadata(self) -> dict[str, str]:
+        """Per key: messages recorded and camera frames shed in this file, and the recorder's policy."""
+        out = {"policy": self.policy}
+        keys = sorted(set(self._file_counts) | set(self._file_shed))
+        for key in keys:
+            out[key] = f"recorded {self._file_counts.get(key, 0)}, shed {self._file_shed.get(key, 0)}"
+        out["recorded_total"] = str(sum(self._file_counts.values()))
+        out["shed_total"] = str(sum(self._file_shed.values()))
+        if self.describe is not None:
+            out.update(self.describe())
+        return out
 
     def close(self) -> None:
+        """Finish the file (summary, index, metadata); raises the file's write error, if any."""
         with self._lock:
             if self._writer is not None:
                 self._finish_file()
 
 
 class Recorder:
-    """Subscribes to the mission and writes it to MCAP until closed."""
+    """Subscribes to the mission and writes it to MCAP until closed (or until a write fails)."""
 
-    def __init__(self, session: object, settings: BusSettings, options: RecordOptions) -> None:
-        self.sink = McapSink(options, settings.prefix)
-        exprs = options.key_exprs or (f"{settings.prefix}/**",)
+    def __init__(self, session: zenoh.Session, settings: BusSettings, options: RecordOptions | McapSink) -> None:
+        self.sink = options if isinstance(options, McapSink) else McapSink(options, settings.prefix)
+        o = self.sink.options
+        prefix = settings.prefix
+        pending = max(1 << 20, min(64 << 20, o.memory_budget // 8))  # the file's share, as McapSink gives it
+        self.queue = SampleQueue(
+            max(1 << 20, o.memory_budget - pending),
+            o.max_lag,
+            is_camera=lambda key: topics.CAMERA.match(key, prefix) is not None,
+        )
+        self.sink.policy = self.queue.policy()
+        self.sink.describe = self._describe
+        self.failure = ""  # why writing stopped ('' while it works)
+        self.failed = threading.Event()
+        self.received = 0
+        self.unwritten = 0  # samples received after a write failure
         self._stop = threading.Event()
+        self._writer = threading.Thread(target=self._write_loop, name="recorder:write", daemon=True)
         self._flusher = threading.Thread(target=self._flush_loop, name="recorder:flush", daemon=True)
+        self._writer.start()
         self._flusher.start()
-        self._subs = [bus.Subscription(session, e, self._on_sample, raw=True) for e in exprs]  # type: ignore[arg-type]
+        exprs = o.key_exprs or (f"{prefix}/**",)
+        self._subs = [session.declare_subscriber(e, self._on_sample) for e in exprs]
 
-    def _on_sample(self, _key: str, sample: bus.RawSample) -> None:
-        self.sink.write(sample)
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        """Zenoh's thread: copy the bytes out and queue them (or shed them); never blocks."""
+        if sample.kind != zenoh.SampleKind.PUT:
+            return
+        self.received += 1
+        if self.failed.is_set():
+            self.unwritten += 1
+            return
+        self.queue.put(bus.raw_sample(sample))
+
+    def _write_loop(self) -> None:
+        while True:
+            item = self.queue.get()
+            if item is None:
+                return
+            if self.failed.is_set():
+                self.unwritten += 1
+                continue
+            try:
+                if isinstance(item, ShedMarker):
+                    self.sink.write_shed(item)
+                else:
+                    self.sink.write(item)
+            except (OSError, RecorderError) as exc:
+                self._fail(exc)
 
     def _flush_loop(self) -> None:
         period = self.sink.options.flush_period
         while not self._stop.wait(period):
+            if self.failed.is_set():
+                continue
             try:
                 self.sink.flush_if_due()
-            except OSError:
-                log.exception("recorder flush failed")
+            except (OSError, RecorderError) as exc:
+                self._fail(exc)
+
+    def _fail(self, exc: Exception) -> None:
+        if not self.failed.is_set():
+            path = self.sink.files[-1] if self.sink.files else self.sink.options.out
+            detail = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+            self.failure = f"writing {path} failed: {detail}"
+            log.error("recorder: %s", self.failure)
+            self.failed.set()
+
+    def _describe(self) -> dict[str, str]:
+        st = self.queue.stats
+        return {
+            "memory_budget_bytes": str(self.sink.options.memory_budget),
+            "queue_peak_bytes": str(st.peak_bytes),
+            "shed_by_reason": json.dumps(st.shed_by_reason, sort_keys=True),
+            "shed_seen_total": str(sum(st.shed.values())),
+        }
 
     @property
     def backlog(self) -> int:
-        """Messages received but not yet written."""
-        return sum(len(s.inbox) for s in self._subs)
+        """Messages received but not yet written (queued)."""
+        return len(self.queue)
 
-    @property
-    def received(self) -> int:
-        return sum(s.received for s in self._subs)
+    def counters(self) -> dict[str, int]:
+        """What the status reports: queue bytes against the budget, lag, and shed frames per key."""
+        st = self.queue.stats
+        out = {
+            "backlog": len(self.queue),
+            "queued_bytes": st.queued_bytes,
+            "queue_peak_bytes": st.peak_bytes,
+            "memory_budget": self.sink.options.memory_budget,
+            "pending_file_bytes": self.sink.pending_bytes,
+            "lag_ms": int(self.queue.lag() * 1000),
+            "shed": sum(st.shed.values()),
+            "unwritten": self.unwritten,
+        }
+        for key, n in st.shed.items():
+            out[f"shed:{key}"] = n
+        return out
 
     def close(self) -> None:
-        """Stop listening, write what is queued, finish the file with its summary and index."""
+        """Stop listening, write what is queued, finish the file with its summary, index and metadata.
+
+        Raises RecorderError when the file could not be written (now or before)."""
         for sub in self._subs:
-            sub.close(drain_timeout=None)  # every received message is written, however long the backlog
+            sub.undeclare()
+        self.queue.close()
+        self._writer.join()  # the queue is bounded: what is left is written in bounded time
         self._stop.set()
         self._flusher.join(5.0)
-        self.sink.close()
+        try:
+            self.sink.close()
+        except (OSError, RecorderError) as exc:
+            self._fail(exc)
+        if self.failed.is_set():
+            raise RecorderError(self.failure)
 
 
 def _version(dist: str) -> str:

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import zenoh
 
-from services.mcapfile import RecordedMessage, read_messages
+from services.mcapfile import RecordedMessage, RecordingError, read_messages
 
 
 @dataclass(frozen=True)
@@ -21,6 +21,7 @@ class ReplayOptions:
     start_offset: float = 0.0  # seconds skipped from the start of the recording
     key_exprs: tuple[str, ...] = ()  # only topics intersecting these
     remap: tuple[tuple[str, str], ...] = ()  # (from, to) prefixes of topics
+    check_crc: bool = True  # refuse a chunk whose CRC does not match (False: publish what parses)
 
 
 def remap_topic(topic: str, remap: Iterable[tuple[str, str]]) -> str:
@@ -30,8 +31,30 @@ def remap_topic(topic: str, remap: Iterable[tuple[str, str]]) -> str:
     return topic
 
 
+def _key_expr(topic: str) -> zenoh.KeyExpr:
+    try:
+        return zenoh.KeyExpr(topic)
+    except zenoh.ZError:
+        raise RecordingError(f"the recorded topic {topic[:200]!r} is not a valid Zenoh key expression") from None
+
+
 def _selected(topic: str, exprs: tuple[zenoh.KeyExpr, ...]) -> bool:
-    return not exprs or any(e.intersects(zenoh.KeyExpr(topic)) for e in exprs)
+    key = _key_expr(topic)
+    return not exprs or any(e.intersects(key) for e in exprs)
+
+
+def dry_run(options: ReplayOptions) -> dict[str, int]:
+    """What ``replay`` would publish, per (remapped) topic, without a session or the recorded timing."""
+    exprs = tuple(zenoh.KeyExpr(e) for e in options.key_exprs)
+    counts: dict[str, int] = {}
+    first: int | None = None
+    for msg in read_messages(options.path, check_crc=options.check_crc):
+        first = msg.log_time if first is None else first
+        if (msg.log_time - first) / 1e9 < options.start_offset or not _selected(msg.topic, exprs):
+            continue
+        key = str(_key_expr(remap_topic(msg.topic, options.remap)))
+        counts[key] = counts.get(key, 0) + 1
+    return counts
 
 
 def replay(
@@ -52,7 +75,7 @@ def replay(
         while not stop.is_set():
             first: int | None = None
             wall0 = time.monotonic()
-            for msg in read_messages(options.path):
+            for msg in read_messages(options.path, check_crc=options.check_crc):
                 if first is None:
                     first = msg.log_time
                 offset = (msg.log_time - first) / 1e9
@@ -62,7 +85,7 @@ def replay(
                 delay = due - time.monotonic()
                 if delay > 0 and stop.wait(delay):
                     break
-                key = remap_topic(msg.topic, options.remap)
+                key = str(_key_expr(remap_topic(msg.topic, options.remap)))
                 pub = publishers.get(key)
                 if pub is None:
                     pub = session.declare_publisher(

@@ -11,7 +11,8 @@ from factories import agent_state, service_status
 
 from schemas import codec, topics
 from services import bus, mcapfile
-from services.recorder import REJECTED, McapSink, RecordOptions, WriteBehindFile
+from services.recorder import REJECTED, McapSink, RecordOptions
+from services.writebehind import WriteBehindFile
 from services.replay import ReplayOptions, remap_topic, replay
 from services.settings import BusSettings
 
@@ -113,7 +114,7 @@ def test_replay_rate_offset_topics_and_remap(tmp_path):
     assert 0.4 / 3 * 0.8 <= elapsed <= 0.5 / 3 * 1.5 + 0.5  # (0.8 - 0.4) s of recording at rate 3
 
 
-def test_write_behind_file_keeps_order_and_offsets_and_flushes(tmp_path):
+def test_write_behind_file_keeps_order_and_offsets_and_drains(tmp_path):
     path = tmp_path / "f.bin"
     f = WriteBehindFile(path, max_pending=1000)  # small: writers block and wait for the disk thread
     parts = [bytes([i]) * (300 + i) for i in range(50)]
@@ -121,8 +122,8 @@ def test_write_behind_file_keeps_order_and_offsets_and_flushes(tmp_path):
     for p in parts[:25]:
         f.write(p)
         offsets.append(f.tell())
-    f.flush()
-    assert path.read_bytes() == b"".join(parts[:25])  # flush: everything accepted is in the file
+    assert f.drain(timeout=10)
+    assert path.read_bytes() == b"".join(parts[:25])  # drained: everything accepted is in the file
     for p in parts[25:]:
         f.write(memoryview(p))
         offsets.append(f.tell())
@@ -144,6 +145,8 @@ def test_write_behind_file_raises_a_disk_error_on_the_next_call(tmp_path):
     f._file.close()
     f._file = Full()  # type: ignore[assignment]
     f.write(b"x" * 10)
+    with pytest.raises(OSError, match="No space left"):
+        f.drain(timeout=10)
     with pytest.raises(OSError, match="No space left"):
         f.flush()
     with pytest.raises(OSError, match="No space left"):
