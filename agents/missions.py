@@ -12,6 +12,8 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from services.configfile import describe_validation, read_text_bounded
+
 MISSIONS_DIR = Path(__file__).with_name("missions")
 
 
@@ -60,10 +62,10 @@ def load_mission(name_or_path: str | Path) -> Mission:
         path = MISSIONS_DIR / f"{name_or_path}.toml"
         if not path.exists():
             raise MissionError(f"no mission {name_or_path!r}; shipped: {', '.join(mission_names())}")
+    text = read_text_bounded(path, "mission file", MissionError)
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-        return Mission.model_validate(data)
-    except OSError as exc:
-        raise MissionError(f"cannot read mission {path}: {exc}") from exc
-    except (tomllib.TOMLDecodeError, ValidationError) as exc:
-        raise MissionError(f"mission {path}: {exc}") from exc
+        return Mission.model_validate(tomllib.loads(text))
+    except tomllib.TOMLDecodeError as exc:
+        raise MissionError(f"mission {path} is not valid TOML: {exc}") from None
+    except ValidationError as exc:
+        raise MissionError(f"mission {path} is invalid: {describe_validation(exc)}") from None

@@ -114,6 +114,8 @@ class McapSink:
         path = self._path(len(self.files))
         mode = "wb" if self.options.overwrite else "xb"
         pending = max(1 << 20, min(64 << 20, self.options.memory_budget // 8))
+        if path.is_dir():
+            raise RecorderError(f"{path} is a directory; give a file name")
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
             self._stream = WriteBehindFile(path, max_pending=pending, mode=mode)  # closed in _finish_file

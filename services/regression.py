@@ -10,7 +10,9 @@ is how the sample missions in ``recordings/`` are made (``--downsample N`` keeps
 from __future__ import annotations
 
 import argparse
+import shutil
 import sys
+import tempfile
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,7 +23,8 @@ from schemas import codec, topics
 from schemas.arrays import PackedPoints
 from schemas.messages import AssignmentStatus, CameraCloud, GraspAssignment, GraspCandidates, PipeCloud
 from services.children import Children, free_port
-from services.mcapfile import RecordingError, info, read_messages
+from services.mcapfile import RecordedMessage, RecordingError, info, read_messages
+from services.plancompare import TOLERANCES, compare_plans
 from services.runtime import Service
 from services.settings import BusSettings
 
@@ -69,58 +72,50 @@ class Collected:
             return self.cond.wait_for(pred, timeout)
 
 
-def compare_plans(old: GraspAssignment | None, new: GraspAssignment | None, tol: float = 1e-3) -> list[str]:
-    """Differences between two plans that matter: status, arms, candidates, poses, joints, objective."""
-    if old is None or new is None:
-        return [f"plan missing: recorded {old is not None}, replayed {new is not None}"]
-    diffs = []
-    if old.status != new.status:
-        diffs.append(f"status {old.status.value} -> {new.status.value}")
-    if old.reasons != new.reasons:
-        diffs.append(f"reasons {list(old.reasons)} -> {list(new.reasons)}")
-    a_old = {(a.vehicle, a.arm): a for a in old.arms}
-    a_new = {(a.vehicle, a.arm): a for a in new.arms}
-    for key in sorted(set(a_old) | set(a_new)):
-        a, b = a_old.get(key), a_new.get(key)
-        if a is None or b is None:
-            diffs.append(f"{key[0]}/{key[1]}: assigned {a is not None} -> {b is not None}")
-            continue
-        if a.candidate_id != b.candidate_id:
-            diffs.append(f"{key[0]}/{key[1]}: candidate {a.candidate_id} -> {b.candidate_id}")
-        dp = float(np.linalg.norm(a.T_world_grasp.position.to_numpy() - b.T_world_grasp.position.to_numpy()))
-        if dp > tol:
-            diffs.append(f"{key[0]}/{key[1]}: grasp moved {dp * 1e3:.1f} mm")
-        dq = float(np.max(np.abs(np.subtract(a.grasp_joints, b.grasp_joints)))) if a.grasp_joints else 0.0
-        if dq > tol:
-            diffs.append(f"{key[0]}/{key[1]}: grasp joints differ by up to {dq:.4f} rad")
-    if old.objective is not None and new.objective is not None and abs(old.objective.total - new.objective.total) > tol:
-        diffs.append(f"objective {old.objective.total:.6f} -> {new.objective.total:.6f}")
-    return diffs
-
-
 def run_regression(args: argparse.Namespace) -> int:
     path: Path = args.file
     try:
         meta = info(path)["metadata"].get("twingrasp.mission", {})
         messages = list(read_messages(path))
-    except RecordingError as exc:
+        if not any(m.schema == "CameraCloud" and not m.rejected for m in messages):
+            raise RecordingError(f"{path} holds no camera clouds to replay")
+        codec.decode(next(m.data for m in messages if m.schema == "CameraCloud" and not m.rejected), CameraCloud)
+    except (RecordingError, codec.DecodeError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
+    if args.write and Path(args.write).exists():
+        print(f"error: {args.write} exists; remove it or --write elsewhere", file=sys.stderr)
+        return 1
+    workdir = Path(args.workdir) if args.workdir else Path(tempfile.mkdtemp(prefix="twingrasp-regression-"))
+    rc = 1
+    try:
+        workdir.mkdir(parents=True, exist_ok=True)
+        rc = _run(args, path, messages, meta, workdir)
+    except OSError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+    finally:
+        if not args.workdir:
+            if rc == 0:
+                shutil.rmtree(workdir, ignore_errors=True)
+            else:
+                print(f"the services' logs are in {workdir}", file=sys.stderr)
+    return rc
+
+
+def _run(
+    args: argparse.Namespace, path: Path, messages: list[RecordedMessage], meta: dict[str, str], workdir: Path
+) -> int:
+    """The harness itself (see the module docstring); the services' logs go to ``workdir``."""
     mission = meta.get("mission", "clean")
     prefix = args.prefix
     clouds = [codec.decode(m.data, CameraCloud) for m in messages if m.schema == "CameraCloud" and not m.rejected]
     recorded = [codec.decode(m.data, GraspAssignment) for m in messages if m.schema == "GraspAssignment"]
-    if not clouds:
-        print(f"error: {path} holds no camera clouds to replay", file=sys.stderr)
-        return 1
     if args.max_clouds:
         clouds = clouds[-args.max_clouds :]
     clouds = [downsample_cloud(c, args.downsample) for c in clouds]
     vehicles = sorted({c.vehicle for c in clouds})
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
-    workdir = Path(args.workdir or path.with_suffix(".regression"))
-    workdir.mkdir(parents=True, exist_ok=True)
     children = Children(endpoint, prefix, workdir)
     got = Collected()
     new_final: GraspAssignment | None = None
@@ -176,6 +171,12 @@ def run_regression(args: argparse.Namespace) -> int:
         print(f"wrote {args.write}")
         return 0 if new_final is not None else 1
     diffs = compare_plans(old_final, new_final)
+    t = TOLERANCES
+    print(
+        f"compared status, reasons, per arm candidate, grasp and pre-grasp poses, joints, load share, margins and "
+        f"objective (tolerances: {t.position * 1e3:g} mm, {t.angle:g} rad, joints {t.joint:g} rad, "
+        f"share {t.share:g}, margins {t.margin * 1e3:g} mm, values {t.value:g})"
+    )
     if diffs:
         print("the plan differs from the recording:")
         print("\n".join(f"  - {d}" for d in diffs))
@@ -195,5 +196,5 @@ def add_regression_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--write", type=Path, help="record the replayed run to this MCAP file")
     p.add_argument("--downsample", type=int, default=1, metavar="N", help="keep every N-th row/column of clouds")
     p.add_argument("--max-clouds", type=int, metavar="N", help="replay only the last N camera clouds")
-    p.add_argument("--workdir", type=Path, help="where the services' logs go")
+    p.add_argument("--workdir", type=Path, help="where the services' logs go (default: a temporary folder, removed)")
     p.add_argument("--quiet", action="store_true")
