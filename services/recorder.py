@@ -94,6 +94,7 @@ class McapSink:
         self.policy = "no shedding (the sink alone)"
         self.describe: Callable[[], dict[str, str]] | None = None  # more metadata for the end of each file
         self._encodings: dict[str, str] = {}  # key -> Zenoh encoding of its first sample
+        self.write_error: OSError | None = None  # a write error met while opening a file
         self.last_rejection: dict[str, str] = {}
         self._viz_last: dict[str, int] = {}  # key -> receive time of its last drawn view [ns]
         self.viz_skipped = 0
@@ -130,9 +131,12 @@ class McapSink:
             chunk_size=self.options.chunk_size,
             compression=COMPRESSIONS[self.options.compression],
         )
-        self._writer.start(profile=PROFILE, library=f"twingrasp {_version('twingrasp')}")
-        self._writer.add_metadata("twingrasp.mission", self._metadata(len(self.files)))
         self._ch = _Channels()
+        try:
+            self._writer.start(profile=PROFILE, library=f"twingrasp {_version('twingrasp')}")
+            self._writer.add_metadata("twingrasp.mission", self._metadata(len(self.files)))
+        except OSError as exc:  # the disk already refuses (e.g. /dev/full): the recorder reports it as it starts
+            self.write_error = exc
         self._file_start = time.monotonic()
         self._bytes = 0
         self._file_counts: dict[str, int] = {}
@@ -347,6 +351,8 @@ class Recorder:
         self._stop = threading.Event()
         self._writer = threading.Thread(target=self._write_loop, name="recorder:write", daemon=True)
         self._flusher = threading.Thread(target=self._flush_loop, name="recorder:flush", daemon=True)
+        if self.sink.write_error is not None:
+            self._fail(self.sink.write_error)
         self._writer.start()
         self._flusher.start()
         exprs = o.key_exprs or (f"{prefix}/**",)
@@ -393,7 +399,6 @@ class Recorder:
             path = self.sink.files[-1] if self.sink.files else self.sink.options.out
             detail = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
             self.failure = f"writing {path} failed: {detail}"
-            log.error("recorder: %s", self.failure)
             self.failed.set()
 
     def _describe(self) -> dict[str, str]:

@@ -12,9 +12,9 @@ from factories import agent_state, service_status
 from schemas import codec, topics
 from services import bus, mcapfile
 from services.recorder import REJECTED, McapSink, RecordOptions
-from services.writebehind import WriteBehindFile
 from services.replay import ReplayOptions, remap_topic, replay
 from services.settings import BusSettings
+from services.writebehind import WriteBehindFile
 
 
 def _raw(key: str, payload: bytes, encoding: str, t: int) -> bus.RawSample:
