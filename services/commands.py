@@ -151,7 +151,8 @@ def _record_counters(svc: Service, recorder: Recorder, prefix: str) -> None:
     svc.counters["recorded"] = sum(n for k, n in recorder.sink.counts.items() if k not in own)
     svc.counters["rejected_recorded"] = sum(recorder.sink.rejected.values())
     svc.counters["viz_skipped"] = recorder.sink.viz_skipped
-    svc.counters.update(recorder.counters())
+    for name, value in recorder.counters().items():  # gauges: set, not added (Counter.update adds)
+        svc.counters[name] = value
 
 
 # ---------------------------------------------------------------------------------------------- info

@@ -52,6 +52,12 @@ RECORDER_METADATA = "twingrasp.recorder"
 U64 = 2**64
 
 
+def file_buffer_bytes(budget: int) -> int:
+    """The write-behind buffer's share of the memory budget: 16 MiB (two or three clouds, what a kill -9 can
+    lose beyond the queue), less for a small budget."""
+    return max(1 << 20, min(16 << 20, budget // 8))
+
+
 class RecorderError(TwingraspError):
     """The recording cannot be written: a bad path, an existing file, a write error."""
 
@@ -114,7 +120,7 @@ class McapSink:
     def _open_next(self) -> None:
         path = self._path(len(self.files))
         mode = "wb" if self.options.overwrite else "xb"
-        pending = max(1 << 20, min(64 << 20, self.options.memory_budget // 8))
+        pending = file_buffer_bytes(self.options.memory_budget)
         if path.is_dir():
             raise RecorderError(f"{path} is a directory; give a file name")
         try:
@@ -336,11 +342,12 @@ class Recorder:
         self.sink = options if isinstance(options, McapSink) else McapSink(options, settings.prefix)
         o = self.sink.options
         prefix = settings.prefix
-        pending = max(1 << 20, min(64 << 20, o.memory_budget // 8))  # the file's share, as McapSink gives it
+        pending = file_buffer_bytes(o.memory_budget)
         self.queue = SampleQueue(
             max(1 << 20, o.memory_budget - pending),
             o.max_lag,
             is_camera=lambda key: topics.CAMERA.match(key, prefix) is not None,
+            downstream_bytes=lambda: self.sink.pending_bytes,
         )
         self.sink.policy = self.queue.policy()
         self.sink.describe = self._describe

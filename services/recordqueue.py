@@ -4,9 +4,10 @@ Policy (stated in the recorder's status and in the file's ``twingrasp.recorder``
 
 - Every message that is not a camera frame is kept, as long as the whole queue stays within ``budget`` bytes.
 - A camera frame is *shed* (not queued) when queuing it would take the camera frames past their share of the
-  budget (``budget - reserve``), or when the oldest queued message has waited longer than ``max_lag`` seconds:
-  the writer is behind, and a frame queued now would be lost by a kill -9 in the next second anyway. The newest
-  frame is the one shed; those already queued are written.
+  budget (``budget - reserve``), or when the writer is ``max_lag`` seconds behind: the oldest queued message has
+  waited that long, or the bytes queued ahead of the frame would take that long to write at the writer's
+  measured speed (which catches a burst that arrives all at once). A frame queued behind such a backlog would be
+  lost by a kill -9 anyway. The newest frame is the one shed; those already queued are written.
 - Shed frames are counted per key, and each leaves a marker in the queue (its key, receive time and the stamp
   and seq read from the head of its JSON), which the writer records on a ``twingrasp.shed`` channel: a reader
   knows which frame is missing and why.
@@ -27,6 +28,8 @@ from services.bus import RawSample
 DEFAULT_BUDGET = 512 * 2**20  # bytes
 DEFAULT_MAX_LAG = 0.5  # seconds
 MARKER_BYTES = 256  # what a shed marker is charged against the budget
+SPEED_SAMPLE_BYTES = 1 << 20  # the writer's speed is re-measured over every MiB it drains without pausing
+INITIAL_SECONDS_PER_BYTE = 1 / 200e6  # until measured: 200 MB/s
 _HEAD = re.compile(rb'"(stamp|seq)":(\d{1,20})')
 
 
@@ -70,6 +73,7 @@ class SampleQueue:
         *,
         is_camera: object = None,
         reserve: int | None = None,
+        downstream_bytes: object = None,
     ) -> None:
         if budget <= 0:
             raise ValueError(f"the recorder's memory budget must be positive, got {budget}")
@@ -81,6 +85,12 @@ class SampleQueue:
         self._cond = threading.Condition()
         self._closed = False
         self.stats = QueueStats()
+        self.seconds_per_byte = INITIAL_SECONDS_PER_BYTE  # the writer's measured drain speed (EWMA)
+        self._downstream = downstream_bytes if callable(downstream_bytes) else (lambda: 0)  # bytes still to write
+        self._last_get = 0.0  # monotonic time the writer took its last item
+        self._last_bytes = 0  # and that item's size
+        self._acc_bytes = 0
+        self._acc_seconds = 0.0
 
     def policy(self) -> str:
         return (
@@ -120,7 +130,22 @@ class SampleQueue:
             return "budget"
         if self._items and now_ns - self._oldest_ns() > self.max_lag * 1e9:
             return "lag"
+        if (queued + self._downstream()) * self.seconds_per_byte > self.max_lag:
+            return "lag"
         return None
+
+    def _measure(self, now: float, waited: bool) -> None:
+        """Time from one ``get`` to the next, when the writer did not have to wait, is what the previous item
+        cost it in wall time (a CPU-starved writer included): the drain speed the lag policy predicts with."""
+        if waited or not self._last_get:
+            self._acc_bytes, self._acc_seconds = 0, 0.0
+        else:
+            self._acc_bytes += self._last_bytes
+            self._acc_seconds += now - self._last_get
+            if self._acc_bytes >= SPEED_SAMPLE_BYTES:
+                sample = self._acc_seconds / self._acc_bytes
+                self.seconds_per_byte = 0.7 * self.seconds_per_byte + 0.3 * sample
+                self._acc_bytes, self._acc_seconds = 0, 0.0
 
     def _oldest_ns(self) -> int:
         return self._items[0].recv_ns
@@ -133,12 +158,17 @@ class SampleQueue:
     def get(self, timeout: float | None = None) -> RawSample | ShedMarker | None:
         """The oldest item, or None on timeout or once closed and empty."""
         with self._cond:
+            waited = not self._items
             if not self._cond.wait_for(lambda: self._closed or self._items, timeout):
                 return None
             if not self._items:
                 return None
             item = self._items.popleft()
-            self.stats.queued_bytes -= MARKER_BYTES if isinstance(item, ShedMarker) else len(item.payload)
+            size = MARKER_BYTES if isinstance(item, ShedMarker) else len(item.payload)
+            self.stats.queued_bytes -= size
+            now = time.monotonic()
+            self._measure(now, waited)
+            self._last_get, self._last_bytes = now, size
             return item
 
     def lag(self) -> float:
