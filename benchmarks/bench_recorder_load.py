@@ -92,6 +92,15 @@ def _rss_mb(pid: int) -> float:
     return float("nan")
 
 
+def _cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process so far."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return float("nan")
+
+
 def run(rate: float, seconds: float, budget: str, tmp: Path) -> dict[str, float]:
     from procs import Proc, free_port, wait_alive, wait_port
 
@@ -133,10 +142,12 @@ def run(rate: float, seconds: float, budget: str, tmp: Path) -> dict[str, float]
             p.stdin.flush()
         time.sleep(max(0.0, start_at - time.time()))
         rss: list[float] = []
+        cpu0, t_start = _cpu_s(rec.popen.pid), time.monotonic()
         t_end = time.monotonic() + seconds
         while time.monotonic() < t_end:
             rss.append(_rss_mb(rec.popen.pid))
             time.sleep(0.5)  # sampling period of the RSS probe
+        cpu_share = (_cpu_s(rec.popen.pid) - cpu0) / (time.monotonic() - t_start)
         kill_ns = time.time_ns()
         rec.popen.send_signal(signal.SIGKILL)
         rec.popen.wait(10)
@@ -177,7 +188,8 @@ def run(rate: float, seconds: float, budget: str, tmp: Path) -> dict[str, float]
                 f"  status {m.stamp / 1e9 % 1000:.1f}: backlog {c.get('backlog')}, "
                 f"queued {c.get('queued_bytes', 0) / 2**20:.0f} MB, lag {c.get('lag_ms')} ms, shed {c.get('shed')}"
             )
-        print(f"  kill at {kill_ns / 1e9 % 1000:.1f}; lost: {sorted(round(v / 1e9 % 1000, 2) for v in lost.values())}")
+        ages = sorted(round((kill_ns - v) / 1e9, 2) for v in lost.values())
+        print(f"  kill at {kill_ns / 1e9 % 1000:.1f}; lost frames, seconds before the kill: {ages}")
     out.unlink(missing_ok=True)
     fixed.unlink(missing_ok=True)
     return {
@@ -197,6 +209,9 @@ def run(rate: float, seconds: float, budget: str, tmp: Path) -> dict[str, float]
         "lag_max_ms": max(lag, default=-1),
         "recovered_messages": rep.messages,
         "recover_s": recover_s,
+        "recorder_cpu": cpu_share,
+        "shed_lag": st.get("shed_lag", 0),
+        "shed_budget": st.get("shed_budget", 0),
     }
 
 
@@ -220,7 +235,7 @@ def main() -> None:
     )
     print(
         f"{'Hz':>4} {'published':>9} {'before kill':>11} {'recorded':>8} {'shed':>5} {'lost':>4} {'loss window s':>13} "
-        f"{'RSS med/max MB':>15} {'queue max MB':>12} {'backlog max':>11} {'lag max ms':>10}"
+        f"{'RSS med/max MB':>15} {'queue max MB':>12} {'backlog max':>11} {'lag max ms':>10} {'rec. CPU':>9}"
     )
     ok = True
     for rate in rates:
@@ -229,7 +244,7 @@ def main() -> None:
         print(
             f"{r['rate']:>4g} {r['published']:>9} {r['published_before_kill']:>11} {r['recorded']:>8} {r['shed']:>5} "
             f"{r['lost']:>4} {r['loss_window_s']:>13.2f} {r['rss_median_mb']:>7.0f}/{r['rss_max_mb']:<7.0f} "
-            f"{r['queued_max_mb']:>12.0f} {r['backlog_max']:>11} {r['lag_max_ms']:>10}",
+            f"{r['queued_max_mb']:>12.0f} {r['backlog_max']:>11} {r['lag_max_ms']:>10} {r['recorder_cpu']:>9.2f}",
             flush=True,
         )
         ok &= r["loss_window_s"] <= 1.0 and r["queued_max_mb"] <= r["budget_mb"]

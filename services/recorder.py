@@ -50,6 +50,7 @@ REJECTED = "twingrasp.rejected"
 SHED = "twingrasp.shed"
 RECORDER_METADATA = "twingrasp.recorder"
 U64 = 2**64
+RX_CHANNEL_CAPACITY = 2  # samples Zenoh may hand over before the receiver threads take them
 
 
 def file_buffer_bytes(budget: int) -> int:
@@ -363,10 +364,24 @@ class Recorder:
         self._writer.start()
         self._flusher.start()
         exprs = o.key_exprs or (f"{prefix}/**",)
-        self._subs = [session.declare_subscriber(e, self._on_sample) for e in exprs]
+        # A bounded channel, not a Python callback: zenoh-python runs callbacks from an unbounded queue of its own
+        # (``Callback(indirect=True)``, the default), where samples would pile up unseen by the budget and the
+        # lag policy. Full, this channel makes Zenoh wait (TCP then holds the rest); the receiver threads keep
+        # it empty, since all they do is copy each sample out and queue it or shed it.
+        self._subs = [session.declare_subscriber(e, zenoh.handlers.FifoChannel(RX_CHANNEL_CAPACITY)) for e in exprs]
+        self._receivers = [
+            threading.Thread(target=self._receive, args=(sub,), name=f"recorder:rx{i}", daemon=True)
+            for i, sub in enumerate(self._subs)
+        ]
+        for t in self._receivers:
+            t.start()
+
+    def _receive(self, sub: zenoh.Subscriber[zenoh.handlers.Handler[zenoh.Sample]]) -> None:
+        for sample in sub:  # ends when the subscriber is undeclared
+            self._on_sample(sample)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        """Zenoh's thread: copy the bytes out and queue them (or shed them); never blocks."""
+        """Copy the bytes out and queue them (or shed them); never blocks on the writer."""
         if sample.kind != zenoh.SampleKind.PUT:
             return
         self.received += 1
@@ -435,6 +450,8 @@ class Recorder:
             "shed": sum(st.shed.values()),
             "unwritten": self.unwritten,
         }
+        for reason, n in st.shed_by_reason.items():
+            out[f"shed_{reason}"] = n
         for key, n in st.shed.items():
             out[f"shed:{key}"] = n
         return out
@@ -445,6 +462,8 @@ class Recorder:
         Raises RecorderError when the file could not be written (now or before)."""
         for sub in self._subs:
             sub.undeclare()
+        for t in self._receivers:
+            t.join(5.0)
         self.queue.close()
         self._writer.join()  # the queue is bounded: what is left is written in bounded time
         self._stop.set()

@@ -109,3 +109,26 @@ def test_marker_cost_is_charged_to_the_budget():
         assert not q.put(_frame(i, t + i, size=1000))
     assert q.stats.queued_bytes <= q.budget
     assert q.stats.shed == {CAM: 5}  # counted even when no room is left for its marker
+
+
+def test_a_burst_is_shed_by_the_writers_measured_speed_before_it_ages(monkeypatch):
+    """Frames that arrive together all look fresh; the time the queue ahead of them needs is what counts."""
+    clock = [100.0]
+    monkeypatch.setattr("services.recordqueue.time.monotonic", lambda: clock[0])
+    q = SampleQueue(budget=10**9, max_lag=0.5)
+    t = 10**18
+    for i in range(3):  # the writer drains 3 MB, 0.1 s per MB without waiting: 10 MB/s measured
+        assert q.put(_frame(i, t, size=1 << 20))
+    for _ in range(3):
+        assert q.get(timeout=0) is not None
+        clock[0] += 0.1
+    assert q.get(timeout=0) is None
+    expected = 1 / 200e6
+    for _ in range(2):  # one sample per MiB drained without a pause: the 2nd and 3rd gets
+        expected = 0.7 * expected + 0.3 * (0.1 / 2**20)
+    assert abs(q.seconds_per_byte - expected) < 1e-12
+    burst = [q.put(_frame(10 + i, t + i, size=1 << 20)) for i in range(12)]  # same instant: no age at all
+    kept = burst.count(True)
+    assert 0 < kept < 12 and burst == [True] * kept + [False] * (12 - kept)
+    assert kept * (1 << 20) * q.seconds_per_byte <= 0.5 + (1 << 20) * q.seconds_per_byte
+    assert q.stats.shed_by_reason == {"lag": 12 - kept}
