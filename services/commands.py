@@ -85,7 +85,7 @@ def add_record_arguments(p: argparse.ArgumentParser) -> None:
         "--max-lag",
         type=float,
         default=DEFAULT_MAX_LAG,
-        help="seconds the writer may fall behind before the newest camera frames are shed (default 0.5)",
+        help="seconds the writer may fall behind before the newest camera frames are shed (default 0.3)",
     )
     add_bus_arguments(p)
 

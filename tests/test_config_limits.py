@@ -70,7 +70,9 @@ def test_mission_files_are_bounded_and_quiet(tmp_path):
 def test_vehicle_files_are_bounded_and_quiet(tmp_path):
     from agents.vehicle import load_vehicles
 
-    assert "larger than" in _raises_quietly(load_vehicles, "/dev/zero")
+    big = tmp_path / "big.toml"  # not /dev/zero: today's reader would read it until memory runs out
+    big.write_text("# " + "x" * (MAX_CONFIG_BYTES + 10) + "\n")
+    assert "larger than" in _raises_quietly(load_vehicles, big)
     wrong = tmp_path / "v.toml"
     wrong.write_text(f'[[vehicle]]\nname = "a"\nhull_length = "{SECRET}"\n')
     _raises_quietly(load_vehicles, wrong)
