@@ -136,7 +136,7 @@ def run_mission(args: argparse.Namespace) -> int:
         alive = svc.liveliness()
         svc.announce()
         say(f"mission {mission.name}: {mission.description}")
-        children.start("recorder", ["record", str(out), "--metadata", f"mission={args.scenario}"])
+        children.start("recorder", ["record", str(out), "--overwrite", "--metadata", f"mission={args.scenario}"])
         if not alive.wait_for({"recorder"}, 30):
             print("error: the recorder did not start; see " + str(logdir), file=sys.stderr)
             children.stop_all()
