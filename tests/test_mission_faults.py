@@ -242,6 +242,15 @@ def test_recording_keeps_every_message_seen_on_the_bus(mission: Mission):
         (m.topic, hashlib.sha256(m.data).hexdigest()) for m in mcapfile.read_messages(mission.recording)
     )
     missing = {k: n for k, n in seen.items() if recorded[k] < n and not k[0].endswith("recorder/status")}
+    # A camera frame may be shed by the recorder's stated policy (issue 15): then a marker on the key's
+    # twingrasp.shed channel stands for it. Everything else must be there.
+    shed = Counter(m.topic for m in mcapfile.read_messages(mission.recording, include_shed=True) if m.shed)
+    unaccounted: Counter[str] = Counter()
+    for (topic, digest), n in missing.items():
+        unaccounted[topic] += n - recorded[(topic, digest)]
+    missing = {
+        k: n for k, n in missing.items() if not (k[0].endswith("/camera/points") and unaccounted[k[0]] <= shed[k[0]])
+    }
     assert not missing, f"not in the recording: {[(k, mission.payloads[d]) for k, d in missing]}"
     rejected = [m for m in mcapfile.read_messages(mission.recording) if m.rejected]
     assert sum(1 for m in rejected if m.data == GARBAGE) >= 4  # one per topic, each kept, flagged
