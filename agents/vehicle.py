@@ -30,6 +30,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from agents.kinematics import JOINT_NAMES, Bravo7Kinematics, bravo7_chain, rpy_matrix, to_reported
 from schemas.geometry import Pose
 from schemas.messages import ArmState
+from services.configfile import describe_validation, read_text_bounded
 
 
 class VehicleModelError(Exception):
@@ -181,9 +182,7 @@ def load_vehicles(path: str | Path) -> tuple[VehicleConfig, ...]:
     """Every ``[[vehicle]]`` table of a TOML file."""
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise VehicleConfigError(f"cannot read vehicle file {path}: {exc}") from exc
+        data = tomllib.loads(read_text_bounded(path, "vehicle file", VehicleConfigError))
     except tomllib.TOMLDecodeError as exc:
         raise VehicleConfigError(f"vehicle file {path} is not valid TOML: {exc}") from exc
     tables = data.get("vehicle")
@@ -197,7 +196,7 @@ def load_vehicles(path: str | Path) -> tuple[VehicleConfig, ...]:
         try:
             out.append(VehicleConfig.model_validate(t))
         except ValidationError as exc:
-            raise VehicleConfigError(f"{path}: vehicle #{i} ({t.get('name', '?')}): {exc}") from exc
+            raise VehicleConfigError(f"{path}: vehicle #{i}: {describe_validation(exc)}") from None
     names = [v.name for v in out]
     if len(set(names)) != len(names):
         raise VehicleConfigError(f"{path}: vehicle names must be unique, got {names}")

@@ -150,7 +150,8 @@ def run_mission(args: argparse.Namespace) -> int:
         svc.announce()
         say(f"mission {mission.name}: {mission.description}")
         children.start(
-            "recorder", ["record", str(out), "--metadata", f"mission={args.scenario}", *config.get("recorder", [])]
+            "recorder",
+            ["record", str(out), "--overwrite", "--metadata", f"mission={args.scenario}", *config.get("recorder", [])],
         )
         if not alive.wait_for({"recorder"}, 30):
             print("error: the recorder did not start; see " + str(logdir), file=sys.stderr)

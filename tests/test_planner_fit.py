@@ -273,5 +273,5 @@ def test_the_ray_refinement_survives_points_at_their_camera_and_degenerate_syste
     for p in cases:
         with warnings.catch_warnings():
             warnings.simplefilter("error")
-            out, res = refine_along_rays(p, np.zeros_like(p), cyl, NoiseModel(0.005, 2.0, "test"))
+            out, _ = refine_along_rays(p, np.zeros_like(p), cyl, NoiseModel(0.005, 2.0, "test"))
         assert np.isfinite(out.c).all() and np.isfinite(out.d).all() and np.isfinite(out.r)
