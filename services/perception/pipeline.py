@@ -648,6 +648,7 @@ class SelectionMemo:
     by_vehicle: dict[str, _Selected] = field(default_factory=dict)
     reused: int = 0
     track: PipeModel | None = None  # the last pipe found: the next frames look for it there first
+    track_sources: tuple[str, ...] = ()  # the vehicles whose clouds it was found in
     tracked_points: int = 0  # how many points it had
     since_detect: int = 0  # frames tracked since the last full detection
     tracked: int = 0  # frames answered by tracking
@@ -714,7 +715,8 @@ def perceive_clouds(
     parts_xyz, parts_rgb, parts_origin, parts_thin, reasons = [], [], [], [], []
     used: list[str] = []
     colour_used = bool(clouds) and all(has_rgb) and cfg.colour.mode != "none"
-    if memo is not None and clouds and _tracking_due(memo, cfg):
+    same_views = memo is not None and tuple(sorted(c.vehicle for c in clouds)) == memo.track_sources
+    if memo is not None and clouds and same_views and _tracking_due(memo, cfg):
         tracked = _perceive_tracked(clouds, colour_used, cfg, memo, log)
         if tracked is not None:
             return tracked
@@ -761,6 +763,7 @@ def perceive_clouds(
         if memo is not None:
             memo.track, memo.since_detect = (log.model, 0) if not why else (None, 0)
             memo.tracked_points = int(sel.size)
+            memo.track_sources = tuple(sorted(used))
         if why:
             reasons.append(why)
             sel = sel[:0]
@@ -794,9 +797,12 @@ def _tracking_due(memo: SelectionMemo, cfg: PerceptionConfig) -> bool:
     return memo.track is not None and every > 0 and memo.since_detect + 1 < every
 
 
-def _track_box(model: PipeModel) -> tuple[np.ndarray, np.ndarray]:
-    """World box around the tracked pipe: its extent, widened by its radius, 4 bands and 0.1 m."""
+def _track_box(model: PipeModel, reach: float = 0.3) -> tuple[np.ndarray, np.ndarray]:
+    """World box around the tracked pipe: its extent lengthened by ``reach`` at both ends (so that it can grow
+    as more of it comes into view), widened by its radius, 4 bands and 0.1 m."""
     a, b = (e.to_numpy() for e in model.ends)
+    d = model.axis_direction.to_numpy()
+    a, b = a - reach * d, b + reach * d
     margin = 4.0 * max(model.inlier_band, 0.002) + model.radius + 0.1
     return np.minimum(a, b) - margin, np.maximum(a, b) + margin
 
@@ -806,7 +812,8 @@ def _perceive_tracked(
 ) -> PipeCloud | None:
     """The stream's fast path: each cloud's points inside the tracked pipe's box (tested in the camera's own
     frame, so only those are moved to the world), then :func:`_track`. None when tracking fails (the full
-    detection runs instead)."""
+    detection runs instead). Only for the same vehicles' clouds as the detection: a vehicle that joins may see
+    another stretch of the pipe, so its first cloud is detected in full."""
     assert memo.track is not None
     log.start()
     lo, hi = _track_box(memo.track)
