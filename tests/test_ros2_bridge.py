@@ -155,8 +155,11 @@ def test_every_exported_topic_is_discovered_with_its_type_and_hash_and_decodes_t
     keys = rig.ros.topic_keys()
 
     # discovery, as `ros2 topic list -t` does it: the publisher tokens under @ros2_lv/0/**
-    tokens = rig.ros.tokens()
-    nodes = [t for t in tokens if t.split("/")[5] == "NN"]
+    for _ in range(3):  # a liveliness query can come back empty on a loaded machine: ask again, 3 times at most
+        tokens = rig.ros.tokens()
+        nodes = [t for t in tokens if t.split("/")[5] == "NN"]
+        if any(t.endswith("/%twingrasp/twingrasp_bridge") for t in nodes):
+            break
     assert any(t.endswith("/%twingrasp/twingrasp_bridge") for t in nodes), nodes
     pubs = {}
     for t in tokens:

@@ -168,7 +168,9 @@ def test_ros2_clouds_drive_a_whole_plan_and_the_plan_goes_back_to_ros(tmp_path: 
                         decode_independently(rostypes.POSE_STAMPED, s.payload)):  # fmt: skip
                 assert dec.header.frame_id == "world"
                 got = np.array([dec.pose.position.x, dec.pose.position.y, dec.pose.position.z])
-                near = [p for p in optimal if any(x.vehicle == arm.vehicle for x in p.arms)]
+                with cond:  # plans go on coming while the bridge publishes: the sample is of one of them
+                    latest = [p for p in plans if p.status == AssignmentStatus.OPTIMAL]
+                near = [p for p in latest if any(x.vehicle == arm.vehicle for x in p.arms)]
                 assert any(
                     np.allclose(got, x.T_world_grasp.position.to_numpy()) for p in near for x in p.arms
                 ), got
