@@ -2,26 +2,8 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
-from pathlib import Path
-
 import pytest
-
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def quick(name: str, timeout: float = 120) -> str:
-    """stdout of ``benchmarks/bench_<name>.py --quick``; fails the test with stderr when it does not exit 0."""
-    out = subprocess.run(
-        [sys.executable, str(ROOT / "benchmarks" / f"bench_{name}.py"), "--quick"],
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        cwd=ROOT,
-    )
-    assert out.returncode == 0, out.stdout + out.stderr
-    return out.stdout
+from benchrun import quick
 
 
 def test_assignment():

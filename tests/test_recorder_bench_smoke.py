@@ -3,29 +3,13 @@
 from __future__ import annotations
 
 import re
-import subprocess
-import sys
-from pathlib import Path
 
 import pytest
-
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def _quick(name: str, timeout: float) -> str:
-    out = subprocess.run(
-        [sys.executable, str(ROOT / "benchmarks" / f"bench_{name}.py"), "--quick"],
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        cwd=ROOT,
-    )
-    assert out.returncode == 0, out.stdout + out.stderr
-    return out.stdout
+from benchrun import quick
 
 
 def test_fuzz_of_mutated_recordings_has_no_traceback_no_hang_and_bounded_memory():
-    out = _quick("fuzz_mcap", 300)
+    out = quick("fuzz_mcap", timeout=300)
     assert "fuzzed 25 mutated MCAP files" in out
     assert "tracebacks: 0" in out and "hangs: 0" in out
     peak = float(re.search(r"peak RSS per run: median \d+ MB, max (\d+) MB", out).group(1))  # type: ignore[union-attr]
@@ -35,7 +19,7 @@ def test_fuzz_of_mutated_recordings_has_no_traceback_no_hang_and_bounded_memory(
 @pytest.mark.service
 @pytest.mark.slow
 def test_recorder_load_run_prints_its_row():
-    out = _quick("recorder_load", 300)
+    out = quick("recorder_load", timeout=300)
     row = next(line for line in out.splitlines() if line.split()[:1] == ["10"])
     published, before, recorded, shed, lost = (int(x) for x in row.split()[1:6])
     assert recorded + shed + lost == before <= published

@@ -3,21 +3,15 @@
 from __future__ import annotations
 
 import re
-import subprocess
-import sys
-from pathlib import Path
 
 import pytest
+from benchrun import quick
 
-ROOT = Path(__file__).resolve().parents[1]
 pytestmark = [pytest.mark.service, pytest.mark.slow]
 
 
 def test_bench_ros2_quick():
-    out = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "bench_ros2.py"), "--quick"],
-                         capture_output=True, text=True, timeout=600, cwd=ROOT)  # fmt: skip
-    assert out.returncode == 0, out.stdout + out.stderr
-    text = out.stdout
+    text = quick("ros2", timeout=600)
     for row in ("export: JSON decode, convert, CDR", "import: CDR, twingrasp points, JSON", "of this work per second"):
         assert row in text
     for v in ("alpha", "beta", "gamma", "delta"):

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import pytest
 import zenoh
+from benchrun import quick
 from procs import ROOT, Proc, free_port, wait_alive, wait_port
 
 from schemas import codec, topics
@@ -231,13 +232,6 @@ def test_real_mission_completes_secured(tmp_path: Path) -> None:
 @pytest.mark.service
 @pytest.mark.slow
 def test_bench_secure_vs_plain_smoke() -> None:
-    out = subprocess.run(
-        [sys.executable, str(ROOT / "benchmarks" / "bench_mission.py"), "--secure", "--quick"],
-        capture_output=True,
-        text=True,
-        timeout=600,
-        cwd=ROOT,
-    )
-    assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
-    line = next(x for x in out.stdout.splitlines() if x.startswith("frame -> plan"))
+    out = quick("mission", "--secure", timeout=600)
+    line = next(x for x in out.splitlines() if x.startswith("frame -> plan"))
     assert "plain 2 frames" in line and "secured (mutual TLS + ACL) 2 frames" in line and "ratio of medians" in line

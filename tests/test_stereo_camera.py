@@ -211,20 +211,9 @@ def test_simulate_cli_stereo_at_range(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_bench_camera_quick_prints_both_tables():
-    import subprocess
-    import sys
-    from pathlib import Path
+    from benchrun import quick
 
-    root = Path(__file__).resolve().parents[1]
-    out = subprocess.run(
-        [sys.executable, str(root / "benchmarks" / "bench_camera.py"), "--quick"],
-        capture_output=True,
-        text=True,
-        timeout=600,
-        cwd=root,
-    )
-    assert out.returncode == 0, out.stdout + out.stderr
-    lines = out.stdout.splitlines()
+    lines = quick("camera", timeout=600).splitlines()
     timing = {ln.split()[0] + " " + ln.split()[-4] for ln in lines if ln.startswith(("fast 640", "stereo 640"))}
     assert timing == {"fast 640x480", "stereo 640x480"}
     rows = [ln.split() for ln in lines if ln.startswith(("clean 2.2m", "clean@1m", "clean@4m"))]

@@ -61,7 +61,6 @@ class ColourConfig(BaseModel):
     hue_max: float = Field(default=150.0, ge=0, le=360, description="[deg]; hue_min > hue_max wraps past 0")
     sat_min: float = Field(default=0.30, ge=0, le=1, description="(max - min) / max")
     val_min: float = Field(default=0.15, ge=0, le=1, description="max / 255")
-    min_points: int = Field(default=50, ge=1, description="fewer colour matches than this: no pipe")
 
 
 class PriorConfig(BaseModel):

@@ -156,19 +156,13 @@ def colour_factor(share: float, weight: float) -> float:
     return 1.0 + weight * (2.0 * evidence - 1.0)
 
 
-def surface_band(
-    model: PipeModel, xyz: np.ndarray, origins: np.ndarray | None, floor: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """((N,) signed distance of (N, 3) points to the model's surface [m], (N,) inlier band of each [m])."""
-    c, d = model.axis_point.to_numpy(), model.axis_direction.to_numpy()
-    w = xyz - c
-    along = w @ d
-    e = np.sqrt(np.maximum(np.einsum("ij,ij->i", w, w) - along * along, 0.0)) - model.radius
-    band = np.full(xyz.shape[0], max(model.inlier_band, floor))
+def surface_band(model: PipeModel, xyz: np.ndarray, origins: np.ndarray | None, floor: float) -> np.ndarray:
+    """(N,) inlier band [m] of (N, 3) points: the model's band, grown with range squared from its noise range
+    when the sensor positions are known, never below ``floor``."""
     if origins is not None and model.noise_range > 0:
         ranges = np.linalg.norm(xyz - origins, axis=1)
-        band = np.maximum(model.inlier_band * (ranges / model.noise_range) ** 2, floor)
-    return e, band
+        return np.maximum(model.inlier_band * (ranges / model.noise_range) ** 2, floor)
+    return np.full(xyz.shape[0], max(model.inlier_band, floor))
 
 
 def axial_span(model: PipeModel, xyz: np.ndarray) -> tuple[float, float]:

@@ -420,12 +420,12 @@ def _pieces(
 def _on_surface(model: PipeModel, p: np.ndarray, o: np.ndarray | None, floor: float) -> np.ndarray:
     """(N,) bool: (N, 3) points inside the model's inlier band, measured along their rays when the sensor
     positions ``o`` are known (a point beside the pipe whose ray misses it is not on it)."""
-    e, band = objects.surface_band(model, p, o, floor)
+    band = objects.surface_band(model, p, o, floor)
+    cyl = Cylinder(model.axis_point.to_numpy(), model.axis_direction.to_numpy(), model.radius)
     if o is None or not model.ray_fit:
-        return np.abs(e) < band
+        return np.abs(cyl.residuals(p)) < band
     v = p - o
     rng_m = np.linalg.norm(v, axis=1)
-    cyl = Cylinder(model.axis_point.to_numpy(), model.axis_direction.to_numpy(), model.radius)
     res = ray_residuals(cyl, o, v / np.maximum(rng_m, 1e-12)[:, None], rng_m)
     return np.abs(res) < band
 

@@ -87,11 +87,6 @@ def hsv(rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return np.where(d > 0, h, np.float32(0.0)), sat, mx * np.float32(1.0 / 255.0)
 
 
-def hue_degrees(rgb: np.ndarray) -> np.ndarray:
-    """(N,) float32 hue in [0, 360) of (N, 3) colours; 0 for greys."""
-    return hsv(rgb)[0]
-
-
 @dataclass(frozen=True)
 class VoxelGrid:
     """Points grouped into voxels: ``inverse[i]`` is the voxel of input point i."""
@@ -196,14 +191,6 @@ class ShapeStats:
     axes: np.ndarray  # (3, 3) rows: principal directions, largest variance first
     extents: np.ndarray  # (3,) spans along the axes (1st to 99th percentile) [m]
     count: int
-
-    @property
-    def elongation(self) -> float:
-        return float(self.extents[0] / max(self.extents[1], 1e-6))
-
-    def describe(self) -> str:
-        e = self.extents
-        return f"{self.count} voxels, {e[0]:.2f} x {e[1]:.2f} x {e[2]:.2f} m, elongation {self.elongation:.1f}"
 
 
 def shape_stats(xyz: np.ndarray) -> ShapeStats:
