@@ -183,6 +183,24 @@ class Rig:
         self.procs["router"].stop()
 
 
+def warm_up(rig: Rig, clouds: dict[str, list[CameraCloud]], rate: float = 5.0, timeout: float = 120.0) -> float:
+    """Both cameras at ``rate`` Hz until an optimal plan comes out, as on a mission's first seconds; the
+    seconds that took (NaN if none within ``timeout``). The latency frames then measure the steady state:
+    one vehicle's new frame fused with the other's previous one, the pipe tracked, the reach answers warm."""
+    t0 = time.monotonic()
+    k = 0
+    with rig.lock:
+        start = len(rig.plans)
+    while time.monotonic() - t0 < timeout:
+        for v in ("alpha", "beta"):
+            rig.publish(clouds[v][k % len(clouds[v])])
+        k += 1
+        with rig.lock:
+            if rig.lock.wait_for(lambda: any(p.status.value == "optimal" for _, p in rig.plans[start:]), 1.0 / rate):
+                return time.monotonic() - t0
+    return float("nan")
+
+
 def latency(rig: Rig, clouds: dict[str, list[CameraCloud]], n: int) -> tuple[list[float], set[int]]:
     """Publish one frame at a time (vehicles alternating) and wait for its plan; seconds per frame, stamps."""
     out = []
@@ -240,7 +258,7 @@ def stream(rig: Rig, clouds: dict[str, list[CameraCloud]], seconds: float, rate:
 
 
 def breakdown(rig: Rig, frames_sent: set[int]) -> dict[str, float]:
-    """Medians over the optimal plans of the latency frames: where the time goes along the chain.
+    """Medians over the plans of the latency frames, whatever their status: where the time goes along the chain.
 
     Hops are timed by this process's receive times (so each includes the transport and decoding that come
     with it); within them, the services' own figures: perception stages, planning, reach queries, the MILP.
@@ -248,7 +266,7 @@ def breakdown(rig: Rig, frames_sent: set[int]) -> dict[str, float]:
     rows = []
     for t_plan, p in rig.plans:
         src = rig.source_of(p)
-        if src not in frames_sent or p.status.value != "optimal" or src not in rig.pipes:
+        if src not in frames_sent or src not in rig.pipes:
             continue
         c = codec.decode(rig.cands[p.candidates_seq], GraspCandidates)
         pipe = codec.decode(rig.pipes[src], PipeCloud)
@@ -296,21 +314,26 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         rig = Rig(Path(tmp))
         try:
+            warm = warm_up(rig, clouds)
+            start = len(rig.plans)
             lat, sent = latency(rig, clouds, n_frames)
+            lat_plans = Counter(p.status.value for _, p in rig.plans[start:])
             st = stream(rig, clouds, seconds, a.rate)
         finally:
             rig.close()
         counts = Counter(m.topic for m in mcapfile.read_messages(rig.recording))
+    print(f"first optimal plan {warm:.1f} s after both cameras started (5 Hz each)")
     print(
         f"frame -> plan latency over {len(lat)} frames (640x480, recorder on): "
-        f"median {statistics.median(lat) * 1e3:.0f} ms, p95 {np.percentile(lat, 95) * 1e3:.0f} ms"
+        f"median {statistics.median(lat) * 1e3:.0f} ms, p95 {np.percentile(lat, 95) * 1e3:.0f} ms; "
+        f"their plans {dict(lat_plans)}"
     )
     print(
         f"stream {a.rate:g} Hz x 2 vehicles for {seconds:g} s: {st['frames']} frames, {st['plans']} plans; "
         f"plan lag median first quarter {st['lag_first_quarter_median'] * 1e3:.0f} ms, "
         f"last quarter {st['lag_last_quarter_median'] * 1e3:.0f} ms"
     )
-    print("median per hop (latency frames):")
+    print("median per hop (latency frames, whatever the plan's status):")
     for k, v in breakdown(rig, sent).items():
         print(f"  {k:<32} {v * 1e3:6.1f} ms")
     print(
@@ -339,13 +362,16 @@ def secure_vs_plain(clouds: dict[str, list[CameraCloud]], n: int, order: tuple[s
             hops[name] += one_hop(Path(tmp), name == "secured", payload, 5 if n <= 2 else 30)
             rig = Rig(Path(tmp), secure=name == "secured")
             try:
+                warm = warm_up(rig, clouds)
+                start = len(rig.plans)
                 lat, _ = latency(rig, clouds, n)
-                plans = Counter(p.status.value for _, p in rig.plans)
+                plans = Counter(p.status.value for _, p in rig.plans[start:])
             finally:
                 rig.close()
         got[name] += lat
         print(
-            f"  {name:<8} {len(lat)} frames: median {statistics.median(lat) * 1e3:.0f} ms; plans {dict(plans)}; "
+            f"  {name:<8} first optimal plan {warm:.1f} s after both cameras started; then {len(lat)} frames: "
+            f"median {statistics.median(lat) * 1e3:.0f} ms; their plans {dict(plans)}; "
             f"one camera frame ({len(payload) / 1e6:.1f} MB) publisher -> router -> subscriber: median "
             f"{statistics.median(hops[name][-(5 if n <= 2 else 30) :]) * 1e3:.1f} ms",
             flush=True,

@@ -140,6 +140,20 @@ class PackedPoints(BaseModel):
         """(N, 3) float64 positions."""
         return self.column("x", "y", "z")
 
+    def xyz32(self) -> np.ndarray:
+        """(N, 3) float32 positions as stored: a read-only strided view of the decoded bytes when x, y, z are
+        consecutive float32 fields (the camera clouds' layout), else a float32 copy."""
+        rec = self.to_records()
+        fields: dict[str, tuple[np.dtype, int]] = dict(rec.dtype.fields or {})  # type: ignore[arg-type]
+        try:
+            (tx, ox), (ty, oy), (tz, oz) = (fields[n][:2] for n in ("x", "y", "z"))
+        except KeyError:
+            return self.column("x", "y", "z", dtype=np.float32)
+        f4 = np.dtype("<f4")
+        if tx == ty == tz == f4 and oy == ox + 4 and oz == ox + 8:
+            return np.ndarray((rec.shape[0], 3), f4, rec.data, ox, (rec.dtype.itemsize, 4))
+        return self.column("x", "y", "z", dtype=np.float32)
+
     def rgb(self) -> np.ndarray | None:
         """(N, 3) uint8 colours, or None when the cloud has none."""
         if not {"red", "green", "blue"} <= set(self.field_names()):

@@ -285,6 +285,24 @@ def test_packed_points_round_trip_and_use_the_standard_alphabet(p):
     assert base64.b64decode(p.data, validate=True) == base64.b64decode(q.data)
 
 
+@settings(max_examples=60, deadline=None)
+@given(packed())
+def test_packed_points_float32_positions_match_the_float64_ones(p):
+    v = p.xyz32()
+    assert v.dtype == np.float32 and v.shape == (p.count, 3) and not v.flags.writeable
+    assert np.array_equal(v.astype(np.float64), p.xyz(), equal_nan=True)
+
+
+def test_float32_positions_are_a_view_of_the_camera_layout_and_a_copy_of_any_other():
+    xyz = np.arange(12, dtype=np.float64).reshape(4, 3)
+    cam = PackedPoints.from_xyz_rgb(xyz, np.zeros((4, 3), np.uint8))
+    assert cam.xyz32().base is not None and np.array_equal(cam.xyz32(), xyz)
+    rec = np.zeros(4, dtype=[("z", "<f4"), ("x", "<f4"), ("y", "<f8")])  # out of order, one double
+    rec["x"], rec["y"], rec["z"] = xyz[:, 0], xyz[:, 1], xyz[:, 2]
+    odd = PackedPoints.of_records(rec)
+    assert odd.xyz32().flags.owndata and np.array_equal(odd.xyz32(), xyz)
+
+
 def test_camera_cloud_keeps_nan_for_missing_points():
     cloud = camera_cloud(1, 8, 6)
     back = codec.decode(codec.encode(cloud), type(cloud))

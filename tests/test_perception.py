@@ -225,7 +225,7 @@ def test_a_remembered_cloud_is_not_filtered_again_and_gives_the_same_pipe():
     beta_pose = camera_pose((2.0, -2.3, 1.0), yaw=np.pi / 2, pitch=np.deg2rad(20))
     alpha, beta = cloud("clean", "alpha", stamp=5), cloud("clean", "beta", beta_pose, stamp=7)
     memo = SelectionMemo()
-    detect = PerceptionConfig.model_validate({"shape": {"redetect_every": 0}})  # no tracking: same work
+    detect = PerceptionConfig.model_validate({"shape": {"redetect_seconds": 0}})  # no tracking: same work
     first = perceive_clouds([alpha, beta], detect, memo=memo)
     beta_next = beta.model_copy(update={"stamp": 9, "seq": 1})  # a new frame of beta, alpha's is unchanged
     again = perceive_clouds([alpha, beta_next], detect, memo=memo)
@@ -258,6 +258,38 @@ def test_a_stream_tracks_the_pipe_and_detects_again_when_it_is_gone():
                            memo=memo)  # fmt: skip
     assert not gone.found and memo.track is None
     assert any(s.name == "track" and s.note.startswith("lost") for s in gone.stages)
+
+
+def test_a_stream_keeps_tracking_when_one_of_the_detecting_vehicles_falls_silent():
+    """Detected in alpha's and beta's clouds: a frame that holds only one of them (the other's cloud went
+    stale) is tracked, not detected again in full; a vehicle that was not in the detection is detected."""
+    beta_pose = camera_pose((2.0, -2.3, 1.0), yaw=np.pi / 2, pitch=np.deg2rad(20))
+    memo = SelectionMemo()
+    both = perceive_clouds([cloud("clean", "alpha", stamp=1), cloud("clean", "beta", beta_pose, stamp=2)], memo=memo)
+    assert both.found and memo.track_sources == ("alpha", "beta")
+    alone = perceive_clouds([cloud("clean", "alpha", stamp=3)], memo=memo)
+    assert alone.found and memo.tracked == 1 and any(s.name == "track" for s in alone.stages)
+    assert alone.sources == ("alpha",)
+    beta_alone = perceive_clouds([cloud("clean", "beta", beta_pose, stamp=4)], memo=memo)
+    assert beta_alone.found and memo.tracked == 2
+    gamma = perceive_clouds([cloud("clean", "gamma", beta_pose, stamp=5)], memo=memo)
+    assert gamma.found and memo.tracked == 2 and not any(s.name == "track" for s in gamma.stages)
+
+
+def test_a_stream_detects_again_when_its_stamps_pass_the_period():
+    """Tracking lasts ``redetect_seconds`` of the clouds' own stamps (so a replay decides as the mission did);
+    a later frame, or one stamped before the detection (a new stream), is detected in full."""
+    memo = SelectionMemo()
+    cfg = PerceptionConfig.model_validate({"shape": {"redetect_seconds": 3.0}})
+    s = 10**9
+    perceive_clouds([cloud("clean", "alpha", stamp=100 * s)], cfg, memo)
+    perceive_clouds([cloud("clean", "alpha", stamp=102 * s)], cfg, memo)
+    assert memo.tracked == 1
+    late = perceive_clouds([cloud("clean", "alpha", stamp=104 * s)], cfg, memo)
+    assert memo.tracked == 1 and late.found and not any(st.name == "track" for st in late.stages)
+    assert memo.detected_stamp == 104 * s
+    earlier = perceive_clouds([cloud("clean", "alpha", stamp=50 * s)], cfg, memo)
+    assert memo.tracked == 1 and earlier.found and memo.detected_stamp == 50 * s
 
 
 def test_bad_cloud_next_to_a_good_one_is_reported_not_fatal():

@@ -182,11 +182,12 @@ class ShapeConfig(BaseModel):
         default=0.15, ge=0, description="a fitted radius may miss the prior's range by this share of it"
     )
     merge_gap: float = Field(default=1.0, ge=0, description="largest gap along the axis between pieces [m]")
-    redetect_every: int = Field(
-        default=10,
+    redetect_seconds: float = Field(
+        default=3.0,
         ge=0,
         description="a stream of frames tracks the last pipe found (its band, refitted) and runs the full "
-        "detection every this many frames or when tracking fails; 0: detect every frame",
+        "detection again once the clouds' stamps are this much newer than the detection's [s], when a vehicle "
+        "that was not in it joins, or when tracking fails; 0: detect every frame",
     )
     track_share: float = Field(
         default=0.6, gt=0, le=1, description="tracking holds while the band keeps this share of the last count"

@@ -160,9 +160,15 @@ def surface_band(model: PipeModel, xyz: np.ndarray, origins: np.ndarray | None, 
     """(N,) inlier band [m] of (N, 3) points: the model's band, grown with range squared from its noise range
     when the sensor positions are known, never below ``floor``."""
     if origins is not None and model.noise_range > 0:
-        ranges = np.linalg.norm(xyz - origins, axis=1)
-        return np.maximum(model.inlier_band * (ranges / model.noise_range) ** 2, floor)
+        return band_at(model, np.linalg.norm(xyz - origins, axis=1), floor)
     return np.full(xyz.shape[0], max(model.inlier_band, floor))
+
+
+def band_at(model: PipeModel, ranges: np.ndarray, floor: float) -> np.ndarray:
+    """(N,) inlier band [m] at (N,) ranges from the sensor (see :func:`surface_band`)."""
+    if model.noise_range > 0:
+        return np.maximum(model.inlier_band * (ranges / model.noise_range) ** 2, floor)
+    return np.full(ranges.shape[0], max(model.inlier_band, floor))
 
 
 def axial_span(model: PipeModel, xyz: np.ndarray) -> tuple[float, float]:

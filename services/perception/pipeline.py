@@ -420,13 +420,15 @@ def _pieces(
 def _on_surface(model: PipeModel, p: np.ndarray, o: np.ndarray | None, floor: float) -> np.ndarray:
     """(N,) bool: (N, 3) points inside the model's inlier band, measured along their rays when the sensor
     positions ``o`` are known (a point beside the pipe whose ray misses it is not on it)."""
-    band = objects.surface_band(model, p, o, floor)
     cyl = Cylinder(model.axis_point.to_numpy(), model.axis_direction.to_numpy(), model.radius)
-    if o is None or not model.ray_fit:
-        return np.abs(cyl.residuals(p)) < band
+    if o is None:
+        return np.abs(cyl.residuals(p)) < objects.surface_band(model, p, None, floor)
     v = p - o
-    rng_m = np.linalg.norm(v, axis=1)
-    res = ray_residuals(cyl, o, v / np.maximum(rng_m, 1e-12)[:, None], rng_m)
+    rng_m = np.sqrt(np.einsum("ij,ij->i", v, v))
+    band = objects.band_at(model, rng_m, floor)
+    if not model.ray_fit:
+        return np.abs(cyl.residuals(p)) < band
+    res = ray_residuals(cyl, o, (v.T / np.maximum(rng_m, 1e-12)).T, rng_m)
     return np.abs(res) < band
 
 
@@ -623,6 +625,14 @@ def _cloud_arrays(cloud: object) -> tuple[np.ndarray, np.ndarray | None]:
         raise MalformedCloudError(f"cloud from {cloud.vehicle!r} has unreadable points: {exc}") from exc
 
 
+def _cloud_view(cloud: CameraCloud) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 3) float32 camera-frame positions (a view of the decoded message, no copy) and its records."""
+    try:
+        return cloud.points.xyz32(), cloud.points.to_records()
+    except (KeyError, ValueError) as exc:
+        raise MalformedCloudError(f"cloud from {cloud.vehicle!r} has unreadable points: {exc}") from exc
+
+
 @dataclass
 class _Selected:
     """One cloud's per-point pass: its surviving points in the world frame, or why none."""
@@ -649,8 +659,8 @@ class SelectionMemo:
     reused: int = 0
     track: PipeModel | None = None  # the last pipe found: the next frames look for it there first
     track_sources: tuple[str, ...] = ()  # the vehicles whose clouds it was found in
-    tracked_points: int = 0  # how many points it had
-    since_detect: int = 0  # frames tracked since the last full detection
+    tracked_points: dict[str, int] = field(default_factory=dict)  # how many of its points each vehicle saw
+    detected_stamp: int = 0  # the newest source stamp of the last full detection [ns]
     tracked: int = 0  # frames answered by tracking
 
 
@@ -715,8 +725,9 @@ def perceive_clouds(
     parts_xyz, parts_rgb, parts_origin, parts_thin, reasons = [], [], [], [], []
     used: list[str] = []
     colour_used = bool(clouds) and all(has_rgb) and cfg.colour.mode != "none"
-    same_views = memo is not None and tuple(sorted(c.vehicle for c in clouds)) == memo.track_sources
-    if memo is not None and clouds and same_views and _tracking_due(memo, cfg):
+    # a vehicle that joins may see another stretch of the pipe: tracked only within the detection's views
+    seen_before = memo is not None and {c.vehicle for c in clouds} <= set(memo.track_sources)
+    if memo is not None and clouds and seen_before and _tracking_due(memo, cfg, max(c.stamp for c in clouds)):
         tracked = _perceive_tracked(clouds, colour_used, cfg, memo, log)
         if tracked is not None:
             return tracked
@@ -760,16 +771,19 @@ def perceive_clouds(
         origins = np.concatenate(parts_origin)
         colour = _colour_stage(np.concatenate(parts_rgb) if colour_used else None, cfg, log)
         sel, why = _geometry(fused, origins, colour, cfg, log, np.concatenate(parts_thin))
+        part_of = np.concatenate([np.full(x.shape[0], i, dtype=np.uint8) for i, x in enumerate(parts_xyz)])
         if memo is not None:
-            memo.track, memo.since_detect = (log.model, 0) if not why else (None, 0)
-            memo.tracked_points = int(sel.size)
-            memo.track_sources = tuple(sorted(used))
+            memo.track = log.model if not why else None
+            memo.detected_stamp = max(c.stamp for c in clouds)
+            per_source = np.bincount(part_of[sel], minlength=len(used))
+            memo.tracked_points = {v: int(n) for v, n in zip(used, per_source, strict=True)} if not why else {}
+            memo.track_sources = tuple(sorted(used)) if not why else ()
         if why:
             reasons.append(why)
             sel = sel[:0]
         points = fused[sel]
         colours = np.concatenate(parts_rgb)[sel] if colour_used else None
-        source = np.concatenate([np.full(x.shape[0], i, dtype=np.uint8) for i, x in enumerate(parts_xyz)])[sel]
+        source = part_of[sel]
         viewpoints = [Vector3.of(o[0]) if o.shape[0] else Vector3.of(np.zeros(3)) for o in parts_origin]
     used_set = set(used)
     if not used:  # nothing fused: name the clouds that were given
@@ -791,10 +805,12 @@ def perceive_clouds(
     )
 
 
-def _tracking_due(memo: SelectionMemo, cfg: PerceptionConfig) -> bool:
-    """A pipe to track, and not yet time for the periodic full detection."""
-    every = cfg.shape.redetect_every
-    return memo.track is not None and every > 0 and memo.since_detect + 1 < every
+def _tracking_due(memo: SelectionMemo, cfg: PerceptionConfig, newest: int) -> bool:
+    """A pipe to track, and not yet time for the periodic full detection: the clouds' newest stamp
+    ``newest`` [ns] within ``redetect_seconds`` after the detection's (stamps, not the clock, so a replay
+    decides as the mission did; a stamp older than the detection's starts a new stream)."""
+    period = int(cfg.shape.redetect_seconds * 1e9)
+    return memo.track is not None and period > 0 and memo.detected_stamp <= newest < memo.detected_stamp + period
 
 
 def _track_box(model: PipeModel, reach: float = 0.3) -> tuple[np.ndarray, np.ndarray]:
@@ -820,17 +836,22 @@ def _perceive_tracked(
     corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
     xyz_parts, rgb_parts, origin_parts, n_in = [], [], [], 0
     for cloud in clouds:
-        xyz_cam, rgb = _cloud_arrays(cloud)
+        xyz_cam, records = _cloud_view(cloud)
         n_in += xyz_cam.shape[0]
         T = cloud.T_world_camera.to_matrix()
         c_cam = (corners - T[:3, 3]) @ T[:3, :3]  # the box's corners in the camera frame
         idx = _in_box(xyz_cam, c_cam.min(axis=0), c_cam.max(axis=0))  # NaN points fail every comparison
         xyz_parts.append(_to_world(xyz_cam[idx], T))
-        rgb_parts.append(rgb[idx] if colour_used and rgb is not None else np.zeros((idx.size, 3), np.uint8))
+        if colour_used:
+            near = records[idx]
+            rgb_parts.append(np.column_stack([near["red"], near["green"], near["blue"]]).astype(np.uint8))
+        else:
+            rgb_parts.append(np.zeros((idx.size, 3), np.uint8))
         origin_parts.append(np.broadcast_to(T[:3, 3], (idx.size, 3)))
     fused = np.concatenate(xyz_parts)
     log.done("track box", n_in, fused.shape[0], "points near the tracked pipe, each cloud in its own frame")
-    sel, _ = _track(fused, np.concatenate(origin_parts), cfg, memo, log)
+    expected = sum(memo.tracked_points.get(c.vehicle, 0) for c in clouds)
+    sel, _ = _track(fused, np.concatenate(origin_parts), cfg, memo, log, expected)
     if sel is None:
         return None
     source = np.concatenate([np.full(x.shape[0], i, dtype=np.uint8) for i, x in enumerate(xyz_parts)])[sel]
@@ -848,12 +869,12 @@ def _perceive_tracked(
 
 
 def _track(
-    xyz: np.ndarray, origins: np.ndarray, cfg: PerceptionConfig, memo: SelectionMemo, log: _Log
+    xyz: np.ndarray, origins: np.ndarray, cfg: PerceptionConfig, memo: SelectionMemo, log: _Log, expected: int
 ) -> tuple[np.ndarray | None, str]:
     """The pipe where it was last found: the points in the band of the last cylinder (within its extent and
     a margin), refitted; (indices, '') when that still holds, (None, '') to run the full detection -- when
-    the band holds under ``track_share`` of the last count or the refit strays (axis > 5 deg, radius out of
-    the prior)."""
+    the band holds under ``track_share`` of ``expected`` (what the detection found in these vehicles'
+    clouds) or the refit strays (axis > 5 deg, radius out of the prior)."""
     model = memo.track
     sc = cfg.shape
     if model is None:
@@ -864,8 +885,8 @@ def _track(
     cand = _in_box(xyz, box_lo, box_hi)
     on = _on_surface(model, xyz[cand], origins[cand], floor)
     sel = cand[on]
-    if sel.size < sc.track_share * memo.tracked_points or sel.size < 30:
-        log.done("track", cand.size, sel.size, f"lost: {sel.size} points in the band, last {memo.tracked_points}")
+    if sel.size < sc.track_share * expected or sel.size < 30:
+        log.done("track", cand.size, sel.size, f"lost: {sel.size} points in the band, detected {expected}")
         memo.track = None
         return None, ""
     pick = sel if sel.size <= 1500 else np.random.default_rng(cfg.seed).choice(sel, 1500, replace=False)
@@ -880,12 +901,11 @@ def _track(
     # keep the full extent found by detection (a refit on part of the view may see less of it)
     on = _on_surface(refit, xyz[cand], origins[cand], floor)
     sel = cand[on]
-    memo.since_detect += 1
     memo.tracked += 1
     log.model = refit
     log.done("track", cand.size, sel.size, (
         f"tracked the last pipe: r {1000 * refit.radius:.1f} mm, {sel.size} points in its band "
-        f"(full detection every {sc.redetect_every} frames)"
+        f"(full detection every {sc.redetect_seconds:g} s of stamps)"
     ))  # fmt: skip
     return sel, ""
 

@@ -36,10 +36,19 @@ class Cylinder:
 
 
 def radial_distance(p: np.ndarray, c: np.ndarray, d: np.ndarray) -> np.ndarray:
-    """(N,) distance of (N, 3) points to the line through c along unit d."""
-    w = p - c
-    q = w - (w @ d)[:, None] * d
-    return np.sqrt(np.einsum("ij,ij->i", q, q))
+    """(N,) distance of (N, 3) points to the line through c along unit d.
+
+    Computed from the points' two coordinates across the axis (one (N, 3) x (3, 2) product): numpy's
+    element-wise loops over rows of three, as in ``w - (w @ d)[:, None] * d``, cost ~10x more."""
+    q = across(p, c, d)
+    return np.hypot(q[:, 0], q[:, 1])
+
+
+def across(p: np.ndarray, c: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """(N, 2) coordinates of (N, 3) points ``p`` relative to c along (e1, e2) of :func:`basis_perpendicular`."""
+    e1, e2 = basis_perpendicular(d)
+    B = np.column_stack([e1, e2])
+    return p @ B - c @ B
 
 
 def basis_perpendicular(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -69,17 +69,20 @@ def estimate_noise(
     return NoiseModel(max(float(np.median(ratio)), floor), r_ref, "local plane spread")
 
 
-def ray_ranges(c: np.ndarray, d: np.ndarray, r: float, o: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Where rays o + t u (each (N, 3), u unit) meet the cylinder (c, d, r): (t (N,), hit (N,) bool).
+def _frame(cyl_c: np.ndarray, d: np.ndarray, o: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Ray origins relative to c and ray directions, each (N, 3), in the cylinder's frame (e1, e2, d): two
+    (N, 3) x (3, 3) products, after which every quantity is a column (numpy's row-of-three loops are slow)."""
+    e1, e2 = basis_perpendicular(d)
+    B = np.column_stack([e1, e2, d])
+    return o @ B - cyl_c @ B, u @ B
 
-    Rays from outside take the near intersection, rays from inside (a camera in a bore) the far one. A ray
-    that misses gets the range of its closest approach to the axis and ``hit`` False."""
-    w = o - c
-    w = w - (w @ d)[:, None] * d
-    up = u - (u @ d)[:, None] * d
-    a = np.maximum(np.einsum("ij,ij->i", up, up), 1e-12)
-    b = np.einsum("ij,ij->i", w, up)
-    cc = np.einsum("ij,ij->i", w, w) - r * r
+
+def _ranges_in_frame(W: np.ndarray, U: np.ndarray, r: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`ray_ranges` with origins W and directions U already in the cylinder's frame."""
+    w1, w2, u1, u2 = W[:, 0], W[:, 1], U[:, 0], U[:, 1]
+    a = np.maximum(u1 * u1 + u2 * u2, 1e-12)
+    b = w1 * u1 + w2 * u2
+    cc = w1 * w1 + w2 * w2 - r * r
     disc = b * b - a * cc
     hit = disc >= 0
     root = np.sqrt(np.maximum(disc, 0.0))
@@ -87,13 +90,23 @@ def ray_ranges(c: np.ndarray, d: np.ndarray, r: float, o: np.ndarray, u: np.ndar
     return np.where(hit, t, -b / a), hit
 
 
+def ray_ranges(c: np.ndarray, d: np.ndarray, r: float, o: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Where rays o + t u (each (N, 3), u unit) meet the cylinder (c, d, r): (t (N,), hit (N,) bool).
+
+    Rays from outside take the near intersection, rays from inside (a camera in a bore) the far one. A ray
+    that misses gets the range of its closest approach to the axis and ``hit`` False."""
+    W, U = _frame(c, d, o, u)
+    return _ranges_in_frame(W, U, r)
+
+
 def ray_residuals(cyl: Cylinder, o: np.ndarray, u: np.ndarray, t_meas: np.ndarray) -> np.ndarray:
     """(N,) measured range minus the range where each ray meets ``cyl`` [m]; rays that miss it get the
     geometric distance of their point to the surface, tripled (they pull the surface out to meet them)."""
-    t, hit = ray_ranges(cyl.c, cyl.d, cyl.r, o, u)
+    W, U = _frame(cyl.c, cyl.d, o, u)
+    t, hit = _ranges_in_frame(W, U, cyl.r)
     if hit.all():
         return t_meas - t
-    geo = cyl.residuals(o + u * t_meas[:, None])
+    geo = np.hypot(W[:, 0] + U[:, 0] * t_meas, W[:, 1] + U[:, 1] * t_meas) - cyl.r
     return np.where(hit, t_meas - t, 3.0 * geo)
 
 
@@ -105,21 +118,21 @@ def ray_jacobian(cyl: Cylinder, o: np.ndarray, u: np.ndarray, t_meas: np.ndarray
     function theorem dt/dx = -(dF/dx) / (dF/dt), dF/dt = 2 q.u: tilt (q.e)(d.x) / (q.u), shift (q.e) / (q.u),
     radius r / (q.u), with x the hit point from c. The residual is t_meas - t, so J = -dt/dx. Rays that miss
     take the geometric residual's Jacobian, tripled like the residual."""
-    c, d, r = cyl.c, cyl.d, cyl.r
-    e1, e2 = basis_perpendicular(d)
-    t, hit = ray_ranges(c, d, r, o, u)
-    x = o - c + u * np.where(hit, t, t_meas)[:, None]  # the hit point (or the measured point, for a miss)
-    along = x @ d
-    q = x - along[:, None] * d
-    qe1, qe2 = q @ e1, q @ e2
+    r = cyl.r
+    W, U = _frame(cyl.c, cyl.d, o, u)
+    t, hit = _ranges_in_frame(W, U, r)
+    s = np.where(hit, t, t_meas)  # the hit point (or the measured point, for a miss)
+    u1, u2 = U[:, 0], U[:, 1]
+    qe1, qe2 = W[:, 0] + u1 * s, W[:, 1] + u2 * s
+    along = W[:, 2] + U[:, 2] * s
     J = np.empty((o.shape[0], 5))
-    qu = np.einsum("ij,ij->i", q, u)
+    qu = qe1 * u1 + qe2 * u2
     floor = 0.1 * r * np.where(qu < 0, -1.0, 1.0)
     inv = 1.0 / np.where(np.abs(qu) < 0.1 * r, floor, qu)  # grazing rays: bounded, they weigh little anyway
-    J[:, 0] = -qe1 * along * inv
-    J[:, 1] = -qe2 * along * inv
     J[:, 2] = -qe1 * inv
     J[:, 3] = -qe2 * inv
+    J[:, 0] = J[:, 2] * along
+    J[:, 1] = J[:, 3] * along
     J[:, 4] = -r * inv
     res = t_meas - t
     if not hit.all():
