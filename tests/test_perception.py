@@ -276,6 +276,28 @@ def test_a_stream_keeps_tracking_when_one_of_the_detecting_vehicles_falls_silent
     assert gamma.found and memo.tracked == 2 and not any(s.name == "track" for s in gamma.stages)
 
 
+def test_a_cloud_fused_again_while_tracking_reuses_its_points_near_the_pipe():
+    """Alpha's new frame fused with beta's unchanged one: beta's points near the pipe are taken from its last
+    frame, and the pipe is the one a fresh tracker finds from the same clouds."""
+    beta_pose = camera_pose((2.0, -2.3, 1.0), yaw=np.pi / 2, pitch=np.deg2rad(20))
+    beta = cloud("clean", "beta", beta_pose, stamp=2)
+    memo = SelectionMemo()
+    perceive_clouds([cloud("clean", "alpha", stamp=1), beta], memo=memo)
+    f2, f3 = frame("clean", 7), frame("clean", 8)
+    alpha2 = camera_cloud_message(f2, "alpha", f2.T_world_camera, f2.intrinsics, 3, 1)
+    alpha3 = camera_cloud_message(f3, "alpha", f3.T_world_camera, f3.intrinsics, 4, 2)
+    perceive_clouds([alpha2, beta], memo=memo)  # the first tracked frame takes each cloud's box points
+    second = perceive_clouds([alpha3, beta], memo=memo)
+    box = next(s for s in second.stages if s.name == "track box")
+    assert "1 cloud(s) as in their last frame" in box.note and memo.tracked == 2
+    fresh = SelectionMemo()
+    perceive_clouds([cloud("clean", "alpha", stamp=1), beta], memo=fresh)
+    perceive_clouds([alpha2, beta], memo=fresh)
+    fresh.near.pop("beta")  # beta's box points taken afresh
+    again = perceive_clouds([alpha3, beta], memo=fresh)
+    assert fresh.tracked == 2 and np.array_equal(again.points.xyz(), second.points.xyz())
+
+
 def test_a_stream_detects_again_when_its_stamps_pass_the_period():
     """Tracking lasts ``redetect_seconds`` of the clouds' own stamps (so a replay decides as the mission did);
     a later frame, or one stamped before the detection (a new stream), is detected in full."""

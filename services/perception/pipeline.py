@@ -656,6 +656,7 @@ class SelectionMemo:
     """
 
     by_vehicle: dict[str, _Selected] = field(default_factory=dict)
+    near: dict[str, _Near] = field(default_factory=dict)  # each vehicle's last cloud near the tracked pipe
     reused: int = 0
     track: PipeModel | None = None  # the last pipe found: the next frames look for it there first
     track_sources: tuple[str, ...] = ()  # the vehicles whose clouds it was found in
@@ -718,8 +719,13 @@ def perceive_clouds(
         last = memo.by_vehicle.get(cloud.vehicle) if memo is not None and isinstance(cloud, CameraCloud) else None
         if last is not None and _same_cloud(last.key, _memo_key(cloud)):
             memo_hits[i] = last
-    # decoded before any work, so a malformed message raises first (a remembered cloud was read before)
-    arrays = {i: _cloud_arrays(c) for i, c in enumerate(clouds) if i not in memo_hits}
+    # decoded before any work, so a malformed message raises first (a remembered cloud was read before);
+    # the float64 arrays of the per-point pass are made only when a full detection needs them
+    for i, c in enumerate(clouds):
+        if i not in memo_hits and isinstance(c, CameraCloud):
+            _cloud_view(c)
+        elif i not in memo_hits:
+            _cloud_arrays(c)  # raises: not a CameraCloud
     has_rgb = [{"red", "green", "blue"} <= set(c.points.field_names()) for c in clouds]
     log = _Log()
     parts_xyz, parts_rgb, parts_origin, parts_thin, reasons = [], [], [], [], []
@@ -743,7 +749,7 @@ def perceive_clouds(
                 for s in part.stages
             )
         else:
-            xyz_cam, rgb = arrays[i] if i in arrays else _cloud_arrays(cloud)
+            xyz_cam, rgb = _cloud_arrays(cloud)
             part = _select_world(cloud, xyz_cam, rgb, colour_used, cfg)
             part.key, part.colour_used = _memo_key(cloud), colour_used
             log.stages.extend(part.stages)
@@ -833,23 +839,23 @@ def _perceive_tracked(
     assert memo.track is not None
     log.start()
     lo, hi = _track_box(memo.track)
-    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-    xyz_parts, rgb_parts, origin_parts, n_in = [], [], [], 0
+    xyz_parts, rgb_parts, origin_parts, n_in, reused = [], [], [], 0, 0
     for cloud in clouds:
-        xyz_cam, records = _cloud_view(cloud)
-        n_in += xyz_cam.shape[0]
-        T = cloud.T_world_camera.to_matrix()
-        c_cam = (corners - T[:3, 3]) @ T[:3, :3]  # the box's corners in the camera frame
-        idx = _in_box(xyz_cam, c_cam.min(axis=0), c_cam.max(axis=0))  # NaN points fail every comparison
-        xyz_parts.append(_to_world(xyz_cam[idx], T))
-        if colour_used:
-            near = records[idx]
-            rgb_parts.append(np.column_stack([near["red"], near["green"], near["blue"]]).astype(np.uint8))
+        near = memo.near.get(cloud.vehicle)
+        fits = near is not None and _same_cloud(near.key, _memo_key(cloud)) and near.colour_used == colour_used
+        if near is None or not fits or (lo < near.lo).any() or (hi > near.hi).any():
+            near = _near_box(cloud, lo - _BOX_SLACK, hi + _BOX_SLACK, colour_used)
+            memo.near[cloud.vehicle] = near
         else:
-            rgb_parts.append(np.zeros((idx.size, 3), np.uint8))
-        origin_parts.append(np.broadcast_to(T[:3, 3], (idx.size, 3)))
+            reused += 1
+        n_in += near.n_in
+        xyz_parts.append(near.xyz)
+        rgb_parts.append(near.rgb)
+        origin_parts.append(np.broadcast_to(near.origin, near.xyz.shape))
     fused = np.concatenate(xyz_parts)
-    log.done("track box", n_in, fused.shape[0], "points near the tracked pipe, each cloud in its own frame")
+    note = "points near the tracked pipe, each cloud in its own frame"
+    note += f" ({reused} cloud(s) as in their last frame)" if reused else ""
+    log.done("track box", n_in, fused.shape[0], note)
     expected = sum(memo.tracked_points.get(c.vehicle, 0) for c in clouds)
     sel, _ = _track(fused, np.concatenate(origin_parts), cfg, memo, log, expected)
     if sel is None:
@@ -866,6 +872,43 @@ def _perceive_tracked(
         stages=tuple(log.stages),
         warnings=tuple(log.warnings),
     )
+
+
+_BOX_SLACK = 0.05  # [m] a cloud's box points are kept this much wider, so the next frames' boxes fit inside
+
+
+@dataclass
+class _Near:
+    """One cloud's points inside a world box around the tracked pipe (moved to the world), for reuse while
+    the same message is fused again and the pipe's box stays inside ``lo``-``hi``."""
+
+    key: tuple[object, ...]  # see _memo_key
+    colour_used: bool
+    lo: np.ndarray  # (3,) world box the points were taken from
+    hi: np.ndarray
+    xyz: np.ndarray  # (M, 3) world
+    rgb: np.ndarray  # (M, 3) uint8 (zeros without colours)
+    origin: np.ndarray  # (3,) the camera position
+    n_in: int  # points of the cloud
+
+
+def _near_box(cloud: CameraCloud, lo: np.ndarray, hi: np.ndarray, colour_used: bool) -> _Near:
+    """The cloud's points inside the world box [lo, hi], tested in the camera's own frame (against the box's
+    bounding box there, then in the world), so only those few are moved."""
+    xyz_cam, records = _cloud_view(cloud)
+    T = cloud.T_world_camera.to_matrix()
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    c_cam = (corners - T[:3, 3]) @ T[:3, :3]  # the box's corners in the camera frame
+    idx = _in_box(xyz_cam, c_cam.min(axis=0), c_cam.max(axis=0))  # NaN points fail every comparison
+    world = _to_world(xyz_cam[idx], T)
+    inside = _in_box(world, lo, hi)
+    idx, world = idx[inside], world[inside]
+    if colour_used:
+        rec = records[idx]
+        rgb = np.column_stack([rec["red"], rec["green"], rec["blue"]]).astype(np.uint8)
+    else:
+        rgb = np.zeros((idx.size, 3), np.uint8)
+    return _Near(_memo_key(cloud), colour_used, lo, hi, world, rgb, T[:3, 3].copy(), xyz_cam.shape[0])
 
 
 def _track(
@@ -898,9 +941,12 @@ def _track(
         log.done("track", cand.size, 0, f"lost: the refit turned or left the prior (r {1000 * refit.radius:.1f} mm)")
         memo.track = None
         return None, ""
-    # keep the full extent found by detection (a refit on part of the view may see less of it)
-    on = _on_surface(refit, xyz[cand], origins[cand], floor)
-    sel = cand[on]
+    # keep the full extent found by detection (a refit on part of the view may see less of it); the band is
+    # drawn again only if the refit moved the surface by more than a quarter of it anywhere in the box (the
+    # band is 3 sigma wide each side: a shift under 0.75 sigma moves only points in the tails across its edge)
+    if _surface_shift(model, refit, box_hi - box_lo) > 0.25 * max(model.inlier_band, floor):
+        on = _on_surface(refit, xyz[cand], origins[cand], floor)
+        sel = cand[on]
     memo.tracked += 1
     log.model = refit
     log.done("track", cand.size, sel.size, (
@@ -908,6 +954,16 @@ def _track(
         f"(full detection every {sc.redetect_seconds:g} s of stamps)"
     ))  # fmt: skip
     return sel, ""
+
+
+def _surface_shift(a: PipeModel, b: PipeModel, size: np.ndarray) -> float:
+    """A bound [m] on how far the surface of ``b`` lies from that of ``a`` within a box of diagonal ``size``
+    around them: radius change, plus the axis' shift, plus its turn times the box's diagonal."""
+    da, db = a.axis_direction.to_numpy(), b.axis_direction.to_numpy()
+    turn = float(np.linalg.norm(np.cross(da, db)))
+    w = b.axis_point.to_numpy() - a.axis_point.to_numpy()
+    shift = float(np.linalg.norm(w - (w @ da) * da))
+    return abs(b.radius - a.radius) + shift + turn * float(np.linalg.norm(size))
 
 
 def _refine_track(model: PipeModel, p: np.ndarray, o: np.ndarray) -> PipeModel:
