@@ -183,7 +183,7 @@ class ShapeConfig(BaseModel):
     )
     merge_gap: float = Field(default=1.0, ge=0, description="largest gap along the axis between pieces [m]")
     redetect_seconds: float = Field(
-        default=3.0,
+        default=10.0,
         ge=0,
         description="a stream of frames tracks the last pipe found (its band, refitted) and runs the full "
         "detection again once the clouds' stamps are this much newer than the detection's [s], when a vehicle "

@@ -947,13 +947,33 @@ def _track(
     if _surface_shift(model, refit, box_hi - box_lo) > 0.25 * max(model.inlier_band, floor):
         on = _on_surface(refit, xyz[cand], origins[cand], floor)
         sel = cand[on]
+    refit = _grown(refit, xyz[sel])
+    length = float(np.linalg.norm(refit.ends[1].to_numpy() - refit.ends[0].to_numpy()))
+    if length > 1.2 * cfg.prior.length[1]:
+        log.done("track", cand.size, 0, f"lost: the band grew to {length:.2f} m, beyond the length prior")
+        memo.track = None
+        return None, ""
     memo.tracked += 1
+    memo.track = refit
     log.model = refit
     log.done("track", cand.size, sel.size, (
         f"tracked the last pipe: r {1000 * refit.radius:.1f} mm, {sel.size} points in its band "
         f"(full detection every {sc.redetect_seconds:g} s of stamps)"
     ))  # fmt: skip
     return sel, ""
+
+
+def _grown(model: PipeModel, p: np.ndarray) -> PipeModel:
+    """The model's extent widened to the axial span (0.5th to 99.5th percentile) of its band's points ``p``
+    (N, 3) where they reach past its ends: a pipe coming into view is followed, 0.3 m per frame at most (the
+    track box), and never shrinks between detections (a subset of the views may see less of it)."""
+    c, d = model.axis_point.to_numpy(), model.axis_direction.to_numpy()
+    t_ends = [float((e.to_numpy() - c) @ d) for e in model.ends]
+    lo, hi = min(t_ends), max(t_ends)
+    if p.shape[0] >= 30:
+        a, b = np.percentile((p - c) @ d, [0.5, 99.5])
+        lo, hi = min(lo, float(a)), max(hi, float(b))
+    return model.model_copy(update={"ends": (Vector3.of(c + lo * d), Vector3.of(c + hi * d))})
 
 
 def _surface_shift(a: PipeModel, b: PipeModel, size: np.ndarray) -> float:
