@@ -15,7 +15,7 @@ from hypothesis.extra import numpy as hnp
 
 from agents.camera import Frame, camera_cloud_message, render_scenario
 from agents.scene import SCENARIOS, Label, camera_pose
-from schemas.geometry import Pose
+from schemas.geometry import Pose, Vector3
 from schemas.messages import CameraCloud
 from services.perception import stages as st
 from services.perception.cloud_io import load_cloud_file, save_cloud_file
@@ -296,6 +296,26 @@ def test_a_cloud_fused_again_while_tracking_reuses_its_points_near_the_pipe():
     fresh.near.pop("beta")  # beta's box points taken afresh
     again = perceive_clouds([alpha3, beta], memo=fresh)
     assert fresh.tracked == 2 and np.array_equal(again.points.xyz(), second.points.xyz())
+
+
+def test_a_tracked_pipe_grows_to_the_band_it_finds_past_its_ends():
+    """A pipe known shorter than what is in view (it came into view since the detection) is followed: its
+    extent grows to the band's points past its ends, 0.3 m per frame at most (the track box)."""
+    memo = SelectionMemo()
+    perceive_clouds([cloud("clean", "alpha", stamp=1)], memo=memo)
+    assert memo.track is not None
+    full = memo.track.ends
+    c, d = memo.track.axis_point.to_numpy(), memo.track.axis_direction.to_numpy()
+    t0, t1 = sorted(float((e.to_numpy() - c) @ d) for e in full)
+    short = (Vector3.of(c + (t0 + 0.2) * d), Vector3.of(c + (t1 - 0.2) * d))
+    memo.track = memo.track.model_copy(update={"ends": short})
+    f2 = frame("clean", 7)
+    perceive_clouds([camera_cloud_message(f2, "alpha", f2.T_world_camera, f2.intrinsics, 2, 1)], memo=memo)
+    assert memo.tracked == 1
+    c2, d2 = memo.track.axis_point.to_numpy(), memo.track.axis_direction.to_numpy()
+    u0, u1 = sorted(float((e.to_numpy() - c2) @ d2) for e in memo.track.ends)
+    assert (u1 - u0) > (t1 - t0) - 0.4 + 0.3  # grew by most of the 0.4 m cut
+    assert (u1 - u0) < (t1 - t0) + 0.05  # and not past what is there
 
 
 def test_a_stream_detects_again_when_its_stamps_pass_the_period():
