@@ -65,7 +65,13 @@ def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def smallest_eigenvectors(cov: np.ndarray) -> np.ndarray:
-    """(M, 3) unit eigenvectors of the smallest eigenvalue of (M, 3, 3) symmetric matrices, in closed form.
+    """(M, 3) unit eigenvectors of the smallest eigenvalue of (M, 3, 3) symmetric matrices, in closed form
+    (see :func:`smallest_eigen`)."""
+    return smallest_eigen(cov)[1]
+
+
+def smallest_eigen(cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(M,) smallest eigenvalues and (M, 3) their unit eigenvectors of (M, 3, 3) symmetric matrices.
 
     Eigenvalue by the trigonometric solution of the characteristic cubic; eigenvector as the largest cross
     product of two rows of (A - lambda I). Isotropic matrices give an arbitrary unit vector.
@@ -92,19 +98,29 @@ def smallest_eigenvectors(cov: np.ndarray) -> np.ndarray:
     v = cands[rows, best]
     n = norms[rows, best]
     v = np.where(n[:, None] > 1e-30, v / np.maximum(n, 1e-300)[:, None], np.array([0.0, 0.0, 1.0]))
-    return v
+    return np.maximum(lam, 0.0), v
 
 
 def knn_normals(p: np.ndarray, k: int, pool: np.ndarray | None = None, tree: cKDTree | None = None) -> np.ndarray:
     """(M, 3) unit normals (unoriented) of (M, 3) points by PCA of their k nearest neighbours in ``pool``
     (``tree`` over it, if built). A pool denser than the points keeps neighbourhoods small next to the radius.
     """
+    return knn_pca(p, k, pool, tree)[1]
+
+
+def knn_pca(
+    p: np.ndarray, k: int, pool: np.ndarray | None = None, tree: cKDTree | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """(M,) spread [m] about their best plane and (M, 3) unit normals of (M, 3) points, by PCA of their k
+    nearest neighbours in ``pool``: the spread is the root of the smallest covariance eigenvalue corrected
+    for the k - 3 degrees of freedom left (see :func:`services.planner.noise.local_plane_sigma`)."""
     pool = p if pool is None else pool
     k = min(k, pool.shape[0])
     _, idx = (tree if tree is not None else cKDTree(pool)).query(p, k=k)
     nb = pool[idx]  # (M, k, 3)
     nb = nb - nb.mean(axis=1, keepdims=True)
-    return smallest_eigenvectors(nb.transpose(0, 2, 1) @ nb)
+    lam, v = smallest_eigen(nb.transpose(0, 2, 1) @ nb)
+    return np.sqrt(lam / max(k - 3, 1)), v
 
 
 def msac_cost(

@@ -28,7 +28,7 @@ from services.planner.cylinder import (
     Cylinder,
     basis_perpendicular,
     circle_hypothesis,
-    knn_normals,
+    knn_pca,
     msac_cost,
     radial_distance,
     ransac_cylinder,
@@ -37,8 +37,8 @@ from services.planner.cylinder import (
 from services.planner.errors import PointArrayError
 from services.planner.noise import (
     NoiseModel,
-    estimate_noise,
     noise_from_ray_residuals,
+    noise_from_spread,
     ray_residuals,
     refine_along_rays,
 )
@@ -225,13 +225,13 @@ def _surface_model(
 
 
 def _robust_cylinder(
-    pool: np.ndarray, tree: cKDTree, config: PlannerConfig, rng: np.random.Generator, thr: float
+    pool: np.ndarray, normals: np.ndarray, config: PlannerConfig, rng: np.random.Generator, thr: float
 ) -> Cylinder | None:
-    """RANSAC on pool points with kNN normals (point-normal pairs plus a PCA-axis circle fit), a short local
-    refinement of the best few hypotheses, then two rounds of least squares on a larger prefix of the pool;
-    ``thr`` is the inlier band [m]."""
-    sample = pool[: config.ransac_points]
-    normals = knn_normals(sample, config.normal_neighbours, pool, tree)
+    """RANSAC on pool points with their kNN normals (point-normal pairs plus a PCA-axis circle fit; the
+    normals (M, 3) of the pool's first M points), a short local refinement of the best few hypotheses, then
+    two rounds of least squares on a larger prefix of the pool; ``thr`` is the inlier band [m]."""
+    sample = pool[: min(config.ransac_points, normals.shape[0])]
+    normals = normals[: sample.shape[0]]
     _, _, vecs = pca_axes(sample)
     pca = circle_hypothesis(sample, vecs[:, 0], thr)
     tops = ransac_cylinder(
@@ -323,7 +323,10 @@ def fit_detailed(
         return _empty(method, config, n, note, p), None
     tree = cKDTree(pool)
     ranges_sample = None if o_pool is None else np.linalg.norm(sample - o_pool[: sample.shape[0]], axis=1)
-    noise = estimate_noise(sample, pool, tree, config.normal_neighbours, ranges_sample, config.noise_floor)
+    # one kNN PCA for both the noise (the spread of the sample's neighbourhoods) and RANSAC's normals
+    m = max(config.sample_size, config.ransac_points)
+    spread_knn, normals = knn_pca(pool[:m], config.normal_neighbours, pool, tree)
+    noise = noise_from_spread(spread_knn[: sample.shape[0]], ranges_sample, config.noise_floor)
     band = inlier_band(noise, config)
     rayed = False
     if method == "pca":
@@ -334,7 +337,7 @@ def fit_detailed(
             "thesis PCA baseline: axis through the centroid, radius = mean distance",
         )
     else:
-        cyl = _robust_cylinder(pool, tree, config, rng, band)
+        cyl = _robust_cylinder(pool, normals, config, rng, band)
         if cyl is not None and o_pool is not None and config.ray_fit:
             sub = slice(0, config.refine_points)
             refined = _along_rays(cyl, pool[sub], o_pool[sub], noise, band, config)

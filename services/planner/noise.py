@@ -61,7 +61,11 @@ def estimate_noise(
 ) -> NoiseModel:
     """The noise model of (M, 3) sample points from their local plane spread; ``ranges`` (M,) from the ray
     origins make it range dependent. Never below ``floor`` [m] (quantisation of float32 clouds, say)."""
-    s = local_plane_sigma(p, pool, tree, k)
+    return noise_from_spread(local_plane_sigma(p, pool, tree, k), ranges, floor)
+
+
+def noise_from_spread(s: np.ndarray, ranges: np.ndarray | None, floor: float) -> NoiseModel:
+    """The noise model of points whose local plane spreads [m] are ``s`` (M,) (see :func:`estimate_noise`)."""
     if ranges is None:
         return NoiseModel(max(float(np.median(s)), floor), 0.0, "local plane spread")
     r_ref = float(np.median(ranges))
