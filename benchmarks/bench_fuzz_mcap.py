@@ -7,7 +7,7 @@ Foxglove views, a rejected message and a shed-frame marker; no compression, lz4 
 chunks) and, for one file in ten, the sample mission `recordings/short_pipe.mcap`. Each file gets one to three
 mutations, seeded: flipped bytes, a record's length or size field set to an extreme value, a cut, inserted or
 deleted bytes, a zeroed range, a chunk of another file spliced in. Every command runs in-process through
-`services.cli.main` under an alarm (a hang is a call still running after `--timeout` s). Counted: tracebacks
+`services.app.cli.main` under an alarm (a hang is a call still running after `--timeout` s). Counted: tracebacks
 (any exception escaping a command, or "Traceback" in its output), hangs, exit codes, and the process's peak RSS
 during each call (VmHWM, reset before each call through /proc/self/clear_refs).
 """
@@ -35,7 +35,8 @@ sys.path.insert(0, str(ROOT / "tests"))
 from factories import agent_state, camera_cloud, service_status  # noqa: E402
 
 from schemas import codec, topics  # noqa: E402
-from services import bus, cli  # noqa: E402
+from services import bus  # noqa: E402
+from services.app import cli  # noqa: E402
 from services.recorder import McapSink, RecordOptions  # noqa: E402
 from services.recordqueue import ShedMarker  # noqa: E402
 

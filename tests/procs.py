@@ -40,7 +40,7 @@ class Proc:
         self.name = name
         self.out_path = tmp / f"{name}.out"
         self.err_path = tmp / f"{name}.err"
-        cmd = [sys.executable, "-m", "services.cli", *args] if module else [sys.executable, *args]
+        cmd = [sys.executable, "-m", "services", *args] if module else [sys.executable, *args]
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
         with open(self.out_path, "wb") as out, open(self.err_path, "wb") as err:
             self.popen = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=out, stderr=err)  # the child keeps its copies

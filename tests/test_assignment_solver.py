@@ -341,7 +341,7 @@ def test_cli_assigns_from_files(default_scene, tmp_path, capsys):
     import argparse
 
     from schemas.codec import decode, encode
-    from services.assignment import cli
+    from services.app import assign as cli
 
     cands, _, reports = default_scene
     (tmp_path / "c.json").write_bytes(encode(cands))

@@ -20,7 +20,7 @@ def _demo(tmp_path: Path, scenario: str) -> tuple[subprocess.CompletedProcess[st
         [
             sys.executable,
             "-m",
-            "services.cli",
+            "services",
             "demo",
             "--scenario",
             scenario,

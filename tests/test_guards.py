@@ -11,7 +11,7 @@ import pytest
 
 from schemas import codec, topics
 from schemas.messages import MESSAGE_TYPES
-from services import cli
+from services.app import cli
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -50,7 +50,7 @@ def test_every_topic_has_a_model_with_a_json_schema_and_every_model_a_topic():
 
 def test_schemas_command_writes_every_schema(tmp_path):
     out = subprocess.run(
-        [sys.executable, "-m", "services.cli", "schemas", "--out", str(tmp_path)],
+        [sys.executable, "-m", "services", "schemas", "--out", str(tmp_path)],
         cwd=ROOT,
         capture_output=True,
         text=True,

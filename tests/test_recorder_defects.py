@@ -1,7 +1,7 @@
 """Issue 15's defects, each as the user met it: bad files through `info`, `replay` and `recover`, bad paths for
 `record`, an integer too large for MCAP. Every one ends in one clear line and a non-zero exit, never a traceback.
 
-These drive the commands in-process (``services.cli.main``) on real MCAP files written by the recorder's sink.
+These drive the commands in-process (``services.app.cli.main``) on real MCAP files written by the recorder's sink.
 """
 
 from __future__ import annotations
@@ -14,7 +14,8 @@ import pytest
 from factories import agent_state, service_status
 
 from schemas import codec, topics
-from services import bus, cli, mcapfile
+from services import bus, mcapfile
+from services.app import cli
 from services.recorder import McapSink, RecordOptions
 
 

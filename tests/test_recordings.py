@@ -38,7 +38,7 @@ def test_recording_replays_through_services_to_the_same_plan(path: Path, tmp_pat
     copy = here / path.name
     shutil.copyfile(path, copy)
     out = subprocess.run(
-        [sys.executable, "-m", "services.cli", "replay", str(copy), "--through-services", "--quiet"],
+        [sys.executable, "-m", "services", "replay", str(copy), "--through-services", "--quiet"],
         cwd=ROOT,
         env={**os.environ, "TMPDIR": str(scratch)},
         capture_output=True,

@@ -23,7 +23,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def exported(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, str]:
     out = tmp_path_factory.mktemp("ros2mcap") / "clean_ros2.mcap"
     run = subprocess.run(
-        [sys.executable, "-m", "services.cli", "export-ros2", str(ROOT / "recordings" / "clean.mcap"), str(out)],
+        [sys.executable, "-m", "services", "export-ros2", str(ROOT / "recordings" / "clean.mcap"), str(out)],
         cwd=ROOT, capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     assert run.returncode == 0, run.stderr

@@ -214,7 +214,7 @@ def test_only_the_vehicle_answers_reach_and_only_the_assignment_asks(secured: Se
 def test_real_mission_completes_secured(tmp_path: Path) -> None:
     out = tmp_path / "secure.mcap"
     proc = subprocess.run(
-        [sys.executable, "-m", "services.cli", "demo", "--secure", "--out", str(out), "--quiet", "--timeout", "240"],
+        [sys.executable, "-m", "services", "demo", "--secure", "--out", str(out), "--quiet", "--timeout", "240"],
         cwd=ROOT,
         capture_output=True,
         text=True,

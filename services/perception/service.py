@@ -150,6 +150,6 @@ def run(args: argparse.Namespace) -> int:
 if __name__ == "__main__":
     import sys
 
-    from services.cli import main as cli_main
+    from services.app.cli import main as cli_main
 
     sys.exit(cli_main([NAME, *sys.argv[1:]]))

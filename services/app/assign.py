@@ -1,9 +1,9 @@
 """``twingrasp assign CANDIDATES.json VEHICLES.toml``: assign grasps from files.
 
 CANDIDATES.json is the JSON of a GraspCandidates message; VEHICLES.toml the vehicles' ``[[vehicle]]`` tables
-(as ``agents/default_vehicles.toml``). The reach reports are computed in-process from the vehicle models: this
-file-based shell is the one place in ``services/assignment`` that imports ``agents`` (lazily, in ``run``); the
-service asks the live vehicles instead.
+(as ``agents/default_vehicles.toml``). The reach reports are computed in-process from the vehicle models, which
+is why this file-based shell lives in the composition layer; the assignment service asks the live vehicles
+instead.
 
 Exit codes: 0 optimal plan, 1 infeasible (the reasons are printed), 2 bad input (unreadable or invalid
 files, candidates a vehicle cannot place, solver error).
@@ -28,6 +28,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from agents.reach import reach_report
+    from agents.vehicle import VehicleModelError, load_vehicles
     from schemas.codec import DecodeError, decode, encode
     from schemas.messages import GraspCandidates
     from services.assignment import AssignmentError
@@ -39,12 +41,6 @@ def run(args: argparse.Namespace) -> int:
         candidates = decode(Path(args.candidates).read_bytes(), GraspCandidates)
     except (OSError, DecodeError, AssignmentError) as exc:
         print(f"twingrasp assign: {exc}", file=sys.stderr)
-        return 2
-    try:
-        from agents.reach import reach_report
-        from agents.vehicle import VehicleModelError, load_vehicles
-    except ImportError as exc:  # the vehicle models are a separate part of the distribution
-        print(f"twingrasp assign: the vehicle models are not available: {exc}", file=sys.stderr)
         return 2
     try:
         vehicles = load_vehicles(args.vehicles)

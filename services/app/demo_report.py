@@ -12,7 +12,7 @@ from services.assignment.report import plan_lines
 
 if TYPE_CHECKING:
     from agents.missions import Mission
-    from services.demo import Watch
+    from services.app.demo import Watch
 
 
 def pipe_errors(

@@ -206,7 +206,7 @@ def add_replay_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--through-services", action="store_true", help="re-run the camera clouds through the services")
     p.add_argument("--dry-run", action="store_true", help="read and check the file, say what would be published")
     p.add_argument("--ignore-crc", action="store_true", help="replay a file whose chunks fail their CRC check")
-    from services.regression import add_regression_arguments
+    from services.app.regression import add_regression_arguments
 
     add_regression_arguments(p)
     p.add_argument(
@@ -221,7 +221,7 @@ def add_replay_arguments(p: argparse.ArgumentParser) -> None:
 
 def run_replay(args: argparse.Namespace) -> int:
     if args.through_services:
-        from services.regression import run_regression
+        from services.app.regression import run_regression
 
         return run_regression(args)
     options = ReplayOptions(

@@ -22,7 +22,7 @@ import numpy as np
 from schemas import codec, topics
 from schemas.arrays import PackedPoints
 from schemas.messages import AssignmentStatus, CameraCloud, GraspAssignment, GraspCandidates, PipeCloud
-from services.children import Children, free_port
+from services.app.children import Children, free_port
 from services.mcapfile import RecordedMessage, RecordingError, info, read_messages
 from services.plancompare import TOLERANCES, compare_plans
 from services.runtime import Service

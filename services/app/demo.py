@@ -29,7 +29,7 @@ from schemas.messages import (
     ServiceStatus,
     TaskPhase,
 )
-from services.children import Children, free_port
+from services.app.children import Children, free_port
 from services.runtime import Service, install_stop_signals
 from services.settings import BusSettings
 
@@ -234,7 +234,7 @@ def run_mission(args: argparse.Namespace) -> int:
             for name in (*reversed(SERVICES), *vehicles, "recorder"):  # services first: no plan is withdrawn
                 children.stop(name)
             children.stop_all()
-    from services.demo_report import draw_png, summary
+    from services.app.demo_report import draw_png, summary
 
     png = out.with_suffix(".png")
     try:

@@ -27,7 +27,7 @@ class Children:
     def start(self, name: str, args: list[str]) -> None:
         with open(self.logdir / f"{name}.log", "wb") as log:
             self.procs[name] = subprocess.Popen(
-                [sys.executable, "-m", "services.cli", *args, *self.common], stdout=log, stderr=subprocess.STDOUT
+                [sys.executable, "-m", "services", *args, *self.common], stdout=log, stderr=subprocess.STDOUT
             )
 
     def kill(self, name: str) -> None:
