@@ -17,7 +17,6 @@ in a simulated tank the vehicle hovers at the same place relative to the tank's 
 
 from __future__ import annotations
 
-import argparse
 import hashlib
 import logging
 import threading
@@ -56,7 +55,7 @@ from schemas.messages import (
     TaskPhase,
 )
 from services.runtime import Service
-from services.settings import BusSettings, add_bus_arguments, settings_from_args
+from services.settings import BusSettings
 
 if TYPE_CHECKING:
     from agents.scene import Scenario
@@ -349,28 +348,3 @@ def main(settings: BusSettings, options: AgentOptions) -> None:
         agent.executor.stop()
         for t in threads:
             t.join(5.0)
-
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--name", required=True, help="vehicle name (a [[vehicle]] of the vehicle file)")
-    p.add_argument("--vehicles", type=Path, default=DEFAULT_VEHICLES_FILE, help="vehicle file (TOML)")
-    p.add_argument("--scenario", help="mission (name or TOML) whose tank the camera sees (default: no camera)")
-    p.add_argument("--camera-rate", type=float, default=2.0, help="camera frames per second (0: no camera)")
-    p.add_argument("--resolution", default="640x480", choices=("640x480", "1280x720"))
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--max-plan-age", type=float, default=10.0, help="refuse plans stamped longer ago than this [s]")
-    add_bus_arguments(p)
-
-
-def run(args: argparse.Namespace) -> int:
-    options = AgentOptions(
-        name=args.name,
-        vehicles_file=args.vehicles,
-        scenario=args.scenario,
-        camera_rate=args.camera_rate,
-        resolution=args.resolution,
-        seed=args.seed,
-        max_plan_age=args.max_plan_age,
-    )
-    main(settings_from_args(args), options)
-    return 0

@@ -23,8 +23,7 @@ from schemas.messages import (
     ServiceStatus,
     SolveRequest,
 )
-
-DEFAULT_PREFIX = "twingrasp"
+from schemas.prefix import DEFAULT_PREFIX
 
 
 @dataclass(frozen=True)

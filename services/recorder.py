@@ -34,7 +34,8 @@ from schemas import codec, topics
 from schemas.messages import Message
 from services import bus
 from services.errors import TwingraspError
-from services.recordqueue import DEFAULT_BUDGET, DEFAULT_MAX_LAG, SampleQueue, ShedMarker
+from services.recordoptions import COMPRESSION_NAMES, RecordOptions
+from services.recordqueue import SampleQueue, ShedMarker
 from services.settings import BusSettings
 from services.viz import FOXGLOVE_SCHEMAS, to_foxglove
 from services.writebehind import WriteBehindFile
@@ -43,8 +44,7 @@ __all__ = ["McapSink", "RecordOptions", "Recorder", "RecorderError", "WriteBehin
 
 log = logging.getLogger(__name__)
 
-COMPRESSIONS = {"none": CompressionType.NONE, "lz4": CompressionType.LZ4, "zstd": CompressionType.ZSTD}
-DEFAULT_COMPRESSION = "none"  # benchmarks/RESULTS.md: lz4 saves ~7% on clouds at half the speed
+COMPRESSIONS = {name: CompressionType[name.upper()] for name in COMPRESSION_NAMES}
 PROFILE = "twingrasp"
 REJECTED = "twingrasp.rejected"
 SHED = "twingrasp.shed"
@@ -61,23 +61,6 @@ def file_buffer_bytes(budget: int) -> int:
 
 class RecorderError(TwingraspError):
     """The recording cannot be written: a bad path, an existing file, a write error."""
-
-
-@dataclass(frozen=True)
-class RecordOptions:
-    out: Path
-    key_exprs: tuple[str, ...] = ()  # default: everything under the prefix
-    compression: str = DEFAULT_COMPRESSION
-    chunk_size: int = 4 * 1024 * 1024
-    flush_period: float = 0.25  # seconds between closing the open chunk (what a kill -9 can lose)
-    memory_budget: int = DEFAULT_BUDGET  # bytes: queued samples plus the file's write-behind buffer
-    max_lag: float = DEFAULT_MAX_LAG  # seconds the writer may fall behind before camera frames are shed
-    overwrite: bool = False  # replace an existing file (otherwise: RecorderError)
-    split_size: int | None = None  # bytes
-    split_duration: float | None = None  # seconds
-    metadata: tuple[tuple[str, str], ...] = ()  # extra mission metadata, e.g. (("mission", "clean"),)
-    viz: bool = True  # also write Foxglove views (services.viz) on <prefix>/viz/... channels
-    viz_rate: float = 5.0  # at most this many views a second per source key (plans: every one); 0: all
 
 
 @dataclass

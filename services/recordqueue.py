@@ -24,9 +24,8 @@ from collections import deque
 from dataclasses import dataclass, field
 
 from services.bus import RawSample
+from services.recordoptions import DEFAULT_BUDGET, DEFAULT_MAX_LAG
 
-DEFAULT_BUDGET = 512 * 2**20  # bytes
-DEFAULT_MAX_LAG = 0.3  # seconds
 MARKER_BYTES = 256  # what a shed marker is charged against the budget
 SPEED_SAMPLE_BYTES = 1 << 20  # the writer's speed is re-measured over every MiB it drains without pausing
 INITIAL_SECONDS_PER_BYTE = 1 / 200e6  # until measured: 200 MB/s

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from schemas.topics import DEFAULT_PREFIX
+from schemas.prefix import DEFAULT_PREFIX
 from services.errors import TwingraspError
 
 MAX_CONFIG_BYTES = 256 * 1024  # a Zenoh config is a few kB; anything larger is not one

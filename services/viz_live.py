@@ -16,12 +16,10 @@ The WebSocket binds to 127.0.0.1 unless ``--host`` says otherwise. foxglove-sdk 
 
 from __future__ import annotations
 
-import argparse
 import json
 import re
 import threading
 import time
-from pathlib import Path
 from typing import Any
 
 from schemas import codec, topics
@@ -29,8 +27,6 @@ from schemas.messages import AgentState, GraspAssignment, GraspCandidates, Messa
 from services.viz import FOXGLOVE_SCHEMAS, to_foxglove, viz_topic
 
 NAME = "viz_bridge"  # service name: its status is <prefix>/viz_bridge/status, apart from the viz/** topics
-DEFAULT_HOST = "127.0.0.1"
-DEFAULT_PORT = 8765
 RAW_TOPICS = (topics.PLAN, topics.STATUS, topics.STATE)  # also forwarded as they are
 LATCHED = ("pipe_cloud", "pipe_model", "candidates", "plan")  # rare messages, sent again for late clients
 
@@ -64,7 +60,7 @@ class LiveView:
             (topics.STATUS.wildcard(p), ServiceStatus, newest_per_key),
         ]
 
-    def start_server(self, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT) -> Any:
+    def start_server(self, host: str, port: int) -> Any:
         """Start the WebSocket server on this view's context; port 0 picks a free one (``server.port``)."""
         return self._foxglove.start_server(name=f"twingrasp {self.prefix}", host=host, port=port, context=self.context)
 
@@ -116,7 +112,7 @@ def bridge(svc: Any, view: LiveView, republish: float = 2.0) -> threading.Thread
     return resender
 
 
-def main(settings: Any, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, republish: float = 2.0) -> None:
+def main(settings: Any, host: str, port: int, republish: float = 2.0) -> None:
     from services.runtime import Service
 
     view = LiveView(settings.prefix)
@@ -233,31 +229,3 @@ def layout_document(prefix: str = topics.DEFAULT_PREFIX, vehicles: tuple[str, ..
             "splitPercentage": 65,
         },
     }
-
-
-# ---------------------------------------------------------------------------------------------------- CLI
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from services.settings import add_bus_arguments
-
-    parser.add_argument("--host", default=DEFAULT_HOST, help="WebSocket bind address (default %(default)s)")
-    parser.add_argument("--port", type=int, default=DEFAULT_PORT, help="WebSocket port, 0 = any free (%(default)s)")
-    parser.add_argument(
-        "--republish", type=float, default=2.0, help="resend the latest pipe/candidates/plan every N s, 0 = never"
-    )
-    parser.add_argument(
-        "--write-layout", type=Path, metavar="FILE", help="write the Foxglove layout for --prefix to FILE and exit"
-    )
-    add_bus_arguments(parser)
-
-
-def run(args: argparse.Namespace) -> int:
-    if args.write_layout is not None:
-        args.write_layout.write_text(json.dumps(layout_document(args.prefix), indent=2) + "\n")
-        print(f"twingrasp viz: wrote the layout for prefix {args.prefix!r} to {args.write_layout}")
-        return 0
-    from services.settings import settings_from_args
-
-    main(settings_from_args(args), args.host, args.port, args.republish)
-    return 0

@@ -25,8 +25,8 @@ def test_readme_opens_with_the_demo_and_test_commands_and_ci_runs_the_second():
 
 
 def test_every_command_is_installed_and_has_help(capsys):
-    assert set(cli.available_commands()) == set(cli.COMMANDS)
-    for name in cli.COMMANDS:
+    for name, command in cli.COMMANDS.items():
+        assert callable(command.runner()), name
         with pytest.raises(SystemExit) as exc:
             cli.main([name, "--help"])
         assert exc.value.code == 0, name

@@ -138,7 +138,7 @@ def test_the_layers_hold() -> None:
 
 def test_the_checker_sees_every_kind_of_import() -> None:
     imps = {i.target for i in imports_of(ROOT / "services" / "app" / "cli.py", ROOT)}
-    assert "agents.process" in imps  # a module name in the command table
+    assert "agents.agent_cli" in imps  # a module name in the command table
     assert any(_within(t, "services.app") for t in imps)
 
 

@@ -22,7 +22,7 @@ import pytest
 from schemas import topics
 from schemas.arrays import PackedPoints
 from schemas.messages import AssignmentStatus, GraspAssignment, PipeCloud
-from services import viz, viz_live
+from services import viz, viz_cli, viz_live
 
 PREFIX = "tgvizlive"
 ROOT = Path(__file__).resolve().parents[1]
@@ -198,10 +198,10 @@ def test_the_layout_shows_every_drawn_viz_topic() -> None:
 
 def test_write_layout_command(tmp_path: Path) -> None:
     parser = argparse.ArgumentParser()
-    viz_live.add_arguments(parser)
+    viz_cli.add_arguments(parser)
     args = parser.parse_args(["--write-layout", str(tmp_path / "l.json"), "--prefix", "tg-2"])
     assert args.host == "127.0.0.1"
-    assert viz_live.run(args) == 0
+    assert viz_cli.run(args) == 0
     doc = json.loads((tmp_path / "l.json").read_text())
     series = doc["configById"]["StateTransitions!status"]["paths"]
     assert series[0]["value"] == '"tg-2/assignment/plan".status'  # a '-' needs a quoted topic name

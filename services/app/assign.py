@@ -14,9 +14,10 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from schemas.messages import AssignmentStatus, GraspAssignment
-from services.assignment.report import plan_lines
+if TYPE_CHECKING:
+    from schemas.messages import GraspAssignment
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -31,7 +32,7 @@ def run(args: argparse.Namespace) -> int:
     from agents.reach import reach_report
     from agents.vehicle import VehicleModelError, load_vehicles
     from schemas.codec import DecodeError, decode, encode
-    from schemas.messages import GraspCandidates
+    from schemas.messages import AssignmentStatus, GraspCandidates
     from services.assignment import AssignmentError
     from services.assignment.config import AssignmentConfig, load_config
     from services.assignment.solver import solve
@@ -58,4 +59,6 @@ def run(args: argparse.Namespace) -> int:
 
 def summary(plan: GraspAssignment) -> str:
     """A few human-readable lines about a plan."""
+    from services.assignment.report import plan_lines
+
     return "\n".join(plan_lines(plan))

@@ -1,4 +1,7 @@
-"""The foundation's subcommands: router, record, info, replay, recover, schemas."""
+"""The foundation's subcommands: router, record, info, replay, recover, schemas.
+
+Each ``run_*`` imports what it runs; declaring the flags needs nothing heavier than the settings.
+"""
 
 from __future__ import annotations
 
@@ -7,15 +10,14 @@ import json
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from schemas import codec, topics
-from schemas.messages import MESSAGE_TYPES
-from services import mcapfile
-from services.recorder import COMPRESSIONS, DEFAULT_COMPRESSION, McapSink, Recorder, RecorderError, RecordOptions
-from services.recordqueue import DEFAULT_BUDGET, DEFAULT_MAX_LAG
-from services.replay import ReplayOptions, dry_run, replay
-from services.runtime import Service, install_stop_signals
-from services.settings import BusSettings, add_bus_arguments, settings_from_args
+from services.recordoptions import COMPRESSION_NAMES, DEFAULT_BUDGET, DEFAULT_COMPRESSION, DEFAULT_MAX_LAG
+from services.settings import add_bus_arguments, settings_from_args
+
+if TYPE_CHECKING:
+    from services.recorder import Recorder
+    from services.runtime import Service
 
 
 def _pair(text: str) -> tuple[str, str]:
@@ -46,7 +48,8 @@ def add_router_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run_router(args: argparse.Namespace) -> int:
-    from services.settings import BusConfigError, listen_endpoints, read_config_file
+    from services.runtime import Service
+    from services.settings import BusConfigError, BusSettings, listen_endpoints, read_config_file
 
     s = settings_from_args(args)
     try:
@@ -68,7 +71,7 @@ def run_router(args: argparse.Namespace) -> int:
 def add_record_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("out", type=Path, help="output MCAP file")
     p.add_argument("--topics", nargs="+", default=[], metavar="KEYEXPR", help="key expressions (default: prefix/**)")
-    p.add_argument("--compression", choices=sorted(COMPRESSIONS), default=DEFAULT_COMPRESSION)
+    p.add_argument("--compression", choices=sorted(COMPRESSION_NAMES), default=DEFAULT_COMPRESSION)
     p.add_argument("--chunk-size", type=_size, default=4_000_000, help="chunk size in bytes (default 4M)")
     p.add_argument("--split-size", type=_size, help="start a new file after this many bytes (e.g. 500M)")
     p.add_argument("--split-duration", type=float, help="start a new file after this many seconds")
@@ -99,6 +102,9 @@ def add_record_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run_record(args: argparse.Namespace) -> int:
+    from services.recorder import McapSink, Recorder, RecorderError, RecordOptions
+    from services.runtime import Service, install_stop_signals
+
     settings = settings_from_args(args)
     options = RecordOptions(
         out=args.out,
@@ -159,6 +165,8 @@ def run_record(args: argparse.Namespace) -> int:
 
 
 def _record_counters(svc: Service, recorder: Recorder, prefix: str) -> None:
+    from schemas import topics
+
     own = {topics.STATUS.key(prefix, service="recorder"), topics.ERROR.key(prefix, service="recorder")}
     svc.counters["recorded"] = sum(n for k, n in recorder.sink.counts.items() if k not in own)
     svc.counters["rejected_recorded"] = sum(recorder.sink.rejected.values())
@@ -176,6 +184,8 @@ def add_info_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run_info(args: argparse.Namespace) -> int:
+    from services import mcapfile
+
     try:
         d = mcapfile.info(args.file)
     except mcapfile.RecordingError as exc:
@@ -206,9 +216,7 @@ def add_replay_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--through-services", action="store_true", help="re-run the camera clouds through the services")
     p.add_argument("--dry-run", action="store_true", help="read and check the file, say what would be published")
     p.add_argument("--ignore-crc", action="store_true", help="replay a file whose chunks fail their CRC check")
-    from services.app.regression import add_regression_arguments
-
-    add_regression_arguments(p)
+    _add_regression_arguments(p)
     p.add_argument(
         "--wait-for",
         action="append",
@@ -219,11 +227,24 @@ def add_replay_arguments(p: argparse.ArgumentParser) -> None:
     add_bus_arguments(p)
 
 
+def _add_regression_arguments(p: argparse.ArgumentParser) -> None:
+    """``--through-services``' own flags (services/app/regression.py)."""
+    p.add_argument("--write", type=Path, help="record the replayed run to this MCAP file")
+    p.add_argument("--downsample", type=int, default=1, metavar="N", help="keep every N-th row/column of clouds")
+    p.add_argument("--max-clouds", type=int, metavar="N", help="replay only the last N camera clouds")
+    p.add_argument("--workdir", type=Path, help="where the services' logs go (default: a temporary folder, removed)")
+    p.add_argument("--quiet", action="store_true")
+
+
 def run_replay(args: argparse.Namespace) -> int:
     if args.through_services:
         from services.app.regression import run_regression
 
         return run_regression(args)
+    from services import mcapfile
+    from services.replay import ReplayOptions, dry_run, replay
+    from services.runtime import Service, install_stop_signals
+
     options = ReplayOptions(
         path=args.file,
         rate=args.rate,
@@ -275,6 +296,8 @@ def add_recover_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run_recover(args: argparse.Namespace) -> int:
+    from services import mcapfile
+
     try:
         report = mcapfile.recover(args.broken, args.fixed)
     except mcapfile.RecordingError as exc:
@@ -298,6 +321,9 @@ def add_schemas_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run_schemas(args: argparse.Namespace) -> int:
+    from schemas import codec
+    from schemas.messages import MESSAGE_TYPES
+
     args.out.mkdir(parents=True, exist_ok=True)
     for model in MESSAGE_TYPES:
         path = args.out / f"{model.SCHEMA}.json"

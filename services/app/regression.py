@@ -190,11 +190,3 @@ def _run(
 def _final(plans: list[GraspAssignment]) -> GraspAssignment | None:
     decided = [p for p in plans if p.status in (AssignmentStatus.OPTIMAL, AssignmentStatus.INFEASIBLE)]
     return decided[-1] if decided else (plans[-1] if plans else None)
-
-
-def add_regression_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--write", type=Path, help="record the replayed run to this MCAP file")
-    p.add_argument("--downsample", type=int, default=1, metavar="N", help="keep every N-th row/column of clouds")
-    p.add_argument("--max-clouds", type=int, metavar="N", help="replay only the last N camera clouds")
-    p.add_argument("--workdir", type=Path, help="where the services' logs go (default: a temporary folder, removed)")
-    p.add_argument("--quiet", action="store_true")

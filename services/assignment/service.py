@@ -13,10 +13,8 @@ seconds (``heartbeat.py``). When a vehicle of the plan stops being present the p
 
 from __future__ import annotations
 
-import argparse
 import threading
 import time
-from pathlib import Path
 
 from schemas import topics
 from schemas.messages import (
@@ -31,11 +29,11 @@ from schemas.messages import (
 from services import bus
 from services.assignment import InputError
 from services.assignment.answers import ReachRefused, take_answers
-from services.assignment.config import AssignmentConfig, load_config
+from services.assignment.config import AssignmentConfig
 from services.assignment.heartbeat import VehicleWatch
 from services.assignment.solver import solve
 from services.runtime import NewestWorker, Service
-from services.settings import BusSettings, add_bus_arguments, settings_from_args
+from services.settings import BusSettings
 
 NAME = "assignment"
 
@@ -242,23 +240,3 @@ def main(
         svc.own(node)  # closed before its publisher: owned later, closed earlier
         node.start()
         svc.run_until_stopped()
-
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--assignment-config", type=Path, help="assignment config (TOML or JSON)")
-    p.add_argument("--vehicles", nargs="+", metavar="NAME", help="vehicles the mission needs (overrides config)")
-    p.add_argument("--reach-timeout", type=float, default=15.0, help="deadline for the vehicles' reach answers [s]")
-    p.add_argument(
-        "--heartbeat", type=float, default=1.0, help="a vehicle whose state is not heard for this long is lost [s]"
-    )
-    add_bus_arguments(p)
-
-
-def run(args: argparse.Namespace) -> int:
-    config = load_config(args.assignment_config) if args.assignment_config else AssignmentConfig()
-    if args.vehicles:
-        config = config.model_copy(update={"expected_vehicles": tuple(args.vehicles)})
-    if args.heartbeat <= 0:
-        raise SystemExit(f"error: --heartbeat must be > 0 s, got {args.heartbeat}")
-    main(settings_from_args(args), config, args.reach_timeout, args.heartbeat)
-    return 0

@@ -5,9 +5,12 @@ from __future__ import annotations
 import argparse
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from schemas.geometry import Pose, Quaternion, Vector3
 from services.settings import BusSettings, add_bus_arguments, settings_from_args
+
+if TYPE_CHECKING:
+    from schemas.geometry import Pose
 
 
 def _assignment(text: str) -> tuple[str, str]:
@@ -25,6 +28,8 @@ def _camera(text: str) -> tuple[str, str]:
 
 
 def _pose(text: str) -> tuple[str, Pose]:
+    from schemas.geometry import Pose, Quaternion, Vector3  # only when the flag is given: --help stays light
+
     vehicle, value = _assignment(text)
     try:
         v = [float(x) for x in value.split(",")]
