@@ -13,11 +13,12 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from services.configfile import describe_validation, read_text_bounded
+from services.errors import TwingraspError
 
 MISSIONS_DIR = Path(__file__).with_name("missions")
 
 
-class MissionError(ValueError):
+class MissionError(TwingraspError, ValueError):
     """A mission file that cannot be used."""
 
 

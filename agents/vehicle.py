@@ -31,9 +31,10 @@ from agents.kinematics import JOINT_NAMES, Bravo7Kinematics, bravo7_chain, rpy_m
 from schemas.geometry import Pose
 from schemas.messages import ArmState
 from services.configfile import describe_validation, read_text_bounded
+from services.errors import TwingraspError
 
 
-class VehicleModelError(Exception):
+class VehicleModelError(TwingraspError):
     """Root of the vehicle-model errors (configuration, kinematics requests, reach queries)."""
 
 

@@ -15,6 +15,7 @@ from typing import Any, TypeVar
 
 import pydantic
 
+from schemas.errors import TwingraspError
 from schemas.messages import MESSAGE_TYPES, Message
 
 M = TypeVar("M", bound=Message)
@@ -23,7 +24,7 @@ ENCODING_PREFIX = "application/json"
 MODELS: dict[str, type[Message]] = {m.SCHEMA: m for m in MESSAGE_TYPES}
 
 
-class DecodeError(ValueError):
+class DecodeError(TwingraspError, ValueError):
     """Bytes that are not a valid twingrasp message. ``kind`` is the subclass name."""
 
     @property
@@ -169,8 +170,8 @@ def _classify(model: type[Message], exc: pydantic.ValidationError) -> DecodeErro
     return cls(f"{model.SCHEMA}: {shown}")
 
 
-class _NonFiniteLiteral(Exception):
-    pass
+class _NonFiniteLiteral(TwingraspError):
+    """A NaN or infinity literal met inside ``json.loads``; :func:`decode` turns it into :class:`NonFinite`."""
 
 
 def _reject_constant(name: str) -> float:

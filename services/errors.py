@@ -1,10 +1,10 @@
-"""The root of every error raised by twingrasp's services, and the bus's own errors."""
+"""The root of every error raised by twingrasp (defined in ``schemas.errors``), and the bus's own errors."""
 
 from __future__ import annotations
 
+from schemas.errors import TwingraspError
 
-class TwingraspError(Exception):
-    """Root of the services' exceptions."""
+__all__ = ["BusError", "RequestFailed", "RequestTimeout", "TwingraspError"]
 
 
 class BusError(TwingraspError):

@@ -10,7 +10,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from schemas.messages import AssignmentStatus, GraspAssignment, GraspCandidates, ReachReport
-from services.assignment import ConfigError
+from services.assignment import AssignmentConfigError
 from services.assignment.clearance import CapsuleArray, min_distance
 from services.assignment.config import AssignmentConfig, config_from_mapping, load_config
 from services.assignment.loads import ideal_support_fractions, load_shares, peak_bending
@@ -294,9 +294,9 @@ def test_config_loads_from_toml_and_json(tmp_path):
     assert cfg.expected_vehicles == ("alpha", "beta")
     (tmp_path / "b.json").write_text('{"min_clearance": 0.5}')
     assert load_config(tmp_path / "b.json").min_clearance == 0.5
-    with pytest.raises(ConfigError, match="min_clerance"):
+    with pytest.raises(AssignmentConfigError, match="min_clerance"):
         config_from_mapping({"min_clerance": 0.5})
-    with pytest.raises(ConfigError, match="min_grasp_separation"):
+    with pytest.raises(AssignmentConfigError, match="min_grasp_separation"):
         config_from_mapping({"min_grasp_separation": -1})
 
 

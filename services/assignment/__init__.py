@@ -6,8 +6,10 @@ ReachReports, so a vehicle of another kind joins without any change here.
 
 from __future__ import annotations
 
+from services.errors import TwingraspError
 
-class AssignmentError(Exception):
+
+class AssignmentError(TwingraspError):
     """Root of every error raised by the assignment core."""
 
 
@@ -15,7 +17,7 @@ class InputError(AssignmentError):
     """Candidates or reach reports that cannot be assigned as given (wrong frame, duplicate ids, ...)."""
 
 
-class ConfigError(AssignmentError):
+class AssignmentConfigError(AssignmentError):
     """An assignment configuration that cannot be loaded or contradicts itself."""
 
 

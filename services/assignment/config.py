@@ -10,7 +10,7 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from services.assignment import ConfigError
+from services.assignment import AssignmentConfigError
 from services.configfile import read_config, validate_config
 
 
@@ -81,8 +81,8 @@ class AssignmentConfig(BaseModel):
 
 def load_config(path: str | Path) -> AssignmentConfig:
     """Read a TOML or JSON file; settings may sit under ``[assignment]`` (see services/configfile.py)."""
-    return read_config(path, AssignmentConfig, "assignment", ConfigError)
+    return read_config(path, AssignmentConfig, "assignment", AssignmentConfigError)
 
 
 def config_from_mapping(data: Any, source: str = "<mapping>") -> AssignmentConfig:
-    return validate_config(data, AssignmentConfig, "assignment", ConfigError, source)
+    return validate_config(data, AssignmentConfig, "assignment", AssignmentConfigError, source)

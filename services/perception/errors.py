@@ -6,8 +6,10 @@ result with ``found=False`` and a reason. Only input that cannot be read as a po
 
 from __future__ import annotations
 
+from services.errors import TwingraspError
 
-class PerceptionError(Exception):
+
+class PerceptionError(TwingraspError):
     """Root of every perception error."""
 
 

@@ -6,8 +6,10 @@ with a :class:`~schemas.messages.GraspCandidates` holding no candidates and a ``
 
 from __future__ import annotations
 
+from services.errors import TwingraspError
 
-class PlannerError(Exception):
+
+class PlannerError(TwingraspError):
     """Root of every planner error."""
 
 
