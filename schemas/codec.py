@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import gc
 import json
-import math
 from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any, TypeVar
@@ -185,6 +184,3 @@ def json_schema(model: type[Message]) -> dict[str, Any]:
     schema["$id"] = f"twingrasp/{model.SCHEMA}/{model.VERSION}"
     return schema
 
-
-def is_finite(x: float) -> bool:
-    return math.isfinite(x)

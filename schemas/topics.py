@@ -87,7 +87,19 @@ def alive_key(prefix: str, name: str) -> str:
 
 
 def alive_wildcard(prefix: str) -> str:
+    """A key expression matching the liveliness token of every vehicle and service of the mission."""
     return f"{prefix}/*/alive"
+
+
+def alive_name(key: str, prefix: str) -> str | None:
+    """The vehicle or service whose liveliness token ``key`` is, or None when it is not one."""
+    m = re.fullmatch(re.escape(prefix) + r"/([^/]+)/alive", key)
+    return m.group(1) if m else None
+
+
+def mission_wildcard(prefix: str) -> str:
+    """A key expression matching every key of the mission (what the recorder records by default)."""
+    return f"{prefix}/**"
 
 
 def topic_for_key(key: str, prefix: str = DEFAULT_PREFIX) -> Topic | None:

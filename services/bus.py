@@ -17,7 +17,7 @@ from typing import Any, Generic, TypeVar
 
 import zenoh
 
-from schemas import codec
+from schemas import codec, topics
 from schemas.messages import Message
 from services.errors import RequestFailed, RequestTimeout
 from services.settings import BusSettings
@@ -373,11 +373,14 @@ class Liveliness:
         self._lock = threading.Lock()
         self._cond = threading.Condition(self._lock)
         self._on_change = on_change
-        self._sub = session.liveliness().declare_subscriber(f"{prefix}/*/alive", self._on_sample, history=True)
+        self._sub = session.liveliness().declare_subscriber(
+            topics.alive_wildcard(prefix), self._on_sample, history=True
+        )
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        key = str(sample.key_expr)
-        name = key[len(self._prefix) + 1 : -len("/alive")]
+        name = topics.alive_name(str(sample.key_expr), self._prefix)
+        if name is None:
+            return
         up = sample.kind == zenoh.SampleKind.PUT
         with self._cond:
             if up:

@@ -7,7 +7,6 @@ one line that says what is wrong and where.
 
 from __future__ import annotations
 
-import json
 import os
 import stat
 from collections import Counter
@@ -280,6 +279,3 @@ def _copy(rec: object, writer: Writer, ids: _Ids, report: RecoverReport) -> None
     elif isinstance(rec, Metadata) and rec.name != REJECTED:
         writer.add_metadata(rec.name, dict(rec.metadata))
 
-
-def metadata_json(d: dict[str, Any]) -> str:
-    return json.dumps(d, indent=2, sort_keys=True)

@@ -346,7 +346,7 @@ class Recorder:
             self._fail(self.sink.write_error)
         self._writer.start()
         self._flusher.start()
-        exprs = o.key_exprs or (f"{prefix}/**",)
+        exprs = o.key_exprs or (topics.mission_wildcard(prefix),)
         # A bounded channel, not a Python callback: zenoh-python runs callbacks from an unbounded queue of its own
         # (``Callback(indirect=True)``, the default), where samples would pile up unseen by the budget and the
         # lag policy. Full, this channel makes Zenoh wait (TCP then holds the rest); the receiver threads keep

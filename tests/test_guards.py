@@ -65,3 +65,14 @@ def test_schemas_command_writes_every_schema(tmp_path):
 def test_key_names_must_be_single_chunks():
     with pytest.raises(ValueError, match="single key chunk"):
         topics.CAMERA.key("p", vehicle="a/b")
+
+
+def test_liveliness_keys_come_from_the_registry():
+    key = topics.alive_key("tg/m1", "alpha")
+    assert key == "tg/m1/alpha/alive"
+    assert topics.alive_name(key, "tg/m1") == "alpha"
+    assert topics.alive_name("tg/m1/alpha/state", "tg/m1") is None
+    assert topics.alive_name("other/alpha/alive", "tg/m1") is None
+    assert topics.alive_name("tg/m1/a/b/alive", "tg/m1") is None
+    assert topics.alive_wildcard("tg/m1") == "tg/m1/*/alive"
+    assert topics.mission_wildcard("tg/m1") == "tg/m1/**"

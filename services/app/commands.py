@@ -102,6 +102,7 @@ def add_record_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run_record(args: argparse.Namespace) -> int:
+    from schemas import topics
     from services.recorder import McapSink, Recorder, RecorderError, RecordOptions
     from services.runtime import Service, install_stop_signals
 
@@ -135,7 +136,8 @@ def run_record(args: argparse.Namespace) -> int:
         try:
             svc.announce()
             install_stop_signals(svc.stop_event)
-            print(f"recording {', '.join(options.key_exprs or (settings.prefix + '/**',))} to {args.out}", flush=True)
+            exprs = options.key_exprs or (topics.mission_wildcard(settings.prefix),)
+            print(f"recording {', '.join(exprs)} to {args.out}", flush=True)
             deadline = None if args.duration is None else time.monotonic() + args.duration
             while not svc.stop_event.wait(0.5) and not recorder.failed.is_set():
                 _record_counters(svc, recorder, settings.prefix)

@@ -139,7 +139,7 @@ class LiveRos2Recorder:
         self.writer = Ros2McapWriter(path)
         self.translator = Translator(prefix, namespace)
         self.rejected = 0
-        self._sub = bus.Subscription(session, f"{prefix}/**", self._on, raw=True)
+        self._sub = bus.Subscription(session, topics.mission_wildcard(prefix), self._on, raw=True)
 
     def _on(self, key: str, sample: bus.RawSample) -> None:
         if topics.topic_for_key(key, self.translator.prefix) is None:
