@@ -194,13 +194,14 @@ def assignments(draw: st.DrawFn) -> GraspAssignment:
 
 @st.composite
 def pipe_clouds(draw: st.DrawFn) -> PipeCloud:
+    points = draw(packed())  # finite coordinates: a cloud with a point can be a found pipe
     return PipeCloud(
         stamp=draw(stamps),
         sources=("alpha",),
         source_stamps=(draw(stamps),),
-        found=draw(st.booleans()),
+        found=draw(st.booleans()) and points.count > 0,  # PipeCloud refuses found=true without a finite point
         reason=draw(st.text(max_size=30)),
-        points=draw(packed()),
+        points=points,
         stages=(StageReport(name="colour", points_in=10, points_out=3, seconds=draw(st.floats(0, 1))),),
     )
 
