@@ -24,7 +24,6 @@ from pathlib import Path
 
 import numpy as np
 from scipy.ndimage import binary_dilation
-from scipy.stats import qmc
 
 from agents.kinematics import Bravo7Kinematics
 
@@ -158,6 +157,8 @@ def build_reach_map(kin: Bravo7Kinematics, spec: ReachMapSpec | None = None) -> 
     hits = np.zeros(n_rho * n_h * m, dtype=bool)
     seeds = np.full((n_rho * n_h * m, 5), np.nan, dtype=np.float16)
     empty = ReachMap(spec, axis_point, h0, np.zeros((n_rho, n_h, m), bool), np.zeros((1, 1, 1, 5), np.float16))
+    from scipy.stats import qmc  # a second to import, and only a map build (not a cached map) needs it
+
     sobol = qmc.Sobol(d=4, scramble=True, seed=0)
     chunk = 1 << 16
     for _ in range((1 << spec.log2_samples) // chunk):
