@@ -79,22 +79,25 @@ def _targets(node: ast.AST, module: str, is_package: bool) -> list[str]:
     return []
 
 
+_IMPORTING = (ast.Import, ast.ImportFrom, ast.Call, ast.Constant)
+
+
 def imports_of(path: Path, root: Path) -> list[Import]:
     module = module_name(path, root)
     is_package = path.name == "__init__.py"
     tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
     found: list[Import] = []
 
-    def visit(node: ast.AST, entry: bool) -> None:
+    stack: list[tuple[ast.AST, bool]] = [(tree, path.name == "__main__.py")]
+    while stack:
+        node, entry = stack.pop()
+        if isinstance(node, _IMPORTING):
+            for target in _targets(node, module, is_package):
+                if target.split(".")[0] in PACKAGES:
+                    found.append(Import(module, target, getattr(node, "lineno", 0), entry))
         entry = entry or _is_main_guard(node)
-        for target in _targets(node, module, is_package):
-            if target.split(".")[0] in PACKAGES:
-                found.append(Import(module, target, getattr(node, "lineno", 0), entry))
-        for child in ast.iter_child_nodes(node):
-            visit(child, entry)
-
-    visit(tree, path.name == "__main__.py")
-    return list(dict.fromkeys(found))  # import_module("x") is seen as a call and as its string
+        stack.extend((child, entry) for child in ast.iter_child_nodes(node))
+    return sorted(dict.fromkeys(found), key=lambda i: i.line)  # import_module("x"): a call and its string
 
 
 def broken_rule(imp: Import) -> str | None:
