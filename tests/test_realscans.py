@@ -2,13 +2,15 @@
 reference cylinders of its README (radius within 3 mm, axis within 3 deg), with and without colour.
 
 The scans are not copied into the project: CI has ../shared next to the checkout, as the development machine
-does. A missing folder fails these tests loudly rather than skipping them.
+does; a checkout elsewhere (a git worktree) names the folder in ``$TWINGRASP_REALSCANS``. A missing folder fails
+these tests loudly rather than skipping them.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
@@ -25,7 +27,7 @@ from services.planner import cli as plan_cli
 from services.planner.config import PlannerConfig
 from services.planner.fit import fit_pipe
 
-REAL = Path(__file__).resolve().parents[2] / "shared" / "realscans"
+REAL = Path(os.environ.get("TWINGRASP_REALSCANS") or Path(__file__).resolve().parents[2] / "shared" / "realscans")
 UOIS = "612.937,613.173,322.549,248.158"  # uois_camera_params.json
 PRIMESENSE = "525,525,319.5,239.5"  # assumed (the README: not published)
 
@@ -107,6 +109,7 @@ def test_the_real_scans_are_here():
         assert (REAL / case.file).is_file(), case.file
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", CASES, ids=[c.name for c in CASES])
 def test_real_scan_is_found_and_fits_its_reference(case: Case):
     _, points, found = _segmented(case.name, case.colour)
@@ -118,6 +121,7 @@ def test_real_scan_is_found_and_fits_its_reference(case: Case):
     assert abs(dr) <= max_dr, f"{case.name}: radius {1000 * dr:+.1f} mm"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", [c for c in CASES if c.colour], ids=[c.name for c in CASES if c.colour])
 def test_real_scan_picks_the_same_object_without_colour(case: Case):
     _, with_colour, _ = _segmented(case.name, True)
@@ -149,6 +153,7 @@ def test_a_cloud_in_millimetres_scaled_by_the_flag_gives_the_same_fit(tmp_path):
     assert abs(dr) <= 0.003 and angle <= 3.0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", [CASES[0], CASES[2]], ids=["ply", "npy"])
 def test_perceive_and_plan_commands_on_real_scans(case: Case, tmp_path, capsys):
     rc = perceive_cli.run(_parser(perceive_cli.add_arguments).parse_args([*_args(case, True), "--json"]))
