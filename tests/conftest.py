@@ -1,16 +1,53 @@
-"""Shared fixtures: a real Zenoh router process on 127.0.0.1, sessions connected to it, CLI processes."""
+"""Shared fixtures: a real Zenoh router process on 127.0.0.1, sessions connected to it, CLI processes.
+
+A test that starts a process or opens a Zenoh session (its fixtures included) must be marked ``service``, so
+that ``pytest -m "not service and not slow"`` is the quick loop: an unmarked one fails when it tries.
+"""
 
 from __future__ import annotations
 
+import contextlib
+import subprocess
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+import zenoh
 from procs import Proc, free_port, wait_port
 
 from services import bus
 from services.settings import BusSettings
+
+
+@contextlib.contextmanager
+def _refusing_processes_and_sessions(item: pytest.Item) -> Iterator[None]:
+    if item.get_closest_marker("service") is not None:
+        yield
+        return
+
+    def refuse(what: str):  # type: ignore[no-untyped-def]
+        def refused(*_args: object, **_kwargs: object) -> None:
+            pytest.fail(f"{item.nodeid} {what}: mark it @pytest.mark.service", pytrace=False)
+
+        return refused
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(subprocess.Popen, "__init__", refuse("starts a process"))
+        mp.setattr(zenoh, "open", refuse("opens a Zenoh session"))
+        yield
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_setup(item: pytest.Item) -> Iterator[None]:
+    with _refusing_processes_and_sessions(item):
+        yield
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_call(item: pytest.Item) -> Iterator[None]:
+    with _refusing_processes_and_sessions(item):
+        yield
 
 
 @pytest.fixture

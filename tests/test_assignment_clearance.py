@@ -34,6 +34,7 @@ def brute(p1: np.ndarray, q1: np.ndarray, p2: np.ndarray, q2: np.ndarray, n: int
     return float(min(d.min(), np.linalg.norm(A[:, None] - B[None], axis=-1).min()))
 
 
+@pytest.mark.slow
 @settings(max_examples=150, deadline=None)
 @given(point, point, point, point, st.sampled_from(["general", "point1", "point2", "parallel", "both"]))
 def test_segment_distance_matches_brute_force(p1, q1, p2, q2, kind):

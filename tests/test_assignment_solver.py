@@ -101,6 +101,7 @@ def _agrees_with_oracle(cands, reports, cfg):
     return oracle.feasible
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("k", [2, 3, 4])
 def test_solver_matches_exhaustive_oracle(k):
     seen = []
@@ -115,6 +116,7 @@ def test_solver_matches_exhaustive_oracle(k):
     assert sum(seen) >= 5, f"only {sum(seen)} feasible instances of {len(seen)}: the property was barely exercised"
 
 
+@pytest.mark.slow
 def test_clearance_constraint_binds_and_is_respected():
     """Instances where the clearance-free optimum collides: the solver must pay to keep the vehicles apart."""
     binding = 0
@@ -133,6 +135,7 @@ def test_clearance_constraint_binds_and_is_respected():
     assert binding >= 3
 
 
+@pytest.mark.slow
 def test_large_instance_plan_is_valid_k2_and_k4():
     for layout, length in (((1, 1), 3.0), ((2, 2), 4.5)):
         cands, reports = make_instance(7, 300, layout, length=length, spacing=2.2)

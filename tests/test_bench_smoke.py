@@ -5,6 +5,8 @@ from __future__ import annotations
 import pytest
 from benchrun import quick
 
+pytestmark = pytest.mark.service  # each runs a benchmark script as a process
+
 
 def test_assignment():
     lines = quick("assignment").splitlines()
@@ -74,7 +76,6 @@ def test_recorder():
     assert "ratio of medians" in out
 
 
-@pytest.mark.service
 @pytest.mark.slow
 def test_mission():
     out = quick("mission", timeout=400)

@@ -219,6 +219,7 @@ ANY_MESSAGE = st.one_of(
 )
 
 
+@pytest.mark.slow
 @settings(max_examples=150, deadline=None)
 @given(ANY_MESSAGE)
 def test_every_model_round_trips_through_bytes(message):
@@ -277,6 +278,7 @@ def test_every_message_type_is_covered_by_a_strategy():
     assert covered == set(MESSAGE_TYPES)
 
 
+@pytest.mark.slow
 @settings(max_examples=100, deadline=None)
 @given(packed())
 def test_packed_points_round_trip_and_use_the_standard_alphabet(p):

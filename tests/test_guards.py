@@ -48,6 +48,7 @@ def test_every_topic_has_a_model_with_a_json_schema_and_every_model_a_topic():
     assert topics.topic_for_key("p/alpha/camera/other", "p") is None
 
 
+@pytest.mark.service
 def test_schemas_command_writes_every_schema(tmp_path):
     out = subprocess.run(
         [sys.executable, "-m", "services", "schemas", "--out", str(tmp_path)],
@@ -76,3 +77,12 @@ def test_liveliness_keys_come_from_the_registry():
     assert topics.alive_name("tg/m1/a/b/alive", "tg/m1") is None
     assert topics.alive_wildcard("tg/m1") == "tg/m1/*/alive"
     assert topics.mission_wildcard("tg/m1") == "tg/m1/**"
+
+
+def test_an_unmarked_test_can_neither_start_a_process_nor_open_a_session():
+    import zenoh
+
+    with pytest.raises(pytest.fail.Exception, match=r"starts a process: mark it @pytest.mark.service"):
+        subprocess.run([sys.executable, "-c", "pass"], check=False)
+    with pytest.raises(pytest.fail.Exception, match=r"opens a Zenoh session: mark it @pytest.mark.service"):
+        zenoh.open(zenoh.Config())

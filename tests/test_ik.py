@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -38,6 +39,7 @@ def test_round_trip_batch_of_random_reachable_poses() -> None:
     assert ok.mean() >= 0.98, f"success rate {ok.mean():.2f}"
 
 
+@pytest.mark.slow
 @settings(max_examples=15, deadline=None)
 @given(st.integers(0, 2**32 - 1))
 def test_round_trip_property(seed: int) -> None:

@@ -61,6 +61,7 @@ def test_segment_lengths() -> None:
     assert np.allclose(np.linalg.norm(F[:, 4, :3, 3] - F[:, 2, :3, 3], axis=1), 0.158, atol=5e-4)
 
 
+@pytest.mark.slow
 def test_largest_distances_match_facts() -> None:
     """The facts' 0.784 m / 0.883 m are distances from the shoulder's position at yaw 0 (a fixed point) over all
     configurations; in one configuration the shoulder-to-jaw-base distance is at most 0.692 m (0.791 m to the

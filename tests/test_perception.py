@@ -44,6 +44,7 @@ def evaluate(name: str, config: PerceptionConfig | None = None, seed: int = 0) -
 # ------------------------------------------------------------------------------------ accuracy (ground truth)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["clean", "turbid", "marine_snow", "occluded", "clutter"])
 @pytest.mark.parametrize("colour", [True, False], ids=["rgb", "xyz"])
 def test_pipe_precision_and_recall_targets(name: str, colour: bool):
@@ -55,17 +56,20 @@ def test_pipe_precision_and_recall_targets(name: str, colour: bool):
     assert rc >= 0.95, f"{name}: recall {rc:.4f}"
 
 
+@pytest.mark.slow
 def test_far_pipe_is_found():
     p, _, found = evaluate("far", seed=1)
     assert found and p >= 0.99, f"far: precision {p:.4f}"
 
 
+@pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason="known weak: at 4 m (depth sigma ~3 cm) the pipe splits into pieces")
 def test_far_pipe_recall():
     _, r, _ = evaluate("far", seed=1)
     assert r >= 0.9, f"far: recall {r:.4f}"
 
 
+@pytest.mark.slow
 def test_same_pipe_with_and_without_colour():
     f = frame("clutter", 0)
     a, b = segment(f.xyz, f.rgb), segment(f.xyz, None)
@@ -74,6 +78,7 @@ def test_same_pipe_with_and_without_colour():
     assert overlap > 0.98
 
 
+@pytest.mark.slow
 def test_occluded_pipe_pieces_are_merged():
     f = frame("occluded")
     r = segment(f.xyz, f.rgb)
@@ -83,6 +88,7 @@ def test_occluded_pipe_pieces_are_merged():
     assert np.ptp(along) > 2.0  # both sides of the post, not just one piece
 
 
+@pytest.mark.slow
 def test_without_the_pipe_the_red_clutter_pipe_is_the_only_cylinder():
     """Colour lowers the red pipe's score but cannot refuse a cylinder of the expected size on its own."""
     f = frame("no_pipe")
@@ -169,6 +175,7 @@ def test_malformed_arrays_raise(xyz, rgb, match):
     assert segment(*good()).found
 
 
+@pytest.mark.slow
 def test_huge_cloud_is_subsampled_with_a_warning():
     xyz, rgb = good()
     big_xyz, big_rgb = np.tile(xyz, (33, 1)), np.tile(rgb, (33, 1))  # 10.1 M points
@@ -203,6 +210,7 @@ def cloud(name: str, vehicle: str, T: np.ndarray | None = None, stamp: int = 1) 
     return camera_cloud_message(f, vehicle, f.T_world_camera, f.intrinsics, stamp=stamp, seq=0)
 
 
+@pytest.mark.slow
 def test_two_vehicle_clouds_fuse_in_world():
     beta_pose = camera_pose((2.0, -2.3, 1.0), yaw=np.pi / 2, pitch=np.deg2rad(20))  # from the west, looking east
     clouds = [cloud("clean", "alpha", stamp=5), cloud("clean", "beta", beta_pose, stamp=7)]
@@ -221,6 +229,7 @@ def test_two_vehicle_clouds_fuse_in_world():
     assert np.allclose(seen, [[0.0, 0.0, 1.0], [2.0, -2.3, 1.0]])
 
 
+@pytest.mark.slow
 def test_a_remembered_cloud_is_not_filtered_again_and_gives_the_same_pipe():
     beta_pose = camera_pose((2.0, -2.3, 1.0), yaw=np.pi / 2, pitch=np.deg2rad(20))
     alpha, beta = cloud("clean", "alpha", stamp=5), cloud("clean", "beta", beta_pose, stamp=7)
@@ -240,6 +249,7 @@ def test_a_remembered_cloud_is_not_filtered_again_and_gives_the_same_pipe():
     assert memo.reused == 2  # beta_next reused, the moved alpha filtered again
 
 
+@pytest.mark.slow
 def test_a_stream_tracks_the_pipe_and_detects_again_when_it_is_gone():
     from dataclasses import replace
 
@@ -260,6 +270,7 @@ def test_a_stream_tracks_the_pipe_and_detects_again_when_it_is_gone():
     assert any(s.name == "track" and s.note.startswith("lost") for s in gone.stages)
 
 
+@pytest.mark.slow
 def test_bad_cloud_next_to_a_good_one_is_reported_not_fatal():
     good_msg = cloud("clean", "alpha")
     n = good_msg.intrinsics.width * good_msg.intrinsics.height
@@ -424,6 +435,7 @@ def test_cloud_files_round_trip_and_errors(tmp_path):
         load_cloud_file(tmp_path / "x.las")
 
 
+@pytest.mark.slow
 def test_perceive_cli_on_a_simulated_frame(tmp_path, capsys):
     from agents import simulate_cli
     from services.perception import cli

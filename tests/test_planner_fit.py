@@ -216,6 +216,7 @@ def _rendered_pipe(name: str, seed: int, label: int, T_world_camera: np.ndarray 
     return xyz @ T[:3, :3].T + T[:3, 3], T[:3, 3]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["clean", "turbid"])
 def test_the_fit_along_the_rays_recovers_the_radius_of_a_rendered_pipe(name: str):
     """Depth noise along the rays (sigma ~1 cm at 2.2 m) pulls a geometric fit 4-9 mm short; along the rays

@@ -100,12 +100,14 @@ def test_segment_distance_matches_brute_force() -> None:
 # ----------------------------------------------------------------------------------------------- reach map
 
 
+@pytest.mark.slow
 def test_reach_map_keeps_every_fk_pose(rmap: ReachMap) -> None:
     """No false prunes on 5000 poses the arm reaches by construction (FK of random joints within limits)."""
     T = KIN.fk_batch(KIN.random_joints(np.random.default_rng(21), 5000))
     assert rmap.query(T).mean() == 1.0
 
 
+@pytest.mark.slow
 def test_reach_map_false_prune_rate_against_ik(rmap: ReachMap) -> None:
     """Random poses near the arm: of those IK solves, the map prunes none (and it does prune some others)."""
     rng = np.random.default_rng(22)
@@ -130,6 +132,7 @@ def test_reach_map_seeds_land_near_target(rmap: ReachMap) -> None:
     assert np.median(d) < 0.03  # a cell is 2.5 cm; seeds come from the same or a neighbouring cell
 
 
+@pytest.mark.slow
 def test_reach_map_cache_and_key(tmp_path: Path) -> None:
     spec = ReachMapSpec(log2_samples=16)
     m1 = load_or_build(KIN, spec, tmp_path)
@@ -279,6 +282,7 @@ def test_cli_writes_reports(tmp_path: Path, rmap: ReachMap, scene_candidates, ca
     assert isinstance(ArmConfig().kinematics(), Bravo7Kinematics)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("shift", [0.0003, 0.0008, 0.0015])
 def test_warm_started_answers_agree_with_cold_ones(scene_candidates, rmap, shift: float) -> None:  # type: ignore[no-untyped-def]
     """A ReachMemory answer for a slightly moved candidate set equals the cold answer, and costs less IK.

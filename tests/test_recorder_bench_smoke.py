@@ -8,6 +8,7 @@ import pytest
 from benchrun import quick
 
 
+@pytest.mark.service
 def test_fuzz_of_mutated_recordings_has_no_traceback_no_hang_and_bounded_memory():
     out = quick("fuzz_mcap", timeout=300)
     assert "fuzzed 25 mutated MCAP files" in out

@@ -17,6 +17,7 @@ from services.ros2 import rostypes
 from services.ros2.mcap_export import export_recording
 
 ROOT = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.service  # the fixture runs twingrasp export-ros2
 
 
 @pytest.fixture(scope="module")

@@ -69,6 +69,7 @@ def test_frame_layout_and_nan_where_no_point():
     assert {Label.PIPE, Label.WALL, Label.FLOOR, Label.SURFACE, Label.BAR} <= labels
 
 
+@pytest.mark.slow
 def test_render_is_deterministic_per_seed():
     a, b, c = frame("marine_snow", 0), render_scenario("marine_snow", seed=0), frame("marine_snow", 1)
     assert np.array_equal(a.label, b.label) and np.array_equal(a.rgb, b.rgb)
@@ -92,6 +93,7 @@ def test_pipe_points_lie_on_the_pipe_surface_in_world():
     assert np.all((normal * to_camera).sum(1) > 0)  # only the side facing the camera is seen
 
 
+@pytest.mark.slow
 def test_depth_noise_grows_with_range():
     sc = SCENARIOS["clean"]
     tank, intr = build_tank(sc), INTRINSICS["640x480"]
@@ -112,6 +114,7 @@ def test_colour_is_attenuated_red_first_with_range():
     assert ratio[1] < ratio[0] < 235 / 205  # red falls behind green, more at 4 m than at 2.2 m
 
 
+@pytest.mark.slow
 def test_turbid_water_hazes_and_limits_visibility():
     clean, turbid = frame("clean"), frame("turbid")
 
@@ -135,6 +138,7 @@ def test_marine_snow_is_bright_and_in_front_of_the_scene():
     assert np.median(snowy.rgb[snow].astype(int).sum(-1)) > np.median(clean.rgb[clean.valid].astype(int).sum(-1))
 
 
+@pytest.mark.slow
 def test_flying_pixels_sit_between_the_surfaces_of_a_depth_edge():
     sc = SCENARIOS["clean"]
     tank, intr = build_tank(sc), INTRINSICS["640x480"]
@@ -156,6 +160,7 @@ def test_grazing_surfaces_drop_out():
     assert (top == Label.NONE).mean() > 0.2
 
 
+@pytest.mark.slow
 def test_scenarios_differ_as_documented():
     pipe_px = {n: int((frame(n).label == Label.PIPE).sum()) for n in ("clean", "occluded", "far", "no_pipe")}
     assert pipe_px["no_pipe"] == 0

@@ -42,6 +42,7 @@ def stats(name: str, r: float | None = None) -> tuple[CloudStats, CloudStats]:
     return cloud_stats(s.frame, gt, s.label_true == Label.SNOW), cloud_stats(f, gt, f.label == Label.SNOW)
 
 
+@pytest.mark.slow
 def test_stereo_frame_is_the_products_frame_in_the_left_camera():
     s, _, gt = pair("clean")
     f = s.frame
@@ -65,6 +66,7 @@ def test_stereo_frame_is_the_products_frame_in_the_left_camera():
     assert abs(np.median(radial) - pipe.outer_diameter / 2) < 0.02
 
 
+@pytest.mark.slow
 def test_render_switch_and_determinism():
     a = render_scenario("clean", seed=0, camera="stereo")
     b, _, _ = pair("clean")
@@ -76,6 +78,7 @@ def test_render_switch_and_determinism():
         render_scenario("clean", camera="lidar")  # type: ignore[arg-type]
 
 
+@pytest.mark.slow
 def test_stereo_has_more_holes_than_the_fast_model():
     st, fa = stats("clean")
     assert fa.valid_share > 0.9
@@ -143,6 +146,7 @@ def test_pipe_coverage_falls_with_range_and_stays_usable_at_2_5_m():
     assert stats("clean", 4.0)[1].pipe_coverage > 0.9  # the fast model barely loses any
 
 
+@pytest.mark.slow
 def test_marine_snow_in_both_views():
     s, _, _ = pair("marine_snow")
     clean, _, _ = pair("clean")
@@ -156,6 +160,7 @@ def test_marine_snow_in_both_views():
     assert (s.label_true == Label.SNOW).sum() > 1000
 
 
+@pytest.mark.slow
 def test_scenario_at_range_moves_the_pipe_along_the_line_of_sight():
     sc = scenario_at_range("occluded", 3.0)
     base = SCENARIOS["occluded"]
