@@ -22,7 +22,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 
 from services.assignment.config import AssignmentConfig
 from services.assignment.solver import solve
-from services.assignment.synthetic import make_instance
+from services.testing.assignment_instances import make_instance
 
 CASES = {
     2: ((1, 1), 3.0, 1.0),

@@ -21,7 +21,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from services.planner import PlannerConfig, fit_pipe, plan
 from services.planner.candidates import candidate_set, contact_points
 from services.planner.fit import fit_detailed
-from services.planner.synthetic import half_visible_pipe, table_scan
+from services.testing.scans import half_visible_pipe, table_scan
 
 
 def _errors(pipe, truth) -> tuple[float, float, float, float]:

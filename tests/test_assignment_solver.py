@@ -14,10 +14,10 @@ from services.assignment import AssignmentConfigError
 from services.assignment.clearance import CapsuleArray, min_distance
 from services.assignment.config import AssignmentConfig, config_from_mapping, load_config
 from services.assignment.loads import ideal_support_fractions, load_shares, peak_bending
-from services.assignment.oracle import exhaustive
 from services.assignment.problem import build_problem
 from services.assignment.solver import solve
-from services.assignment.synthetic import make_instance
+from services.testing.assignment_instances import make_instance
+from services.testing.assignment_oracle import exhaustive
 
 LAYOUTS = {2: [(1, 1), (2,)], 3: [(1, 1, 1), (2, 1)], 4: [(2, 2), (1, 1, 1, 1)]}
 
@@ -210,7 +210,7 @@ def test_no_candidates():
 
 def test_vehicle_that_reaches_nothing():
     cands, reports = make_instance(0, 30, (1, 1))
-    from services.assignment.synthetic import make_report
+    from services.testing.assignment_instances import make_report
 
     far = make_report("beta", (2.0, -2.5, 1.0), cands)
     shoulder = far.arms[0].shoulder.to_numpy()

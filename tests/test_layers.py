@@ -7,6 +7,8 @@
 - ``agents`` imports ``schemas`` and the runtime, nothing else of ``services``.
 - ``services.app`` (the composition layer) may import anything; nothing below imports it, except a script's
   entry point (a ``__main__.py`` or an ``if __name__ == "__main__":`` block), which only runs as ``python -m``.
+- ``services.testing`` (inputs with known answers) is for the tests and the benchmarks: nothing of the product
+  imports it.
 
 Imports are read from the syntax tree: ``import`` and ``from ... import`` anywhere in a module (inside functions
 too, relative ones resolved), ``importlib.import_module("...")`` and ``__import__("...")`` with a literal name,
@@ -23,6 +25,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("schemas", "services", "agents")
 APP = "services.app"
+TESTING = "services.testing"
 RUNTIME = ("services.runtime", "services.bus", "services.errors", "services.configfile", "services.settings")
 _MODULE_STRING = re.compile(r"(?:schemas|services|agents)(?:\.[A-Za-z_]\w*)+")
 
@@ -103,6 +106,8 @@ def imports_of(path: Path, root: Path) -> list[Import]:
 def broken_rule(imp: Import) -> str | None:
     """Why this import crosses a layer, or None when it is allowed."""
     src, dst = imp.module, imp.target
+    if _within(dst, TESTING) and not _within(src, TESTING):
+        return "the product never imports the test inputs"
     if _within(src, APP):
         return None
     if _within(dst, APP) and not imp.entry_point:
@@ -168,11 +173,13 @@ def test_the_checker_finds_each_violation(tmp_path: Path) -> None:
             "services/bus.py": "from services.recorder import Recorder\n",
             "agents/f.py": "from services import recorder\n",
             "agents/g.py": "from services.assignment.solver import solve\n",
+            "services/app/h.py": "from services.testing.scans import half_visible_pipe\n",
         },
     )
     found = violations(tmp_path)
     assert [v.split(":")[0] for v in found] == [
         "schemas/a.py",
+        "services/app/h.py",
         "services/assignment/e.py",
         "services/b.py",
         "services/bus.py",
@@ -181,7 +188,7 @@ def test_the_checker_finds_each_violation(tmp_path: Path) -> None:
         "agents/f.py",
         "agents/g.py",
     ], found
-    assert "services.app.cli" in found[1]
+    assert "services.app.cli" in found[2]
 
 
 def test_the_checker_allows_what_the_layers_allow(tmp_path: Path) -> None:

@@ -32,8 +32,8 @@ from schemas.messages import (
     TaskPhase,
 )
 from services import bus, mcapfile
-from services.planner.synthetic import half_visible_pipe
 from services.settings import BusSettings
+from services.testing.scans import half_visible_pipe
 
 pytestmark = [pytest.mark.service, pytest.mark.slow]
 

@@ -19,7 +19,7 @@ from services.planner import PlannerConfig, PointArrayError, candidate_set, fit_
 from services.planner import cli as plan_cli
 from services.planner.candidates import ID_OFFSET, contact_points, reference_frame, surface_projection
 from services.planner.fit import fit_detailed
-from services.planner.synthetic import half_visible_pipe, table_scan, visible_box, write_organised_pcd
+from services.testing.scans import half_visible_pipe, table_scan, visible_box, write_organised_pcd
 
 CONFIG = PlannerConfig()
 WIDE_JAW = PlannerConfig(jaw_max_opening=0.2)  # lets the larger radii through to check their geometry

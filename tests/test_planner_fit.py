@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from schemas.messages import PipeModel, ShapeKind
 from services.planner import ConfigError, PlannerConfig, PointArrayError, fit_pipe
-from services.planner.synthetic import SyntheticPipe, half_visible_pipe, plane_patch, visible_box, visible_sphere
+from services.testing.scans import SyntheticPipe, half_visible_pipe, plane_patch, visible_box, visible_sphere
 
 CONFIG = PlannerConfig()
 
