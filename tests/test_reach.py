@@ -23,6 +23,7 @@ KIN = Bravo7Kinematics()
 
 @pytest.fixture(scope="module")
 def rmap(tmp_path_factory: pytest.TempPathFactory) -> ReachMap:
+    """The arm's full reach map, built afresh (seconds: every test that needs it is marked slow)."""
     return load_or_build(KIN, ReachMapSpec(), tmp_path_factory.mktemp("reachmap"))
 
 
@@ -124,6 +125,7 @@ def test_reach_map_false_prune_rate_against_ik(rmap: ReachMap) -> None:
     assert (~kept).sum() > 0.3 * len(T)  # it is not a map that keeps everything
 
 
+@pytest.mark.slow
 def test_reach_map_seeds_land_near_target(rmap: ReachMap) -> None:
     T = KIN.fk_batch(KIN.random_joints(np.random.default_rng(23), 300))
     seeds = rmap.seed(T)
@@ -151,6 +153,7 @@ def test_reach_map_cache_and_key(tmp_path: Path) -> None:
 # ---------------------------------------------------------------------------------------------- reach reports
 
 
+@pytest.mark.slow
 def test_default_scene_each_arm_reaches_its_load_sharing_point(rmap: ReachMap, scene_candidates) -> None:
     alpha, beta = default_vehicles()
     by_id = {c.id: c for c in scene_candidates.candidates}
@@ -175,6 +178,7 @@ def test_default_scene_each_arm_reaches_its_load_sharing_point(rmap: ReachMap, s
     assert gap >= 0.5
 
 
+@pytest.mark.slow
 def test_reported_joints_put_the_tool_on_the_grasp(rmap: ReachMap) -> None:
     alpha = default_vehicles()[0]
     cands = pipe_candidates(n_axial=9, end_margin=0.1, angles=(0.0, 0.5, -0.5))
@@ -201,6 +205,7 @@ def test_reported_joints_put_the_tool_on_the_grasp(rmap: ReachMap) -> None:
     assert n >= 3
 
 
+@pytest.mark.slow
 def test_map_pruning_changes_no_answer(rmap: ReachMap, scene_candidates) -> None:
     beta = default_vehicles()[1]
     with_map = reach_report(beta, scene_candidates, {"bravo": rmap}).arms[0].results
@@ -208,6 +213,7 @@ def test_map_pruning_changes_no_answer(rmap: ReachMap, scene_candidates) -> None
     assert [r.reachable for r in with_map] == [r.reachable for r in without]
 
 
+@pytest.mark.slow
 def test_frame_and_empty_candidates(rmap: ReachMap, scene_candidates) -> None:
     alpha = default_vehicles()[0]
     camera = scene_candidates.model_copy(update={"frame_id": "alpha/camera"})
@@ -218,6 +224,7 @@ def test_frame_and_empty_candidates(rmap: ReachMap, scene_candidates) -> None:
     assert report.arms[0].results == () and report.arms[0].reach > 0.8
 
 
+@pytest.mark.slow
 def test_self_collision_rejects_links_in_the_hull(rmap: ReachMap) -> None:
     """Grasps just ahead of the mount and 5 cm above it need the forearm inside the bottom hull."""
     alpha = default_vehicles()[0]
@@ -240,6 +247,7 @@ def _assignment(report_result, cand) -> ArmAssignment:
     )  # fmt: skip
 
 
+@pytest.mark.slow
 def test_execute_plan_steps(rmap: ReachMap, scene_candidates) -> None:
     alpha = default_vehicles()[0]
     res = next(r for r in reach_report(alpha, scene_candidates, {"bravo": rmap}).arms[0].results if r.reachable)
@@ -257,6 +265,7 @@ def test_execute_plan_steps(rmap: ReachMap, scene_candidates) -> None:
     assert last.position_error == pytest.approx(0.05, abs=2e-3)
 
 
+@pytest.mark.slow
 def test_cli_writes_reports(tmp_path: Path, rmap: ReachMap, scene_candidates, capsys) -> None:
     from agents import reach_cli
     from schemas.codec import decode, encode
