@@ -184,6 +184,10 @@ def test_service_status_errors_and_liveliness(router, prefix, pair):
             time.sleep(0.05)
         pub.close()
     assert alive.wait_for({"echo"}, 10, present=False)
+    # The subscription hands statuses over from its worker thread: the last one may still be on its way.
+    deadline = time.monotonic() + 5
+    while not (statuses and statuses[-1].state == ServiceState.STOPPING) and time.monotonic() < deadline:
+        time.sleep(0.05)
     assert reports[0].kind == "ValidationFailed" and "vehicle" in reports[0].detail
     assert statuses[-1].state == ServiceState.STOPPING
     up = [s for s in statuses if s.state != ServiceState.STOPPING]
