@@ -214,6 +214,7 @@ def test_simulate_cli_stereo_at_range(tmp_path, capsys):
     assert "no pipe" in capsys.readouterr().err
 
 
+@pytest.mark.service
 @pytest.mark.slow
 def test_bench_camera_quick_prints_both_tables():
     from benchrun import quick
