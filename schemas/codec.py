@@ -8,13 +8,13 @@ from __future__ import annotations
 
 import gc
 import json
-import math
 from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any, TypeVar
 
 import pydantic
 
+from schemas.errors import TwingraspError
 from schemas.messages import MESSAGE_TYPES, Message
 
 M = TypeVar("M", bound=Message)
@@ -23,7 +23,7 @@ ENCODING_PREFIX = "application/json"
 MODELS: dict[str, type[Message]] = {m.SCHEMA: m for m in MESSAGE_TYPES}
 
 
-class DecodeError(ValueError):
+class DecodeError(TwingraspError, ValueError):
     """Bytes that are not a valid twingrasp message. ``kind`` is the subclass name."""
 
     @property
@@ -169,8 +169,8 @@ def _classify(model: type[Message], exc: pydantic.ValidationError) -> DecodeErro
     return cls(f"{model.SCHEMA}: {shown}")
 
 
-class _NonFiniteLiteral(Exception):
-    pass
+class _NonFiniteLiteral(TwingraspError):
+    """A NaN or infinity literal met inside ``json.loads``; :func:`decode` turns it into :class:`NonFinite`."""
 
 
 def _reject_constant(name: str) -> float:
@@ -184,6 +184,3 @@ def json_schema(model: type[Message]) -> dict[str, Any]:
     schema["$id"] = f"twingrasp/{model.SCHEMA}/{model.VERSION}"
     return schema
 
-
-def is_finite(x: float) -> bool:
-    return math.isfinite(x)

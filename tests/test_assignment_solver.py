@@ -10,14 +10,14 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from schemas.messages import AssignmentStatus, GraspAssignment, GraspCandidates, ReachReport
-from services.assignment import ConfigError
+from services.assignment import AssignmentConfigError
 from services.assignment.clearance import CapsuleArray, min_distance
 from services.assignment.config import AssignmentConfig, config_from_mapping, load_config
 from services.assignment.loads import ideal_support_fractions, load_shares, peak_bending
-from services.assignment.oracle import exhaustive
 from services.assignment.problem import build_problem
 from services.assignment.solver import solve
-from services.assignment.synthetic import make_instance
+from services.testing.assignment_instances import make_instance
+from services.testing.assignment_oracle import exhaustive
 
 LAYOUTS = {2: [(1, 1), (2,)], 3: [(1, 1, 1), (2, 1)], 4: [(2, 2), (1, 1, 1, 1)]}
 
@@ -101,6 +101,7 @@ def _agrees_with_oracle(cands, reports, cfg):
     return oracle.feasible
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("k", [2, 3, 4])
 def test_solver_matches_exhaustive_oracle(k):
     seen = []
@@ -115,6 +116,7 @@ def test_solver_matches_exhaustive_oracle(k):
     assert sum(seen) >= 5, f"only {sum(seen)} feasible instances of {len(seen)}: the property was barely exercised"
 
 
+@pytest.mark.slow
 def test_clearance_constraint_binds_and_is_respected():
     """Instances where the clearance-free optimum collides: the solver must pay to keep the vehicles apart."""
     binding = 0
@@ -133,6 +135,7 @@ def test_clearance_constraint_binds_and_is_respected():
     assert binding >= 3
 
 
+@pytest.mark.slow
 def test_large_instance_plan_is_valid_k2_and_k4():
     for layout, length in (((1, 1), 3.0), ((2, 2), 4.5)):
         cands, reports = make_instance(7, 300, layout, length=length, spacing=2.2)
@@ -207,7 +210,7 @@ def test_no_candidates():
 
 def test_vehicle_that_reaches_nothing():
     cands, reports = make_instance(0, 30, (1, 1))
-    from services.assignment.synthetic import make_report
+    from services.testing.assignment_instances import make_report
 
     far = make_report("beta", (2.0, -2.5, 1.0), cands)
     shoulder = far.arms[0].shoulder.to_numpy()
@@ -294,9 +297,9 @@ def test_config_loads_from_toml_and_json(tmp_path):
     assert cfg.expected_vehicles == ("alpha", "beta")
     (tmp_path / "b.json").write_text('{"min_clearance": 0.5}')
     assert load_config(tmp_path / "b.json").min_clearance == 0.5
-    with pytest.raises(ConfigError, match="min_clerance"):
+    with pytest.raises(AssignmentConfigError, match="min_clerance"):
         config_from_mapping({"min_clerance": 0.5})
-    with pytest.raises(ConfigError, match="min_grasp_separation"):
+    with pytest.raises(AssignmentConfigError, match="min_grasp_separation"):
         config_from_mapping({"min_grasp_separation": -1})
 
 
@@ -341,7 +344,7 @@ def test_cli_assigns_from_files(default_scene, tmp_path, capsys):
     import argparse
 
     from schemas.codec import decode, encode
-    from services.assignment import cli
+    from services.app import assign as cli
 
     cands, _, reports = default_scene
     (tmp_path / "c.json").write_bytes(encode(cands))

@@ -194,13 +194,14 @@ def assignments(draw: st.DrawFn) -> GraspAssignment:
 
 @st.composite
 def pipe_clouds(draw: st.DrawFn) -> PipeCloud:
+    points = draw(packed())  # finite coordinates: a cloud with a point can be a found pipe
     return PipeCloud(
         stamp=draw(stamps),
         sources=("alpha",),
         source_stamps=(draw(stamps),),
-        found=draw(st.booleans()),
+        found=draw(st.booleans()) and points.count > 0,  # PipeCloud refuses found=true without a finite point
         reason=draw(st.text(max_size=30)),
-        points=draw(packed()),
+        points=points,
         stages=(StageReport(name="colour", points_in=10, points_out=3, seconds=draw(st.floats(0, 1))),),
     )
 
@@ -218,6 +219,7 @@ ANY_MESSAGE = st.one_of(
 )
 
 
+@pytest.mark.slow
 @settings(max_examples=150, deadline=None)
 @given(ANY_MESSAGE)
 def test_every_model_round_trips_through_bytes(message):
@@ -276,6 +278,7 @@ def test_every_message_type_is_covered_by_a_strategy():
     assert covered == set(MESSAGE_TYPES)
 
 
+@pytest.mark.slow
 @settings(max_examples=100, deadline=None)
 @given(packed())
 def test_packed_points_round_trip_and_use_the_standard_alphabet(p):

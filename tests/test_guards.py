@@ -11,7 +11,7 @@ import pytest
 
 from schemas import codec, topics
 from schemas.messages import MESSAGE_TYPES
-from services import cli
+from services.app import cli
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -25,8 +25,8 @@ def test_readme_opens_with_the_demo_and_test_commands_and_ci_runs_the_second():
 
 
 def test_every_command_is_installed_and_has_help(capsys):
-    assert set(cli.available_commands()) == set(cli.COMMANDS)
-    for name in cli.COMMANDS:
+    for name, command in cli.COMMANDS.items():
+        assert callable(command.runner()), name
         with pytest.raises(SystemExit) as exc:
             cli.main([name, "--help"])
         assert exc.value.code == 0, name
@@ -48,9 +48,10 @@ def test_every_topic_has_a_model_with_a_json_schema_and_every_model_a_topic():
     assert topics.topic_for_key("p/alpha/camera/other", "p") is None
 
 
+@pytest.mark.service
 def test_schemas_command_writes_every_schema(tmp_path):
     out = subprocess.run(
-        [sys.executable, "-m", "services.cli", "schemas", "--out", str(tmp_path)],
+        [sys.executable, "-m", "services", "schemas", "--out", str(tmp_path)],
         cwd=ROOT,
         capture_output=True,
         text=True,
@@ -65,3 +66,23 @@ def test_schemas_command_writes_every_schema(tmp_path):
 def test_key_names_must_be_single_chunks():
     with pytest.raises(ValueError, match="single key chunk"):
         topics.CAMERA.key("p", vehicle="a/b")
+
+
+def test_liveliness_keys_come_from_the_registry():
+    key = topics.alive_key("tg/m1", "alpha")
+    assert key == "tg/m1/alpha/alive"
+    assert topics.alive_name(key, "tg/m1") == "alpha"
+    assert topics.alive_name("tg/m1/alpha/state", "tg/m1") is None
+    assert topics.alive_name("other/alpha/alive", "tg/m1") is None
+    assert topics.alive_name("tg/m1/a/b/alive", "tg/m1") is None
+    assert topics.alive_wildcard("tg/m1") == "tg/m1/*/alive"
+    assert topics.mission_wildcard("tg/m1") == "tg/m1/**"
+
+
+def test_an_unmarked_test_can_neither_start_a_process_nor_open_a_session():
+    import zenoh
+
+    with pytest.raises(pytest.fail.Exception, match=r"starts a process: mark it @pytest.mark.service"):
+        subprocess.run([sys.executable, "-c", "pass"], check=False)
+    with pytest.raises(pytest.fail.Exception, match=r"opens a Zenoh session: mark it @pytest.mark.service"):
+        zenoh.open(zenoh.Config())

@@ -23,6 +23,7 @@ KIN = Bravo7Kinematics()
 
 @pytest.fixture(scope="module")
 def rmap(tmp_path_factory: pytest.TempPathFactory) -> ReachMap:
+    """The arm's full reach map, built afresh (seconds: every test that needs it is marked slow)."""
     return load_or_build(KIN, ReachMapSpec(), tmp_path_factory.mktemp("reachmap"))
 
 
@@ -100,12 +101,14 @@ def test_segment_distance_matches_brute_force() -> None:
 # ----------------------------------------------------------------------------------------------- reach map
 
 
+@pytest.mark.slow
 def test_reach_map_keeps_every_fk_pose(rmap: ReachMap) -> None:
     """No false prunes on 5000 poses the arm reaches by construction (FK of random joints within limits)."""
     T = KIN.fk_batch(KIN.random_joints(np.random.default_rng(21), 5000))
     assert rmap.query(T).mean() == 1.0
 
 
+@pytest.mark.slow
 def test_reach_map_false_prune_rate_against_ik(rmap: ReachMap) -> None:
     """Random poses near the arm: of those IK solves, the map prunes none (and it does prune some others)."""
     rng = np.random.default_rng(22)
@@ -122,6 +125,7 @@ def test_reach_map_false_prune_rate_against_ik(rmap: ReachMap) -> None:
     assert (~kept).sum() > 0.3 * len(T)  # it is not a map that keeps everything
 
 
+@pytest.mark.slow
 def test_reach_map_seeds_land_near_target(rmap: ReachMap) -> None:
     T = KIN.fk_batch(KIN.random_joints(np.random.default_rng(23), 300))
     seeds = rmap.seed(T)
@@ -130,6 +134,7 @@ def test_reach_map_seeds_land_near_target(rmap: ReachMap) -> None:
     assert np.median(d) < 0.03  # a cell is 2.5 cm; seeds come from the same or a neighbouring cell
 
 
+@pytest.mark.slow
 def test_reach_map_cache_and_key(tmp_path: Path) -> None:
     spec = ReachMapSpec(log2_samples=16)
     m1 = load_or_build(KIN, spec, tmp_path)
@@ -148,6 +153,7 @@ def test_reach_map_cache_and_key(tmp_path: Path) -> None:
 # ---------------------------------------------------------------------------------------------- reach reports
 
 
+@pytest.mark.slow
 def test_default_scene_each_arm_reaches_its_load_sharing_point(rmap: ReachMap, scene_candidates) -> None:
     alpha, beta = default_vehicles()
     by_id = {c.id: c for c in scene_candidates.candidates}
@@ -172,6 +178,7 @@ def test_default_scene_each_arm_reaches_its_load_sharing_point(rmap: ReachMap, s
     assert gap >= 0.5
 
 
+@pytest.mark.slow
 def test_reported_joints_put_the_tool_on_the_grasp(rmap: ReachMap) -> None:
     alpha = default_vehicles()[0]
     cands = pipe_candidates(n_axial=9, end_margin=0.1, angles=(0.0, 0.5, -0.5))
@@ -198,6 +205,7 @@ def test_reported_joints_put_the_tool_on_the_grasp(rmap: ReachMap) -> None:
     assert n >= 3
 
 
+@pytest.mark.slow
 def test_map_pruning_changes_no_answer(rmap: ReachMap, scene_candidates) -> None:
     beta = default_vehicles()[1]
     with_map = reach_report(beta, scene_candidates, {"bravo": rmap}).arms[0].results
@@ -205,6 +213,7 @@ def test_map_pruning_changes_no_answer(rmap: ReachMap, scene_candidates) -> None
     assert [r.reachable for r in with_map] == [r.reachable for r in without]
 
 
+@pytest.mark.slow
 def test_frame_and_empty_candidates(rmap: ReachMap, scene_candidates) -> None:
     alpha = default_vehicles()[0]
     camera = scene_candidates.model_copy(update={"frame_id": "alpha/camera"})
@@ -215,6 +224,7 @@ def test_frame_and_empty_candidates(rmap: ReachMap, scene_candidates) -> None:
     assert report.arms[0].results == () and report.arms[0].reach > 0.8
 
 
+@pytest.mark.slow
 def test_self_collision_rejects_links_in_the_hull(rmap: ReachMap) -> None:
     """Grasps just ahead of the mount and 5 cm above it need the forearm inside the bottom hull."""
     alpha = default_vehicles()[0]
@@ -237,6 +247,7 @@ def _assignment(report_result, cand) -> ArmAssignment:
     )  # fmt: skip
 
 
+@pytest.mark.slow
 def test_execute_plan_steps(rmap: ReachMap, scene_candidates) -> None:
     alpha = default_vehicles()[0]
     res = next(r for r in reach_report(alpha, scene_candidates, {"bravo": rmap}).arms[0].results if r.reachable)
@@ -254,6 +265,7 @@ def test_execute_plan_steps(rmap: ReachMap, scene_candidates) -> None:
     assert last.position_error == pytest.approx(0.05, abs=2e-3)
 
 
+@pytest.mark.slow
 def test_cli_writes_reports(tmp_path: Path, rmap: ReachMap, scene_candidates, capsys) -> None:
     from agents import reach_cli
     from schemas.codec import decode, encode
@@ -279,6 +291,7 @@ def test_cli_writes_reports(tmp_path: Path, rmap: ReachMap, scene_candidates, ca
     assert isinstance(ArmConfig().kinematics(), Bravo7Kinematics)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("shift", [0.0003, 0.0008, 0.0015])
 def test_warm_started_answers_agree_with_cold_ones(scene_candidates, rmap, shift: float) -> None:  # type: ignore[no-untyped-def]
     """A ReachMemory answer for a slightly moved candidate set equals the cold answer, and costs less IK.
