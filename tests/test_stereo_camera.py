@@ -108,6 +108,7 @@ def test_depth_error_grows_with_range_faster_than_the_noise_model():
     assert stereo[0] < 0.012  # but still usable near: about half a pixel of disparity at most
 
 
+@pytest.mark.slow
 def test_disparity_is_quantised_with_sub_pixel_bias():
     s, f, _ = pair("clean")
     on_grid, mid = disparity_quantisation(s.frame, FB)
@@ -119,6 +120,7 @@ def test_disparity_is_quantised_with_sub_pixel_bias():
     assert np.unique(z).size < 0.1 * z.size
 
 
+@pytest.mark.slow
 def test_depth_edges_fatten_and_thin_the_pipe_at_its_silhouette_only():
     """Background pixels just outside the pipe's silhouette take the pipe's depth (fattening), pipe pixels at the
     silhouette take the background's (thinning); inside the pipe neither happens. Both are labelled EDGE."""
