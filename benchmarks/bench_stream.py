@@ -127,7 +127,8 @@ def main(argv: list[str] | None = None) -> int:
         if a.baseline:
             runs.append(run_on(a.baseline.resolve(), frames_file, steps))
     print(f"two-vehicle stream, 640x480 clean tank, {steps} steps (the first frame of each vehicle left out)")
-    print(f"{'code':<32} {'decode ms':>10} {'perceive ms (median/p90/max)':>30} {'plan ms (median/p90)':>22} tracked r mm")
+    head = f"{'code':<32} {'decode ms':>10} {'perceive ms (median/p90/max)':>30} {'plan ms (median/p90)':>22}"
+    print(head + " tracked r mm")
     for r in runs:
         d, p, q = r["decode_ms"], r["perceive_ms"], r["plan_ms"]
         print(
