@@ -134,7 +134,7 @@ def main(argv: list[str] | None = None) -> int:
         root = str(r["root"])[-32:]
         print(
             f"{root:<32} {d['median']:10.1f} {p['median']:12.1f} / {p['p90']:6.1f} / {p['max']:6.0f} "  # type: ignore[index]
-            f"{q['median']:12.1f} / {q['p90']:6.1f} {str(r['tracked']):>7} {r['radius_mm_median']:.2f}"  # type: ignore[index]
+            f"{q['median']:12.1f} / {q['p90']:6.1f} {r['tracked']!s:>7} {r['radius_mm_median']:.2f}"  # type: ignore[index]
         )
     if len(runs) == 2:
         for key in ("perceive_ms", "plan_ms"):
