@@ -15,7 +15,9 @@ from __future__ import annotations
 
 import gc
 import logging
+import os
 import signal
+import sys
 import threading
 import time
 from collections import Counter
@@ -30,6 +32,33 @@ from services import bus
 from services.settings import BusSettings
 
 log = logging.getLogger(__name__)
+
+BUS_TEARDOWN_TIMEOUT = 10.0  # [s] the most a stopping service waits on the bus (a put, a session close)
+FORCED_EXIT_CODE = 70  # the exit code of a service whose bus teardown did not finish in time
+
+
+def _bounded(what: str, step: Callable[[], object]) -> None:
+    """Run a teardown step that waits on the bus, at most BUS_TEARDOWN_TIMEOUT: a Zenoh put or session
+    close can block (a peer that stopped reading, a link in trouble), and a service asked to stop must stop.
+    Past the deadline the process exits at once with FORCED_EXIT_CODE and says why on stderr."""
+    failed: list[BaseException] = []
+
+    def run() -> None:
+        try:
+            step()
+        except Exception as exc:  # logged below; the teardown goes on
+            failed.append(exc)
+
+    t = threading.Thread(target=run, name=what, daemon=True)
+    t.start()
+    t.join(BUS_TEARDOWN_TIMEOUT)
+    if t.is_alive():
+        msg = f"{what} did not finish within {BUS_TEARDOWN_TIMEOUT:g} s: exiting without waiting for it"
+        log.error(msg)
+        print(f"error: {msg}", file=sys.stderr, flush=True)
+        os._exit(FORCED_EXIT_CODE)
+    for exc in failed:
+        log.error("%s failed: %s", what, exc)
 M = TypeVar("M", bound=Message)
 T = TypeVar("T")
 
@@ -81,12 +110,15 @@ class Service:
     def __exit__(self, *exc: object) -> None:
         self.stop_event.set()
         self._status_thread.join(5.0)
-        self.publish_status(ServiceState.STOPPING)
-        for entity in reversed(self._entities):
+        _bounded(f"{self.name}: announcing STOPPING", lambda: self.publish_status(ServiceState.STOPPING))
+        for entity in reversed(self._entities):  # not bounded: the recorder drains its backlog here
             try:
                 entity.close()
             except Exception:  # keep closing the rest; the failure is logged
                 log.exception("%s: closing %r failed", self.name, entity)
+        _bounded(f"{self.name}: closing the bus session", self._close_bus)
+
+    def _close_bus(self) -> None:
         self._error_pub.close()
         self._status_pub.close()
         if self._token is not None:
