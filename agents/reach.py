@@ -202,7 +202,7 @@ class _Remembered:
 
 @dataclass
 class ReachMemory:
-    """Last answers per arm and candidate id, to warm-start the next query.
+    """Recent answers per arm and candidate id, to warm-start the next query.
 
     Between two camera frames the same candidate id moves by the fit's noise only (0.05-0.35 mm in the clean
     tank: the planner's stations sit on a fixed lattice along the axis). For a reachable answer the remembered
@@ -220,6 +220,17 @@ class ReachMemory:
     reused: int = 0  # unreachable answers reused
     verified: int = 0  # reachable answers kept after the FK check
     seeded: int = 0  # reachable answers that seeded IK
+    capacity: int = 4096  # answers kept per arm: those of the last few candidate sets, newest last
+
+    def remember(self, arm_name: str, answers: dict[int, _Remembered]) -> None:
+        """Keep ``answers`` as the newest, on top of earlier sets' answers for other ids (a half of the pipe
+        seen alone, then the other half, then both: each set's ids come back warm), at most ``capacity``."""
+        kept = self.arms.setdefault(arm_name, {})
+        for cid in answers:
+            kept.pop(cid, None)
+        kept.update(answers)
+        for cid in list(kept)[: max(0, len(kept) - self.capacity)]:
+            del kept[cid]
 
 
 def _moved_less(A: np.ndarray, B: np.ndarray, same_m: float, same_rad: float) -> np.ndarray:
@@ -409,7 +420,7 @@ def arm_reach(
                 )
             )
     if memory is not None:
-        memory.arms[arm.name] = {
+        answers = {
             cid: _Remembered(
                 T_g[i],
                 T_p[i],
@@ -421,6 +432,7 @@ def arm_reach(
             )
             for i, (cid, r) in enumerate(zip(ids, results, strict=True))
         }
+        memory.remember(arm.name, answers)
     reachable = [i for i, r in enumerate(results) if r.reachable]
     return ArmReach(
         arm=arm.name,

@@ -321,3 +321,27 @@ def test_warm_started_answers_agree_with_cold_ones(scene_candidates, rmap, shift
             p = (T_base @ by_id[k].T_frame_grasp.to_matrix())[:3, 3]
             err = float(np.linalg.norm(kin.fk(q)[:3, 3] - p))
             assert err <= 0.001 and abs(err - r.position_error) < 5e-5  # within tolerance, and reported as it is
+
+
+@pytest.mark.slow
+def test_the_memory_keeps_earlier_sets_so_alternating_halves_come_back_warm(scene_candidates, rmap) -> None:  # type: ignore[no-untyped-def]
+    """One half of the candidates asked, then the other half, then the first again (a pipe seen by one vehicle,
+    then the other): the third answer is recalled, not solved afresh, and equals the first."""
+    from agents.reach import ReachMemory
+
+    alpha = default_vehicles()[0]
+    cands = scene_candidates.candidates
+    first = scene_candidates.model_copy(update={"candidates": cands[: len(cands) // 2]})
+    second = scene_candidates.model_copy(update={"candidates": cands[len(cands) // 2 :]})
+    memory = ReachMemory()
+    a = reach_report(alpha, first, {"bravo": rmap}, memory=memory).arms[0].results
+    reach_report(alpha, second, {"bravo": rmap}, memory=memory)
+    recalled = memory.reused + memory.verified
+    again = reach_report(alpha, first, {"bravo": rmap}, memory=memory).arms[0].results
+    assert memory.reused + memory.verified - recalled == len(first.candidates)  # every answer from memory
+    assert [(r.candidate_id, r.reachable) for r in again] == [(r.candidate_id, r.reachable) for r in a]
+    assert len(memory.arms["bravo"]) == len(cands)
+    small = ReachMemory(capacity=len(second.candidates))
+    reach_report(alpha, first, {"bravo": rmap}, memory=small)
+    reach_report(alpha, second, {"bravo": rmap}, memory=small)
+    assert set(small.arms["bravo"]) == {c.id for c in second.candidates}  # the oldest answers go first
