@@ -278,19 +278,19 @@ def test_the_ray_refinement_survives_points_at_their_camera_and_degenerate_syste
         assert np.isfinite(out.c).all() and np.isfinite(out.d).all() and np.isfinite(out.r)
 
 
-def test_one_knn_pca_gives_the_noise_spread_and_the_normals_of_the_separate_estimates():
+def test_one_knn_pca_gives_the_noise_spread_and_the_normals_numpy_finds():
     from scipy.spatial import cKDTree
 
     from services.planner.cylinder import knn_pca
-    from services.planner.noise import local_plane_sigma
 
     rng = np.random.default_rng(4)
     t, phi = rng.uniform(-0.5, 0.5, 3000), rng.uniform(0, np.pi, 3000)
     pool = np.column_stack([t, 0.04 * np.cos(phi), 0.04 * np.sin(phi)]) + rng.normal(0, 0.002, (3000, 3))
     tree = cKDTree(pool)
     spread, normals = knn_pca(pool[:400], 20, pool, tree)
-    assert np.allclose(spread, local_plane_sigma(pool[:400], pool, tree, 20), rtol=1e-6, atol=1e-9)
     _, idx = tree.query(pool[:400], k=20)
     nb = pool[idx] - pool[idx].mean(axis=1, keepdims=True)
-    reference = np.linalg.eigh(nb.transpose(0, 2, 1) @ nb)[1][:, :, 0]  # numpy's eigenvector, smallest value
+    values, vectors = np.linalg.eigh(nb.transpose(0, 2, 1) @ nb)  # numpy's, smallest first
+    assert np.allclose(spread, np.sqrt(np.maximum(values[:, 0], 0.0) / 17), rtol=1e-6, atol=1e-9)
+    reference = vectors[:, :, 0]
     assert np.allclose(np.abs(np.einsum("ij,ij->i", normals, reference)), 1.0, atol=1e-6)

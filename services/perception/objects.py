@@ -156,16 +156,9 @@ def colour_factor(share: float, weight: float) -> float:
     return 1.0 + weight * (2.0 * evidence - 1.0)
 
 
-def surface_band(model: PipeModel, xyz: np.ndarray, origins: np.ndarray | None, floor: float) -> np.ndarray:
-    """(N,) inlier band [m] of (N, 3) points: the model's band, grown with range squared from its noise range
-    when the sensor positions are known, never below ``floor``."""
-    if origins is not None and model.noise_range > 0:
-        return band_at(model, np.linalg.norm(xyz - origins, axis=1), floor)
-    return np.full(xyz.shape[0], max(model.inlier_band, floor))
-
-
 def band_at(model: PipeModel, ranges: np.ndarray, floor: float) -> np.ndarray:
-    """(N,) inlier band [m] at (N,) ranges from the sensor (see :func:`surface_band`)."""
+    """(N,) inlier band [m] of points at (N,) ranges from their sensor: the model's band, grown with range
+    squared from its noise range (constant without one), never below ``floor``."""
     if model.noise_range > 0:
         return np.maximum(model.inlier_band * (ranges / model.noise_range) ** 2, floor)
     return np.full(ranges.shape[0], max(model.inlier_band, floor))

@@ -422,7 +422,7 @@ def _on_surface(model: PipeModel, p: np.ndarray, o: np.ndarray | None, floor: fl
     positions ``o`` are known (a point beside the pipe whose ray misses it is not on it)."""
     cyl = Cylinder(model.axis_point.to_numpy(), model.axis_direction.to_numpy(), model.radius)
     if o is None:
-        return np.abs(cyl.residuals(p)) < objects.surface_band(model, p, None, floor)
+        return np.abs(cyl.residuals(p)) < max(model.inlier_band, floor)
     v = p - o
     rng_m = np.sqrt(np.einsum("ij,ij->i", v, v))
     band = objects.band_at(model, rng_m, floor)
@@ -616,17 +616,19 @@ def _colour_stage(rgb: np.ndarray | None, cfg: PerceptionConfig, log: _Log) -> n
     return mask
 
 
-def _cloud_arrays(cloud: object) -> tuple[np.ndarray, np.ndarray | None]:
-    if not isinstance(cloud, CameraCloud):
-        raise MalformedCloudError(f"perceive_clouds takes CameraCloud messages, got {type(cloud).__name__}")
+def _cloud_arrays(cloud: CameraCloud) -> tuple[np.ndarray, np.ndarray | None]:
+    """(N, 3) float64 camera-frame positions and (N, 3) uint8 colours or None (after :func:`_cloud_view`)."""
     try:
         return cloud.points.xyz(), cloud.points.rgb()
     except (KeyError, ValueError) as exc:
         raise MalformedCloudError(f"cloud from {cloud.vehicle!r} has unreadable points: {exc}") from exc
 
 
-def _cloud_view(cloud: CameraCloud) -> tuple[np.ndarray, np.ndarray]:
-    """(N, 3) float32 camera-frame positions (a view of the decoded message, no copy) and its records."""
+def _cloud_view(cloud: object) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 3) float32 camera-frame positions (a view of the decoded message, no copy) and its records;
+    raises MalformedCloudError for anything but a readable CameraCloud."""
+    if not isinstance(cloud, CameraCloud):
+        raise MalformedCloudError(f"perceive_clouds takes CameraCloud messages, got {type(cloud).__name__}")
     try:
         return cloud.points.xyz32(), cloud.points.to_records()
     except (KeyError, ValueError) as exc:
@@ -722,10 +724,8 @@ def perceive_clouds(
     # decoded before any work, so a malformed message raises first (a remembered cloud was read before);
     # the float64 arrays of the per-point pass are made only when a full detection needs them
     for i, c in enumerate(clouds):
-        if i not in memo_hits and isinstance(c, CameraCloud):
+        if i not in memo_hits:
             _cloud_view(c)
-        elif i not in memo_hits:
-            _cloud_arrays(c)  # raises: not a CameraCloud
     has_rgb = [{"red", "green", "blue"} <= set(c.points.field_names()) for c in clouds]
     log = _Log()
     parts_xyz, parts_rgb, parts_origin, parts_thin, reasons = [], [], [], [], []
@@ -777,7 +777,7 @@ def perceive_clouds(
         origins = np.concatenate(parts_origin)
         colour = _colour_stage(np.concatenate(parts_rgb) if colour_used else None, cfg, log)
         sel, why = _geometry(fused, origins, colour, cfg, log, np.concatenate(parts_thin))
-        part_of = np.concatenate([np.full(x.shape[0], i, dtype=np.uint8) for i, x in enumerate(parts_xyz)])
+        part_of = _part_index(parts_xyz)
         if memo is not None:
             memo.track = log.model if not why else None
             memo.detected_stamp = max(c.stamp for c in clouds)
@@ -811,6 +811,11 @@ def perceive_clouds(
     )
 
 
+def _part_index(parts: list[np.ndarray]) -> np.ndarray:
+    """(sum N_i,) uint8: for each row of the concatenated (N_i, 3) parts, the index of the part it came from."""
+    return np.concatenate([np.full(x.shape[0], i, dtype=np.uint8) for i, x in enumerate(parts)])
+
+
 def _tracking_due(memo: SelectionMemo, cfg: PerceptionConfig, newest: int) -> bool:
     """A pipe to track, and not yet time for the periodic full detection: the clouds' newest stamp
     ``newest`` [ns] within ``redetect_seconds`` after the detection's (stamps, not the clock, so a replay
@@ -834,8 +839,8 @@ def _perceive_tracked(
 ) -> PipeCloud | None:
     """The stream's fast path: each cloud's points inside the tracked pipe's box (tested in the camera's own
     frame, so only those are moved to the world), then :func:`_track`. None when tracking fails (the full
-    detection runs instead). Only for the same vehicles' clouds as the detection: a vehicle that joins may see
-    another stretch of the pipe, so its first cloud is detected in full."""
+    detection runs instead). Only for vehicles that were in the detection: one that joins may see another
+    stretch of the pipe, so its first cloud is detected in full."""
     assert memo.track is not None
     log.start()
     lo, hi = _track_box(memo.track)
@@ -860,7 +865,7 @@ def _perceive_tracked(
     sel, _ = _track(fused, np.concatenate(origin_parts), cfg, memo, log, expected)
     if sel is None:
         return None
-    source = np.concatenate([np.full(x.shape[0], i, dtype=np.uint8) for i, x in enumerate(xyz_parts)])[sel]
+    source = _part_index(xyz_parts)[sel]
     colours = np.concatenate(rgb_parts)[sel] if colour_used else None
     return PipeCloud(
         stamp=max(c.stamp for c in clouds),

@@ -113,7 +113,8 @@ def knn_pca(
 ) -> tuple[np.ndarray, np.ndarray]:
     """(M,) spread [m] about their best plane and (M, 3) unit normals of (M, 3) points, by PCA of their k
     nearest neighbours in ``pool``: the spread is the root of the smallest covariance eigenvalue corrected
-    for the k - 3 degrees of freedom left (see :func:`services.planner.noise.local_plane_sigma`)."""
+    for the k - 3 degrees of freedom left. On a curved surface the curvature adds to it, so as a noise
+    estimate it errs on the large side (a wider inlier band, not a narrower)."""
     pool = p if pool is None else pool
     k = min(k, pool.shape[0])
     _, idx = (tree if tree is not None else cKDTree(pool)).query(p, k=k)

@@ -17,7 +17,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from services.planner.cylinder import Cylinder, basis_perpendicular
 
@@ -43,29 +42,10 @@ class NoiseModel:
         return f"noise sigma {1000 * self.sigma_ref:.1f} mm{at} ({self.source})"
 
 
-def local_plane_sigma(p: np.ndarray, pool: np.ndarray, tree: cKDTree, k: int) -> np.ndarray:
-    """(M,) spread [m] of each of (M, 3) points' k nearest pool neighbours about their best plane.
-
-    sqrt of the smallest covariance eigenvalue, corrected for the k - 3 degrees of freedom left. On a curved
-    surface the curvature adds to it, so it errs on the large side (a wider inlier band, not a narrower)."""
-    k = int(min(k, pool.shape[0]))
-    _, idx = tree.query(p, k=k)
-    nb = pool[idx]
-    nb = nb - nb.mean(axis=1, keepdims=True)
-    lam = np.linalg.eigvalsh(nb.transpose(0, 2, 1) @ nb)[:, 0] / max(k - 3, 1)
-    return np.sqrt(np.maximum(lam, 0.0))
-
-
-def estimate_noise(
-    p: np.ndarray, pool: np.ndarray, tree: cKDTree, k: int, ranges: np.ndarray | None, floor: float
-) -> NoiseModel:
-    """The noise model of (M, 3) sample points from their local plane spread; ``ranges`` (M,) from the ray
-    origins make it range dependent. Never below ``floor`` [m] (quantisation of float32 clouds, say)."""
-    return noise_from_spread(local_plane_sigma(p, pool, tree, k), ranges, floor)
-
-
 def noise_from_spread(s: np.ndarray, ranges: np.ndarray | None, floor: float) -> NoiseModel:
-    """The noise model of points whose local plane spreads [m] are ``s`` (M,) (see :func:`estimate_noise`)."""
+    """The noise model of sample points from their local plane spreads ``s`` (M,) [m] (see
+    :func:`services.planner.cylinder.knn_pca`); ``ranges`` (M,) from the ray origins make it range dependent.
+    Never below ``floor`` [m] (quantisation of float32 clouds, say)."""
     if ranges is None:
         return NoiseModel(max(float(np.median(s)), floor), 0.0, "local plane spread")
     r_ref = float(np.median(ranges))
