@@ -86,6 +86,36 @@ def model_for(encoding: str) -> type[Message]:
     return model
 
 
+def screen(payload: bytes, encoding: str, model: type[Message] | None) -> DecodeError | None:
+    """What is certainly wrong with a sample before it is decoded, from its encoding and first bytes.
+
+    Cheap enough for a Zenoh callback: a keep-newest inbox may replace a sample unread, and a sample that is
+    plainly not a ``model`` (or, with no model, names no known schema) must be reported even then. A foreign
+    encoding (zenoh's default) is let through when a model is given: the bytes are judged on decoding.
+    """
+    head = bytes(payload[:64]).lstrip()[:1]
+    if head != b"{":
+        what = model.SCHEMA if model is not None else encoding
+        return NotJson(f"{what}: payload of {len(payload)} bytes is not a JSON object (starts {bytes(payload[:8])!r})")
+    if model is None:
+        try:
+            model_for(encoding)
+        except DecodeError as exc:
+            return exc
+        return None
+    if not encoding.startswith(ENCODING_PREFIX + ";"):
+        return None
+    try:
+        name, version = parse_encoding(encoding)
+    except DecodeError as exc:
+        return exc
+    if name != model.SCHEMA:
+        return UnknownSchema(f"encoding {encoding!r} names {name}, but this key carries {model.SCHEMA}")
+    if version != model.VERSION:
+        return VersionMismatch(f"{name} version {version} is not supported (this build speaks {model.VERSION})")
+    return None
+
+
 @contextmanager
 def paused_gc() -> Iterator[None]:
     """Pause the cyclic garbage collector while thousands of small frozen models are made.

@@ -196,7 +196,18 @@ class Subscription:
             return
         self.received += 1
         s = raw_sample(sample)
+        if not self._raw:
+            problem = codec.screen(s.payload, s.encoding, self._model)
+            if problem is not None:  # reported now: in a keep-newest inbox a newer sample could replace it unread
+                self._reject(s, problem)
+                return
         self.inbox.put(s.key, s)
+
+    def _reject(self, sample: RawSample, exc: codec.DecodeError) -> None:
+        if self._on_error is not None:
+            self._on_error(sample, exc)
+        else:
+            log.warning("dropped a sample on %s: %s", sample.key, exc)
 
     def _handle(self, key: str, sample: RawSample) -> None:
         if self._raw:
@@ -205,10 +216,7 @@ class Subscription:
         try:
             message = codec.decode(sample.payload, self._model or sample.encoding)
         except codec.DecodeError as exc:
-            if self._on_error is not None:
-                self._on_error(sample, exc)
-            else:
-                log.warning("dropped a sample on %s: %s", key, exc)
+            self._reject(sample, exc)
             return
         self._handler(key, message)
 

@@ -131,6 +131,42 @@ def test_keep_newest_subscriber_bounds_latency_for_a_slow_consumer(pair, prefix)
     token.undeclare()
 
 
+def test_keep_newest_subscriber_reports_a_malformed_sample_even_when_a_newer_one_supersedes_it(pair, prefix):
+    """A sample that is certainly not the subscribed schema (not a JSON object, or an encoding naming another
+    schema) is reported on arrival: a newer good sample replacing it in the keep-newest slot must not hide it."""
+    a, b = pair
+    key = topics.STATE.key(prefix, vehicle="alpha")
+    errors: list[codec.DecodeError] = []
+    seqs: list[int] = []
+    busy = threading.Event()
+
+    def slow(_k, m):
+        seqs.append(m.seq)
+        busy.set()
+        time.sleep(0.5)  # the consumer is at work while the bad samples and their successors arrive
+
+    sub = bus.Subscription(b, key, slow, model=AgentState, on_error=lambda s, e: errors.append(e), maxlen=1)
+    token = _ready(b, prefix, "slow")
+    alive = bus.Liveliness(a, prefix)
+    assert alive.wait_for({"slow"}, 10)
+    pub = bus.Publisher(a, key, AgentState)
+    pub.put(agent_state(0))
+    assert busy.wait(10)
+    pub.put_raw(b"\x00not json{")
+    pub.put(agent_state(1))
+    a.put(key, codec.encode(service_status(0)), encoding=codec.encoding_of(ServiceStatus))
+    pub.put(agent_state(2))
+    deadline = time.monotonic() + 10
+    while (not seqs or seqs[-1] != 2) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert seqs[0] == 0 and seqs[-1] == 2 and 1 not in seqs  # 1 was superseded unread, as designed
+    assert [type(e) for e in errors] == [codec.NotJson, codec.UnknownSchema], errors
+    assert "ServiceStatus" in str(errors[1]) and "AgentState" in str(errors[1])
+    for e in (pub, sub, alive):
+        e.close()
+    token.undeclare()
+
+
 def test_request_reply_with_errors_and_deadline(pair, prefix):
     a, b = pair
     key = topics.PLAN_QUERY.key(prefix)

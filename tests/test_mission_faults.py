@@ -151,12 +151,14 @@ def test_malformed_messages_on_every_topic_leave_services_serving(mission: Missi
         topics.PLAN.key(PREFIX): "alpha",
     }
     wrong_schema = codec.encode(PlanRequest(points=PackedPoints.from_xyz_rgb([[0.0, 0.0, 0.0]])))
+    mission.wait(lambda: all(sv in mission.statuses for sv in targets.values()), 30, "a status from every target")
     for key, service in targets.items():
+        # garbage with zenoh's default encoding, and a message of another schema with its own encoding: both are
+        # refused on arrival, before a keep-newest slot could let the next real message replace them unread
         pub = s.declare_publisher(key)
-        for payload in (GARBAGE, wrong_schema):
+        for payload, encoding in ((GARBAGE, None), (wrong_schema, codec.encoding_of(PlanRequest))):
             n = mission.statuses[service].counters.get("rejected", 0)
-            pub.put(payload)
-            # one at a time: a keep-newest subscriber would otherwise drop the older one unread (as stale)
+            pub.put(payload, encoding=encoding)
             mission.wait(
                 lambda sv=service, n0=n: mission.statuses[sv].counters.get("rejected", 0) > n0,
                 15,
