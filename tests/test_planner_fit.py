@@ -294,3 +294,21 @@ def test_one_knn_pca_gives_the_noise_spread_and_the_normals_numpy_finds():
     assert np.allclose(spread, np.sqrt(np.maximum(values[:, 0], 0.0) / 17), rtol=1e-6, atol=1e-9)
     reference = vectors[:, :, 0]
     assert np.allclose(np.abs(np.einsum("ij,ij->i", normals, reference)), 1.0, atol=1e-6)
+
+
+def test_the_refusal_says_whether_the_cylinder_lowered_or_raised_the_cost():
+    """A plane beating the cylinder is explained with the right sign: a cylinder that fits worse raises the cost."""
+    from services.planner.shapes import classify
+
+    rng = np.random.default_rng(4)
+    p = np.column_stack([rng.uniform(-0.5, 0.5, 2000), rng.uniform(-0.04, 0.04, 2000), rng.normal(0, 0.002, 2000)])
+    plane_like = np.abs(p[:, 2])  # the plane's own distances, as a cylinder as good as the plane would give
+    sigma, band = 0.002, 0.006
+    worse = plane_like + 0.004  # a cylinder off by two sigmas everywhere
+    kind, note = classify(p, worse, rng, band, sigma, 0.6, None, 1.0, 0.9)
+    assert kind == ShapeKind.PLANE
+    assert "raises the cost by" in note and "lowers" not in note, note
+    slightly = plane_like * 0.997  # a hair better than the plane (~10 sigma^2): not worth its two parameters (15)
+    kind, note = classify(p, slightly, rng, band, sigma, 0.6, None, 1.0, 0.9)
+    assert kind == ShapeKind.PLANE
+    assert "lowers the cost by" in note and "not worth" in note, note

@@ -167,12 +167,16 @@ def classify(
         if best == ShapeKind.CYLINDER:
             return best, summary
         if ShapeKind.CYLINDER in score:
-            gain = models[best].cost - models[ShapeKind.CYLINDER].cost
-            return best, (
-                f"a {best.value} explains the points as well as the cylinder (the cylinder lowers the cost by "
-                f"{-gain:.0f} sigma^2, its {params[ShapeKind.CYLINDER] - params[best]:+d} parameters cost "
-                f"{penalty * (params[ShapeKind.CYLINDER] - params[best]) * np.log(m):.0f}): {summary}"
+            gain = models[best].cost - models[ShapeKind.CYLINDER].cost  # > 0: the cylinder fits better
+            extra = params[ShapeKind.CYLINDER] - params[best]
+            price = penalty * extra * float(np.log(m))
+            effect = (
+                f"the cylinder lowers the cost by {gain:.0f} sigma^2, not worth its {extra:+d} parameters "
+                f"({price:.0f})"
+                if gain > 0
+                else f"the cylinder raises the cost by {-gain:.0f} sigma^2"
             )
+            return best, f"a {best.value} explains the points at least as well as the cylinder ({effect}): {summary}"
         return best, f"the points are a {best.value}: {summary}"
     why = []
     if cylinder is not None:
