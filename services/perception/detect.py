@@ -1,0 +1,435 @@
+"""Full detection: the geometric stages that find the pipe in a fused cloud.
+
+voxel -> planes (support and background peeled one by one, RANSAC, noise-aware band) -> outliers -> cluster
+-> shape (each cluster's cylinder evidence against the priors, :mod:`.objects`) -> the pieces on the chosen
+cylinder's axis -> every input point inside its band.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from schemas.messages import PipeModel, ShapeKind, StageReport
+from services.perception import objects
+from services.perception import stages as st
+from services.perception.config import PerceptionConfig
+from services.perception.points import in_box
+from services.planner.cylinder import Cylinder
+from services.planner.fit import fit_pipe
+from services.planner.noise import ray_residuals
+
+
+class StageLog:
+    """Collects stage reports and warnings of one run."""
+
+    def __init__(self, prefix: str = "") -> None:
+        self.prefix = prefix
+        self.stages: list[StageReport] = []
+        self.warnings: list[str] = []
+        self.model: PipeModel | None = None  # the cylinder whose band gave the pipe's points, when found
+        self._t = time.perf_counter()
+
+    def start(self) -> None:
+        self._t = time.perf_counter()
+
+    def done(self, name: str, n_in: int, n_out: int, note: str = "") -> None:
+        now = time.perf_counter()
+        self.stages.append(
+            StageReport(name=self.prefix + name, points_in=n_in, points_out=n_out, seconds=now - self._t, note=note)
+        )
+        self._t = now
+
+
+_VOXEL_POINTS = 40_000  # the plane and cluster stages see at most this many points (an even subsample)
+
+
+def image_thinning(pixels: np.ndarray, width: int, n_total: int) -> np.ndarray:
+    """(M,) bool over the points at flat ``pixels`` indices of an organised image ``width`` wide: every s-th
+    row and column, s chosen so that at most about _VOXEL_POINTS of the ``n_total`` points remain. A regular
+    grid in the image keeps far surfaces connected where a random subsample leaves holes."""
+    s = int(np.ceil(np.sqrt(n_total / _VOXEL_POINTS))) if n_total > _VOXEL_POINTS else 1
+    if s <= 1 or pixels.size == 0:
+        return np.ones(pixels.shape[0], dtype=bool)
+    return _grid_mask(width, int(pixels.max()) // width + 1, s)[pixels]
+
+
+@lru_cache(maxsize=8)
+def _grid_mask(width: int, height: int, s: int) -> np.ndarray:
+    """(height * width,) bool: pixels on every s-th row and column (cached: one per image size)."""
+    rows = np.zeros(height, dtype=bool)
+    cols = np.zeros(width, dtype=bool)
+    rows[::s] = True
+    cols[::s] = True
+    return (rows[:, None] & cols[None, :]).reshape(-1)
+
+
+def detect(
+    xyz: np.ndarray, origins: np.ndarray | None, colour: np.ndarray | None, cfg: PerceptionConfig, log: StageLog,
+    thin: np.ndarray | None = None,
+) -> tuple[np.ndarray, str]:  # fmt: skip
+    """Indices (into xyz, (N, 3)) of the pipe, and a reason when there is none. ``origins`` (N, 3): the
+    sensor position of each point (None: unknown, a map frame); ``colour`` (N,) bool: in the colour window;
+    ``thin`` (N,) bool: the points the plane and cluster stages use (None: an even random subsample)."""
+    none = np.zeros(0, dtype=np.int64)
+    n = xyz.shape[0]
+    log.start()
+    if n == 0:
+        return none, "no points left for the geometric stages"
+    if thin is not None:
+        sub = np.flatnonzero(thin)
+        step = max(1, round(n / max(sub.size, 1)))
+    else:
+        step = max(1, -(-n // _VOXEL_POINTS))
+        rng = np.random.default_rng(cfg.seed)
+        sub = np.sort(rng.choice(n, size=n // step, replace=False)) if step > 1 else np.arange(n)
+    pts = xyz[sub].astype(np.float64)
+    size = cfg.voxel_size()
+    if cfg.voxel.enabled:
+        grid = st.voxel_grid(pts, size)
+        vox, inverse = grid.centroids, grid.inverse
+        note = f"{size:.3f} m voxels" + (f" of about 1/{step} of the points" if step > 1 else "")
+        log.done("voxel", n, vox.shape[0], note)
+    else:
+        vox, inverse = pts, np.arange(sub.size)
+    vox_origin = None
+    if origins is not None:
+        o = origins[sub]
+        cnt = np.bincount(inverse, minlength=vox.shape[0])[:, None]
+        sums = np.stack([np.bincount(inverse, weights=o[:, k], minlength=vox.shape[0]) for k in range(3)], 1)
+        vox_origin = sums / np.maximum(cnt, 1)
+    alive = np.ones(vox.shape[0], dtype=bool)
+
+    # Peel background planes one by one; after each, look for the pipe among the clusters left, and stop at
+    # the first accepted one: a pipe that lies in one slab with other things (a bar, specks in the water)
+    # is found before a later, spurious plane through that slab can take it away.
+    notes: list[str] = []
+    outcome: tuple[np.ndarray, str, list[StageReport], PipeModel | None] = (none, "no points left", [], None)
+    t_planes = 0.0
+    peel = _peel_planes(vox, vox_origin, alive, cfg) if cfg.planes.apply == "always" else iter([(alive, [], "check")])
+    while True:
+        t0 = time.perf_counter()
+        step_state = next(peel, None)
+        t_planes += time.perf_counter() - t0
+        if step_state is None:
+            break
+        alive_k, planes, note = step_state
+        if note != "check":
+            notes.append(note)
+            continue
+        outcome = _attempt(xyz, origins, colour, sub, vox, inverse, alive_k, list(planes), cfg)
+        if not outcome[1]:
+            break
+    if cfg.planes.apply == "always":
+        log.stages.append(StageReport(name="planes", points_in=vox.shape[0], points_out=int(alive_k.sum()),
+                                      seconds=t_planes, note="; ".join(notes) or "no plane found"))  # fmt: skip
+    log.stages.extend(outcome[2])
+    log.model = outcome[3]
+    log.start()
+    return outcome[0], outcome[1]
+
+
+def _attempt(
+    xyz: np.ndarray, origins: np.ndarray | None, colour: np.ndarray | None, sub: np.ndarray, vox: np.ndarray,
+    inverse: np.ndarray, alive: np.ndarray, planes: list[_Background], cfg: PerceptionConfig,
+) -> tuple[np.ndarray, str, list[StageReport], PipeModel | None]:  # fmt: skip
+    """Outliers, clusters and the choice on the voxels still ``alive``: (indices, reason, stage reports)."""
+    log = StageLog()
+    none = np.zeros(0, dtype=np.int64)
+    alive = alive.copy()
+    oc = cfg.outliers
+    if oc.enabled:
+        live = np.flatnonzero(alive)
+        m = live.size
+        alive[live[~st.statistical_inliers(vox[live], oc.neighbours, oc.std_ratio)]] = False
+        log.done("outliers", m, int(alive.sum()), f"k={oc.neighbours}, std_ratio={oc.std_ratio}")
+
+    live = np.flatnonzero(alive)
+    tol = max(cfg.cluster.tolerance, 2.5 * cfg.voxel_size())
+    labels = st.euclidean_clusters(vox[live], tol)
+    sizes = np.bincount(labels) if labels.size else np.zeros(0, dtype=np.int64)
+    big = np.flatnonzero(sizes >= cfg.cluster.min_points)
+    log.done("cluster", live.size, int(sizes[big].sum()), f"{big.size} clusters of >= {cfg.cluster.min_points} voxels")
+    if big.size == 0:
+        return none, (
+            f"no cluster of >= {cfg.cluster.min_points} voxels among {live.size} voxels (largest "
+            f"{int(sizes.max()) if sizes.size else 0}) at tolerance {tol:.3f} m"
+        ), log.stages, None
+    vox_label = np.full(vox.shape[0], -1, dtype=np.int64)
+    vox_label[live] = labels
+    point_label = vox_label[inverse]  # label of each subsampled point (-1: removed)
+    if cfg.shape.select == "all":
+        keep_vox = np.zeros(vox.shape[0], dtype=bool)
+        keep_vox[live[np.isin(labels, big)]] = True
+        sel = sub[keep_vox[inverse]]
+        note = f"kept all {big.size} clusters (shape.select='all')"
+        log.done("shape", int(sizes[big].sum()), int(keep_vox.sum()), note)
+        return sel, "", log.stages, None
+    sel, why = _choose(xyz, origins, colour, sub, point_label, big[: cfg.shape.max_clusters], planes, cfg, log)
+    return sel, why, log.stages, log.model
+
+
+def _choose(
+    xyz: np.ndarray, origins: np.ndarray | None, colour: np.ndarray | None, sub: np.ndarray,
+    point_label: np.ndarray, clusters: np.ndarray, planes: list[_Background], cfg: PerceptionConfig, log: StageLog,
+) -> tuple[np.ndarray, str]:  # fmt: skip
+    """The pipe among ``clusters`` (labels of the subsampled points ``sub``), by :func:`objects.judge`; then
+    the pieces on its axis, and the input points inside its band."""
+    rng = np.random.default_rng(cfg.seed)
+    pcfg = objects.fit_config(cfg)
+    members = {int(k): sub[point_label == k] for k in clusters}
+    verdicts = []
+    for k, idx in members.items():
+        share = None if colour is None else float(colour[idx].mean())
+        o = None if origins is None else origins[idx]
+        p = xyz[idx].astype(np.float64)
+        residue = max((bg.residue_share(p, o) for bg in planes), default=0.0)
+        if residue >= 0.5:
+            why = f"{100 * residue:.0f}% of its points lie within twice the band of a removed plane: its residue"
+            verdicts.append(objects.ClusterVerdict(k, idx.size, None, 0.0, why))
+            continue
+        verdicts.append(objects.judge(k, p, o, share, cfg, pcfg, rng))
+    ranked = sorted((v for v in verdicts if not v.why), key=lambda v: -v.score)
+    summary = "; ".join(v.describe() for v in verdicts[:6])
+    for best in ranked:
+        sel, why, model = _collect(xyz, origins, members, best, cfg)
+        if sel.size:
+            log.model = model
+            note = f"pipe {best.describe()} from {why}; clusters: {summary}"
+            log.done("shape", int(sum(i.size for i in members.values())), sel.size, note)
+            return sel, ""
+        best_why = why
+        log.warnings.append(f"cluster #{best.label}: {why}")
+    if ranked:
+        reason = f"no accepted cluster makes a pipe of the expected length ({best_why}); clusters: {summary}"
+    else:
+        reason = f"{len(verdicts)} clusters, none is the pipe: {summary}"
+    log.done("shape", int(sum(i.size for i in members.values())), 0, reason)
+    return np.zeros(0, dtype=np.int64), reason
+
+
+def _collect(
+    xyz: np.ndarray, origins: np.ndarray | None, members: dict[int, np.ndarray], best: objects.ClusterVerdict,
+    cfg: PerceptionConfig,
+) -> tuple[np.ndarray, str, PipeModel]:  # fmt: skip
+    """(indices of the pipe's points, a note, the model) from the best cluster and the pieces on its axis, or
+    ([], why, the model).
+
+    Pieces join when enough of their points lie on the cylinder and within ``merge_gap`` of it along the
+    axis; the cylinder is then fitted again on all of them and the pieces gathered once more, since a short
+    first piece (a far pipe split by its noise) extrapolates its axis poorly."""
+    model = best.model
+    assert model is not None
+    floor = 0.002
+    group: list[np.ndarray] = []
+    lo = hi = 0.0
+    for round_ in range(2):
+        group, lo, hi = _pieces(xyz, origins, members, best.label, model, cfg, floor)
+        if round_ == 1 or len(group) == 1:
+            break
+        union = np.concatenate(group)
+        pick = union if union.size <= 3000 else np.random.default_rng(cfg.seed).choice(union, 3000, replace=False)
+        refit = fit_pipe(xyz[pick], objects.fit_config(cfg), origins=None if origins is None else origins[pick])
+        if refit.shape != ShapeKind.CYLINDER:
+            break
+        model = refit
+    length = hi - lo
+    l0, l1 = cfg.prior.length
+    if not l0 <= length <= 1.2 * l1:
+        return np.zeros(0, dtype=np.int64), (
+            f"length {length:.2f} m over {len(group)} piece(s) outside the prior {l0:.2f}-{l1:.2f} m"
+        ), model
+    # every input point in the group's box, inside the band and the axial span
+    pts = xyz[np.concatenate(group)]
+    margin = 4.0 * max(model.inlier_band, floor) + cfg.voxel_size()
+    box_lo, box_hi = pts.min(axis=0) - margin, pts.max(axis=0) + margin
+    cand = in_box(xyz, box_lo, box_hi)
+    c, d = model.axis_point.to_numpy(), model.axis_direction.to_numpy()
+    t = (xyz[cand] - c) @ d
+    cand = cand[(t >= lo - cfg.voxel_size()) & (t <= hi + cfg.voxel_size())]
+    on = on_surface(model, xyz[cand], None if origins is None else origins[cand], floor)
+    return cand[on], f"{len(group)} piece(s), {length:.2f} m", model
+
+
+def _pieces(
+    xyz: np.ndarray, origins: np.ndarray | None, members: dict[int, np.ndarray], best: int, model: PipeModel,
+    cfg: PerceptionConfig, floor: float,
+) -> tuple[list[np.ndarray], float, float]:  # fmt: skip
+    """The on-surface points of the best cluster and of each piece that joins it, and their axial span."""
+    first = members[best]
+    on_best = on_surface(model, xyz[first], None if origins is None else origins[first], floor)
+    parts = [first[on_best]] if on_best.any() else [first]
+    lo, hi = objects.axial_span(model, xyz[parts[0]])
+    others = []
+    for k, idx in members.items():
+        if k == best:
+            continue
+        on = on_surface(model, xyz[idx], None if origins is None else origins[idx], floor)
+        if on.mean() >= cfg.shape.merge_share or on.sum() >= max(30, 0.02 * first.size):
+            others.append(idx[on])  # the whole piece, or the part of a mixed cluster that lies on the pipe
+    pending = others
+    while pending:  # nearest along the axis first, so a chain of pieces joins across its gaps
+        spans = [objects.axial_span(model, xyz[piece]) for piece in pending]
+        gaps = [max(a - hi, lo - b, 0.0) for a, b in spans]
+        k = int(np.argmin(gaps))
+        if gaps[k] > cfg.shape.merge_gap:
+            break
+        parts.append(pending.pop(k))
+        lo, hi = min(lo, spans[k][0]), max(hi, spans[k][1])
+    return parts, lo, hi
+
+
+def on_surface(model: PipeModel, p: np.ndarray, o: np.ndarray | None, floor: float) -> np.ndarray:
+    """(N,) bool: (N, 3) points inside the model's inlier band, measured along their rays when the sensor
+    positions ``o`` are known (a point beside the pipe whose ray misses it is not on it)."""
+    cyl = Cylinder(model.axis_point.to_numpy(), model.axis_direction.to_numpy(), model.radius)
+    if o is None:
+        return np.abs(cyl.residuals(p)) < max(model.inlier_band, floor)
+    v = p - o
+    rng_m = np.sqrt(np.einsum("ij,ij->i", v, v))
+    band = objects.band_at(model, rng_m, floor)
+    if not model.ray_fit:
+        return np.abs(cyl.residuals(p)) < band
+    res = ray_residuals(cyl, o, (v.T / np.maximum(rng_m, 1e-12)).T, rng_m)
+    return np.abs(res) < band
+
+
+def _peel_planes(
+    vox: np.ndarray, vox_origin: np.ndarray | None, alive: np.ndarray, cfg: PerceptionConfig
+) -> Iterator[tuple[np.ndarray, list[_Background], str]]:
+    """Remove support and background planes from the (V, 3) voxels still ``alive``, one at a time: yields
+    (the voxels left, the planes removed, a note) after each plane found (a note starting 'kept' for one
+    that is not background), and a 'check' -- time to look for the pipe -- once the big planes (each holding
+    ``big_share`` of the voxels) are gone and before any smaller one goes, and at the end.
+
+    A plane is background when its inliers span ``span_factor`` x the largest expected diameter in both
+    directions (no side of the object can), cover a coarse grid over their extent and are locally flat
+    along it, whatever their fill. Its thickness is measured from the voxels near it (robust scale, growing
+    with range squared when the sensor positions are known), and voxels within ``band_sigmas`` of that go
+    with it: thin next to a pipe lying on a table, thick on a far wall."""
+    pc = cfg.planes
+    rng = np.random.default_rng(cfg.seed)
+    alive = alive.copy()
+    sampling = alive.copy()
+    span = pc.span_factor * 2.0 * cfg.prior.radius[1]
+    removed = 0
+    checked = False
+    removed_planes: list[_Background] = []
+    for _ in range(pc.max_planes):
+        live = np.flatnonzero(sampling)
+        plane = st.ransac_plane(vox[live], pc, rng)
+        if plane is None or plane.inliers.size < max(pc.min_inliers, pc.min_share * int(alive.sum())):
+            break
+        e0, e1 = plane.extents
+        cover = _coverage(vox[live[plane.inliers]], plane.normal)
+        flat = _flatness(vox[live[plane.inliers]], plane.normal, rng) if cover >= pc.min_coverage else 0.0
+        if min(e0, e1) < span or cover < pc.min_coverage or flat < pc.min_flat_share:
+            sampling[live[plane.inliers]] = False
+            if min(e0, e1) < span:
+                what = f"narrower than {span:.2f} m"
+            elif cover < pc.min_coverage:
+                what = f"covers {cover:.2f} < {pc.min_coverage}"
+            else:
+                what = f"{100 * flat:.0f}% of its points locally flat along it < {100 * pc.min_flat_share:.0f}%"
+            yield alive, removed_planes, f"kept a {e0:.2f} x {e1:.2f} m plane ({what}: not background)"
+            continue
+        if plane.inliers.size < pc.big_share * vox.shape[0] and not checked:
+            checked = True  # the big planes are gone: look for the pipe before any small one is taken away
+            yield alive, removed_planes, "check"
+        band_idx = np.flatnonzero(alive)
+        dist = vox[band_idx] @ plane.normal + plane.d
+        near = np.abs(dist) < pc.max_band
+        o_near = None if vox_origin is None else vox_origin[band_idx[near]]
+        bg = _background(plane.normal, plane.d, dist[near], o_near, vox[band_idx[near]], cfg)
+        band = bg.band(vox[band_idx[near]], o_near)
+        gone = band_idx[near][np.abs(dist[near]) < band]
+        removed_planes.append(bg)
+        alive = alive.copy()
+        alive[gone] = False
+        sampling[gone] = False
+        sampling[live[plane.inliers]] = False
+        removed += 1
+        yield alive, removed_planes, (
+            f"n={np.round(plane.normal, 2).tolist()} {e0:.2f} x {e1:.2f} m, covers {cover:.2f}, {gone.size} voxels "
+            f"within {1000 * float(np.median(band)):.0f} mm (median band)"
+        )
+    yield alive, removed_planes, "check"
+
+
+def _flatness(p: np.ndarray, normal: np.ndarray, rng: np.random.Generator, k: int = 10, m: int = 300) -> float:
+    """Share of up to ``m`` of the (K, 3) inliers whose own neighbourhood (k nearest inliers) is a plane along
+    ``normal`` (|cos| > 0.85): high on a wall or a table, low on a plane that only gathers specks (marine
+    snow) and objects cut through (a pipe and its bar lying in one horizontal slab)."""
+    from scipy.spatial import cKDTree
+
+    from services.planner.cylinder import knn_normals
+
+    if p.shape[0] <= k:
+        return 0.0
+    pool = p[rng.choice(p.shape[0], size=min(p.shape[0], 4000), replace=False)]
+    probe = pool[: min(m, pool.shape[0])]
+    n = knn_normals(probe, k, pool, cKDTree(pool))
+    return float((np.abs(n @ normal) > 0.85).mean())
+
+
+def _coverage(p: np.ndarray, normal: np.ndarray, cells: int = 10) -> float:
+    """Share of a coarse cells x cells grid over the (1st-99th percentile) extent of (K, 3) in-plane points
+    that holds any of them: near 1 for a wall or a table with things on it, low for a plane that only cuts
+    through other surfaces (lines of intersection, scattered noise)."""
+    helper = np.array([1.0, 0.0, 0.0]) if abs(normal[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    a = np.cross(normal, helper)
+    a /= np.linalg.norm(a)
+    uv = np.column_stack([p @ a, p @ np.cross(normal, a)])
+    lo, hi = np.percentile(uv, 1, axis=0), np.percentile(uv, 99, axis=0)
+    ij = np.floor((uv - lo) / np.maximum(hi - lo, 1e-9) * cells).astype(np.int64)
+    ok = np.all((ij >= 0) & (ij < cells), axis=1)
+    return float(np.unique(ij[ok, 0] * cells + ij[ok, 1]).size / (cells * cells))
+
+
+@dataclass(frozen=True)
+class _Background:
+    """A removed background plane n . p + d = 0 and its removal band: ``width`` [m] at range ``r_ref`` from
+    the sensor, growing with range squared (``r_ref`` 0: the same everywhere)."""
+
+    normal: np.ndarray  # (3,)
+    d: float
+    width: float
+    r_ref: float
+    cfg_min: float
+    cfg_max: float
+
+    def band(self, p: np.ndarray, origins: np.ndarray | None) -> np.ndarray:
+        if origins is None or self.r_ref <= 0:
+            return np.full(p.shape[0], self.width)
+        scale = (np.linalg.norm(p - origins, axis=1) / self.r_ref) ** 2
+        return np.clip(self.width * scale, self.cfg_min, self.cfg_max)
+
+    def residue_share(self, p: np.ndarray, origins: np.ndarray | None) -> float:
+        """Share of (K, 3) points within twice the band of the plane: the leftovers of a thick, noisy wall."""
+        if p.shape[0] == 0:
+            return 0.0
+        return float((np.abs(p @ self.normal + self.d) < 2.0 * self.band(p, origins)).mean())
+
+
+def _background(
+    normal: np.ndarray, d: float, dist: np.ndarray, origins: np.ndarray | None, p: np.ndarray, cfg: PerceptionConfig
+) -> _Background:
+    """The removal band of a plane from the (K,) distances ``dist`` of the voxels near it: band_sigmas x their
+    robust thickness (MAD) within ``max_band``, scaled by (range / median range)^2 when the sensor positions
+    are known; never below the RANSAC distance's half nor above ``max_band``."""
+    pc = cfg.planes
+    lo, hi = pc.distance / 2, pc.max_band
+    core = np.abs(dist) < pc.max_band
+    if core.sum() < 10:
+        return _Background(normal, d, pc.distance, 0.0, lo, hi)
+    if origins is None:
+        mad = float(np.median(np.abs(dist[core])))
+        return _Background(normal, d, float(np.clip(pc.band_sigmas * 1.4826 * mad, lo, hi)), 0.0, lo, hi)
+    r = np.linalg.norm(p - origins, axis=1)
+    r_ref = max(float(np.median(r[core])), 1e-6)
+    mad = float(np.median(np.abs(dist[core]) / np.maximum((r[core] / r_ref) ** 2, 1e-9)))
+    return _Background(normal, d, pc.band_sigmas * 1.4826 * mad, r_ref, lo, hi)
