@@ -230,7 +230,11 @@ class PipeModel(BaseModel):
     ray_fit: bool = Field(
         default=False, description="whether the fit was made along the camera rays (range residuals)"
     )
-    note: str = Field(default="", description="why the shape is not a cylinder, with numbers")
+    note: str = Field(
+        default="",
+        description="why the shape is not a cylinder, with numbers; for a cylinder, how its radius was decided when "
+        "the depth fit and the silhouette disagreed",
+    )
 
 
 class GraspScores(BaseModel):

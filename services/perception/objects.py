@@ -27,6 +27,7 @@ from services.perception.config import PerceptionConfig
 from services.perception.stages import dominant_line, shape_stats
 from services.planner.config import PlannerConfig
 from services.planner.fit import fit_pipe
+from services.planner.silhouette import silhouette
 
 
 @dataclass(frozen=True)
@@ -68,6 +69,7 @@ def fit_config(cfg: PerceptionConfig) -> PlannerConfig:
         min_radius=r0 * (1 - tol) * 0.9,
         max_radius=r1 * (1 + tol) * 1.1,
         min_inlier_ratio=cfg.shape.min_inlier_ratio,
+        silhouette_tolerance=None,
     )
 
 
@@ -114,6 +116,14 @@ def _judge(
     else:
         if not r0 * (1 - tol) <= model.radius <= r1 * (1 + tol):
             fails.append(f"radius {1000 * model.radius:.1f} mm outside the prior {1000 * r0:.0f}-{1000 * r1:.0f} mm")
+        elif origins is not None:  # depth noise can bring a thicker post's fit into the prior; its outline cannot
+            c, d = model.axis_point.to_numpy(), model.axis_direction.to_numpy()
+            sil = silhouette(c, d, model.radius, xyz, origins)  # narrower can be a partly hidden pipe: only wider
+            if sil is not None and sil.radius > r1 * (1 + tol):
+                fails.append(
+                    f"its silhouette shows a radius of {1000 * sil.radius:.1f} mm (the depth fit "
+                    f"{1000 * model.radius:.1f} mm), wider than the prior's {1000 * r1:.0f} mm"
+                )
         arc = float(np.degrees(model.visible_arc))
         if arc < sc.min_arc_deg:
             fails.append(f"arc {arc:.0f} deg < {sc.min_arc_deg:.0f} deg")

@@ -50,6 +50,14 @@ class PlannerConfig(BaseModel):
         description="with the rays' origins known (camera positions), fit the range at which each ray meets "
         "the cylinder, weighted by range-dependent noise, instead of the isotropic distance",
     )
+    silhouette_tolerance: float | None = Field(
+        default=0.15,
+        gt=0,
+        description="after a ray fit, the radius the points show across their lines of sight (the silhouette, "
+        "free of depth noise) is compared with the fitted one; when they differ by more than this share of it "
+        "plus 2 mm, the depth profile is not trusted and the axis is fitted again with the silhouette's radius; "
+        "None: no check",
+    )
     normal_threshold_deg: float = Field(
         default=35.0,
         gt=0,

@@ -42,6 +42,7 @@ from services.planner.noise import (
     ray_residuals,
     refine_along_rays,
 )
+from services.planner.silhouette import silhouette
 
 Method = Literal["fit", "pca"]
 _DEGENERATE = 1e-4  # [m] spread below which a direction of the cloud counts as absent
@@ -295,6 +296,43 @@ def _along_rays(
     return current, model
 
 
+_SILHOUETTE_SLACK = 0.002  # [m] added to the silhouette tolerance
+_SILHOUETTE_OFFSET = 0.25  # a silhouette centred further than this share of its radius from the axis is not used
+
+
+def _silhouette_check(
+    cyl: Cylinder, p: np.ndarray, o: np.ndarray, noise: NoiseModel, band: float, config: PlannerConfig
+) -> tuple[Cylinder, NoiseModel, str]:  # fmt: skip
+    """The ray fit ``cyl`` checked against the radius its points (M, 3) near the surface show across the lines
+    of sight from ``o`` (:mod:`.silhouette`): kept when they agree, else the axis fitted again along the rays
+    with the silhouette's radius (a stereo matcher's depth profile flattened across a pipe, or depth noise
+    as large as the radius, makes the ray fit's radius wrong while the silhouette stays). Returns the
+    cylinder, its noise model and a note ('' when the fit was kept)."""
+    near = np.abs(cyl.residuals(p)) < 2.0 * band
+    if config.silhouette_tolerance is None or near.sum() < 30:
+        return cyl, noise, ""
+    p, o = p[near], o[near]
+    sil = silhouette(cyl.c, cyl.d, cyl.r, p, o)
+    if sil is None or abs(cyl.r - sil.radius) <= config.silhouette_tolerance * sil.radius + _SILHOUETTE_SLACK:
+        return cyl, noise, ""
+    r_sil = sil.radius
+    # off-centre: part of the pipe's width is hidden (or the points are not one cylinder): the depth fit stays
+    if sil.offset > _SILHOUETTE_OFFSET * r_sil or not config.min_radius <= r_sil <= config.max_radius:
+        return cyl, noise, ""
+    new, res = refine_along_rays(p, o, Cylinder(cyl.c, cyl.d, r_sil), noise, fixed_radius=True)
+    if not _valid(new, config) or abs(float(new.d @ cyl.d)) < np.cos(np.radians(10.0)) or res.size < 30:
+        return cyl, noise, ""
+    ranges = np.linalg.norm(p - o, axis=1)[: res.size]
+    inl = np.abs(res) < config.inlier_sigmas * noise.sigma(ranges, res.size)
+    if inl.sum() >= 20:
+        noise = noise_from_ray_residuals(res[inl], ranges[inl], config.noise_floor)
+    note = (
+        f"radius {1000 * r_sil:.1f} mm from the silhouette: the depth profile along the rays gave "
+        f"{1000 * cyl.r:.1f} mm"
+    )
+    return new, noise, note
+
+
 def fit_detailed(
     points: np.ndarray, config: PlannerConfig, method: Method = "fit", origins: np.ndarray | None = None
 ) -> tuple[PipeModel, FitDetail | None]:
@@ -328,7 +366,7 @@ def fit_detailed(
     spread_knn, normals = knn_pca(pool[:m], config.normal_neighbours, pool, tree)
     noise = noise_from_spread(spread_knn[: sample.shape[0]], ranges_sample, config.noise_floor)
     band = inlier_band(noise, config)
-    rayed = False
+    rayed, radius_note = False, ""
     if method == "pca":
         d = vecs[:, 0]
         cyl: Cylinder | None = Cylinder(centroid, d, float(radial_distance(p, centroid, d).mean()))
@@ -344,6 +382,8 @@ def fit_detailed(
             if refined is not None:
                 cyl, noise = refined
                 band, rayed = inlier_band(noise, config), True
+                cyl, noise, radius_note = _silhouette_check(cyl, pool[sub], o_pool[sub], noise, band, config)
+                band = inlier_band(noise, config)
         sigma = band / config.inlier_sigmas if config.inlier_threshold is None else noise.sigma_ref
         dist, rays = (None if cyl is None else cyl.residuals(sample)), None
         if rayed and cyl is not None and o_pool is not None:
@@ -355,7 +395,7 @@ def fit_detailed(
             sample, dist, rng, band, sigma, config.min_inlier_ratio, config.max_residual, config.model_penalty,
             config.box_plane_share, rays,
         )  # fmt: skip
-        note = "" if kind == ShapeKind.CYLINDER else note
+        note = radius_note if kind == ShapeKind.CYLINDER else note
     if cyl is None:
         cyl = Cylinder(centroid, vecs[:, 0], float(radial_distance(sample, centroid, vecs[:, 0]).mean()))
     along, e = cyl.coordinates(p)

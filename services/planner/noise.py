@@ -137,13 +137,14 @@ def _step(cyl: Cylinder, x: np.ndarray) -> Cylinder:
 
 def refine_along_rays(
     p: np.ndarray, o: np.ndarray, cyl: Cylinder, noise: NoiseModel, iterations: int = 12, huber: float = 2.0,
-    cutoff: float = 5.0,
+    cutoff: float = 5.0, fixed_radius: bool = False,
 ) -> tuple[Cylinder, np.ndarray]:  # fmt: skip
     """Gauss-Newton on the range residuals of (N, 3) points ``p`` seen from (N, 3) ray origins ``o``, each
     weighted by its sigma (``noise``), Huber weights beyond ``huber`` sigmas, points beyond ``cutoff`` sigmas
-    left out. Parameters: axis tilt and shift in the plane perpendicular to the axis, and the radius
-    (:func:`ray_jacobian`). Points at zero range are left out. Returns the cylinder and the final range
-    residuals [m] of the points used (all of them unless some sat at their camera)."""
+    left out. Parameters: axis tilt and shift in the plane perpendicular to the axis, and the radius unless
+    ``fixed_radius`` (:func:`ray_jacobian`). Points at zero range are left out. Returns the cylinder and the
+    final range residuals [m] of the points used (all of them unless some sat at their camera)."""
+    n_par = 4 if fixed_radius else 5
     v = p - o
     t_meas = np.linalg.norm(v, axis=1)
     keep = t_meas > 1e-6  # a point at its own camera has no ray
@@ -162,16 +163,18 @@ def refine_along_rays(
         w = np.where(az <= huber, 1.0, huber / np.maximum(az, 1e-12)) * (az < cutoff)
         if w.sum() < 6:
             break
-        Jw = J / sigma[:, None]
+        Jw = J[:, :n_par] / sigma[:, None]
         JW = Jw.T * w
         A = JW @ Jw
-        A += (1e-9 + 1e-12 * float(np.trace(A))) * np.eye(5)  # damping on the system's own scale
+        A += (1e-9 + 1e-12 * float(np.trace(A))) * np.eye(n_par)  # damping on the system's own scale
         if not np.isfinite(A).all():
             break
         try:
             step = np.linalg.solve(A, -(JW @ z))
         except np.linalg.LinAlgError:  # one repeated ray, say: nothing more to learn from these points
             break
+        if fixed_radius:
+            step = np.append(step, 0.0)
         new = _step(current, step)
         if not (np.isfinite(new.c).all() and np.isfinite(new.r)) or new.r <= 0:
             break

@@ -1,0 +1,58 @@
+"""The radius a cylinder shows its cameras across their lines of sight: its silhouette.
+
+A camera measures where each pixel's ray points far better than how far it goes. Seen from outside, a
+cylinder's points lie across each line of sight (along axis x ray) within its radius of the axis, and the
+pixels sample that width evenly, so their lateral coordinates are close to uniform on [-r, r] whatever the
+depth noise: r = sqrt(3) x their standard deviation. The deviation is taken about each camera's own mean, so
+an axis shifted sideways does not change it; only the axis direction matters.
+
+What it misses: grazing rays that the sensor drops thin out the edges (the estimate runs a few percent short:
+about 8 % on the simulator's fast camera at 4 m); a stereo matcher's fattened edges widen it; a pipe hidden
+along one side by something in front shows a narrower silhouette, off-centre about the axis. So it is a check
+on the depth fit, used when the two disagree by far more than either's error and the silhouette is centred on
+the fitted axis (see :func:`services.planner.fit.fit_detailed`), and, in perception, to refuse an object
+wider than any the priors allow (:mod:`services.perception.objects`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+_MIN_POINTS = 30  # per camera
+_OUTSIDE = 3.0  # a camera counts when its distance from the axis is at least this many radii
+
+
+@dataclass(frozen=True)
+class Silhouette:
+    radius: float  # [m] sqrt(3) x the lateral standard deviation, pooled over the cameras
+    offset: float  # [m] mean lateral coordinate from the given axis, pooled: ~0 for a whole silhouette
+    points: int  # points that counted
+
+
+def silhouette(c: np.ndarray, d: np.ndarray, r: float, p: np.ndarray, o: np.ndarray) -> Silhouette | None:
+    """What (N, 3) points ``p`` seen from ray origins ``o`` (N, 3) show across their lines of sight about the
+    axis (c, d) of a cylinder of radius about ``r``; None when no camera sees at least 30 points from outside it
+    (a camera in a bore sees no silhouette)."""
+    if p.shape[0] < _MIN_POINTS:
+        return None
+    views, which = np.unique(np.round(o, 3), axis=0, return_inverse=True)
+    which = which.reshape(-1)
+    w = np.cross(d, p - o)
+    norm = np.linalg.norm(w, axis=1)
+    lateral = np.einsum("ij,ij->i", p - c, w) / np.maximum(norm, 1e-12)
+    spread = shift = 0.0
+    count = 0
+    for k, view in enumerate(views):
+        mine = (which == k) & (norm > 1e-9)
+        q = view - c
+        if mine.sum() < _MIN_POINTS or np.linalg.norm(q - (q @ d) * d) < _OUTSIDE * r:
+            continue
+        s = lateral[mine]
+        spread += float(np.sum((s - s.mean()) ** 2))
+        shift += float(s.sum())
+        count += s.size
+    if count == 0:
+        return None
+    return Silhouette(float(np.sqrt(3.0 * spread / count)), abs(shift) / count, count)

@@ -1,0 +1,105 @@
+"""The silhouette radius: what a cylinder shows across its cameras' lines of sight, whatever the depth noise."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from schemas.messages import ShapeKind
+from services.planner import PlannerConfig, fit_pipe
+from services.planner.silhouette import silhouette
+
+R = 0.0375
+
+
+def _seen(n: int, r: float = R, depth_sigma: float = 0.0, flatten: float = 1.0, hide: float = 0.0, seed: int = 0):
+    """(points, camera) of a pipe along x at 2 m in front of a camera at the origin looking along +z: pixels
+    evenly across its silhouette (lateral y uniform), depth along each ray with noise ``depth_sigma``, the
+    depth profile across the pipe scaled by ``flatten`` (a stereo matcher's smoothing), the part of the width
+    with y < -r + hide hidden."""
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(-1.0, 1.0, n)
+    y = rng.uniform(-r + hide, r, n)
+    z_axis = 2.0
+    z = z_axis - flatten * np.sqrt(r * r - y * y)
+    p = np.column_stack([x, y, z])
+    u = p / np.linalg.norm(p, axis=1)[:, None]
+    p = p + u * rng.normal(0.0, depth_sigma, n)[:, None]  # noise along the rays only
+    return p, np.zeros(3)
+
+
+def test_the_silhouette_radius_ignores_depth_noise_as_large_as_the_radius():
+    p, cam = _seen(3000, depth_sigma=R)
+    sil = silhouette(np.array([0.0, 0.0, 2.0]), np.array([1.0, 0.0, 0.0]), R, p, np.broadcast_to(cam, p.shape))
+    assert sil is not None and abs(sil.radius - R) < 0.002 and sil.offset < 0.002
+
+
+def test_a_camera_inside_the_bore_sees_no_silhouette():
+    rng = np.random.default_rng(1)
+    a, x = rng.uniform(0, 2 * np.pi, 500), rng.uniform(-1, 1, 500)
+    p = np.column_stack([x, 0.2 * np.cos(a), 0.2 * np.sin(a)])
+    assert silhouette(np.zeros(3), np.array([1.0, 0.0, 0.0]), 0.2, p, np.zeros_like(p)) is None
+
+
+def test_a_flattened_depth_profile_is_fitted_with_the_silhouette_radius():
+    """Depth across the pipe at 60 % of its true relief (the depth fit comes out far too wide): the radius is
+    the silhouette's, the note says so, and without the check the fit is wrong."""
+    p, cam = _seen(6000, depth_sigma=0.002, flatten=0.6)
+    plain = fit_pipe(p, PlannerConfig(silhouette_tolerance=None), origins=cam)
+    checked = fit_pipe(p, PlannerConfig(), origins=cam)
+    assert plain.radius > R + 0.01, 1000 * plain.radius
+    assert checked.shape == ShapeKind.CYLINDER and abs(checked.radius - R) < 0.002, 1000 * checked.radius
+    assert "silhouette" in checked.note and f"{1000 * plain.radius:.1f}" in checked.note
+
+
+def test_a_partly_hidden_pipe_keeps_its_depth_fit():
+    """A third of the width hidden: the silhouette is narrower and off the axis, so it is not used."""
+    p, cam = _seen(6000, depth_sigma=0.001, hide=0.7 * R)
+    m = fit_pipe(p, PlannerConfig(), origins=cam)
+    assert m.shape == ShapeKind.CYLINDER and abs(m.radius - R) < 0.002 and m.note == "", m.note
+
+
+@pytest.mark.slow
+def test_a_stereo_frame_at_one_metre_gives_the_radius_its_silhouette_shows():
+    """The simulator's stereo camera (SGBM) at 1 m: the matcher flattens the pipe's depth profile and the ray
+    fit comes out ~16 mm wide; end to end (render -> perception -> plan) the radius is within 2 mm."""
+    from agents import camera as cam
+    from agents.scene import SCENARIOS, build_tank, camera_pose
+    from services.perception.pipeline import perceive_clouds
+    from services.planner.plan import plan
+
+    sc = SCENARIOS["clean"]
+    forward = sc.T_world_camera()[:3, 2]
+    T = camera_pose(tuple(np.asarray(sc.pipe.center) - 1.0 * forward), sc.camera_yaw, sc.camera_pitch)
+    f = cam.render(build_tank(sc), T, cam.intrinsics_for("640x480"), sc.water, 0, camera="stereo")
+    pc = perceive_clouds([cam.camera_cloud_message(f, "alpha", T, f.intrinsics, stamp=1, seq=0)])
+    assert pc.found, pc.reason
+    res = plan(pc.points.xyz(), PlannerConfig(), origins=pc.ray_origins())
+    assert res.candidates and abs(res.pipe.radius - sc.pipe.outer_diameter / 2) < 0.002, res.pipe.note
+    assert "silhouette" in res.pipe.note
+
+
+@pytest.mark.slow
+def test_a_thick_post_whose_noisy_depth_fit_passes_the_prior_is_refused_by_its_silhouette():
+    """The occluded scenario from 4 m, two vehicles: at that range the depth fit makes the 80 mm post a 55 mm
+    cylinder, inside the radius prior (22-50 mm, +15 %), and it outscored the pipe; its silhouette is ~75 mm."""
+    from agents import camera as cam
+    from agents.scene import SCENARIOS, build_tank, camera_pose
+    from services.perception.pipeline import perceive_clouds
+    from services.planner.cylinder import radial_distance
+
+    sc = SCENARIOS["occluded"]
+    tank = build_tank(sc)
+    c, d = np.asarray(sc.pipe.center), np.asarray(sc.pipe.axis) / np.linalg.norm(sc.pipe.axis)
+    clouds = []
+    for k, (vehicle, yaw, pitch) in enumerate(
+        [("alpha", sc.camera_yaw, sc.camera_pitch), ("beta", float(np.arctan2(d[1], d[0])), np.deg2rad(20.0))]
+    ):
+        forward = camera_pose((0.0, 0.0, 0.0), yaw, pitch)[:3, 2]
+        T = camera_pose(tuple(c - 4.0 * forward), yaw, pitch)
+        f = cam.render(tank, T, cam.intrinsics_for("640x480"), sc.water, k)
+        clouds.append(cam.camera_cloud_message(f, vehicle, T, f.intrinsics, stamp=k + 1, seq=0))
+    pc = perceive_clouds(clouds)
+    assert pc.found, pc.reason
+    on_pipe = np.abs(radial_distance(pc.points.xyz(), c, d) - sc.pipe.outer_diameter / 2) < 0.06  # 2 sigma at 4 m
+    assert on_pipe.mean() > 0.9, f"{100 * on_pipe.mean():.0f}% of the points on the pipe"
