@@ -140,8 +140,7 @@ class Agent:
         p = svc.prefix
         self.state_pub = svc.publisher(topics.STATE.key(p, vehicle=vehicle.name), AgentState)
         self.camera_pub = svc.publisher(topics.CAMERA.key(p, vehicle=vehicle.name), CameraCloud)
-        self.state_seq = 0
-        self.camera_seq = 0
+        self.frames_rendered = 0  # the camera's frame index: it seeds the frame's noise
         self._reach_cache: dict[tuple[int, int, str], ReachReport] = {}
         self._memory = ReachMemory()  # warm starts from the last answer per candidate id
 
@@ -167,7 +166,6 @@ class Agent:
             )
             msg = AgentState(
                 stamp=time.time_ns(),
-                seq=self.state_seq,
                 vehicle=self.vehicle.name,
                 T_world_vehicle=Pose.of_matrix(self.vehicle.T_world_vehicle),
                 arms=arms,
@@ -177,7 +175,6 @@ class Agent:
                 plan_seq=self.plan_seq,
                 detail=self.detail,
             )
-            self.state_seq += 1
         return msg
 
     def state_loop(self) -> None:
@@ -194,15 +191,15 @@ class Agent:
             t0 = time.monotonic()
             try:
                 cloud = self.camera.frame(
-                    self.vehicle.T_world_vehicle, self.vehicle.name, time.time_ns(), self.camera_seq
+                    self.vehicle.T_world_vehicle, self.vehicle.name, time.time_ns(), self.frames_rendered
                 )
             except Exception as exc:  # a render failure is reported; the camera keeps trying
                 self.svc.report_error(self.camera_pub.key, exc)
             else:
                 self.camera_pub.put(cloud)
-                self.camera_seq += 1
-                self.svc.counters["frames"] += 1
-                self.svc.counters["render_ms"] = int((time.monotonic() - t0) * 1e3)
+                self.frames_rendered += 1
+                self.svc.count("frames")
+                self.svc.gauge("render_ms", int((time.monotonic() - t0) * 1e3))
             next_due = max(next_due + period, time.monotonic())
             self.svc.stop_event.wait(max(0.0, next_due - time.monotonic()))
 
@@ -212,7 +209,7 @@ class Agent:
         """Answer a reach query; the same candidate set asked again (plan loop and solve queries) is answered
         from a small cache instead of solving IK twice. The cache is keyed on the poses themselves (a digest of
         the packed records), so a query that reuses a set's seq and stamp with other poses is solved afresh."""
-        self.svc.counters["reach_queries"] += 1
+        self.svc.count("reach_queries")
         if query.frame_id != "world":
             exc = UnsupportedFrameError(
                 f"vehicle {self.vehicle.name!r} places candidates in 'world' only, got frame_id {query.frame_id!r}"
@@ -223,7 +220,7 @@ class Agent:
         ident = (query.candidates_seq, query.candidates_stamp, digest)
         cached = self._reach_cache.get(ident)
         if cached is not None:
-            self.svc.counters["reach_cache_hits"] += 1
+            self.svc.count("reach_cache_hits")
             with self._lock:
                 self.answered.note(query.candidates_seq, query.candidates_stamp, cached)
             return cached
@@ -239,7 +236,7 @@ class Agent:
             self.answered.note(query.candidates_seq, query.candidates_stamp, report)
         while len(self._reach_cache) > 8:
             self._reach_cache.pop(next(iter(self._reach_cache)))
-        self.svc.counters["reach_ms"] = int(report.seconds * 1e3)
+        self.svc.gauge("reach_ms", int(report.seconds * 1e3))
         return report
 
     # ------------------------------------------------------------------------------------ plans
@@ -250,14 +247,14 @@ class Agent:
             return
         if plan.status != AssignmentStatus.OPTIMAL:
             # no plan for the newest candidates (a bad frame, say) does not void the grasp being carried out
-            self.svc.counters[f"plans_{plan.status.value}"] += 1
+            self.svc.count(f"plans_{plan.status.value}")
             return
         if not any(a.vehicle == self.vehicle.name for a in plan.arms):
             return
         with self._lock:
             busy = self.phase in (TaskPhase.APPROACHING, TaskPhase.GRASPING, TaskPhase.GRASPED)
         if busy:
-            self.svc.counters["plans_while_busy"] += 1
+            self.svc.count("plans_while_busy")
             return  # one grasp at a time: a newer optimal plan does not interrupt a running execution
         try:
             with self._lock:
@@ -266,8 +263,7 @@ class Agent:
             self.refuse(key, plan, exc)
             return
         self.executor.replace(lambda abort: self._execute(key, plan, mine, abort))
-        self.svc.counters["motions"] = self.executor.started
-        self.svc.counters["most_motions_at_once"] = self.executor.most_running
+        self.svc.gauges({"motions": self.executor.started, "most_motions_at_once": self.executor.most_running})
 
     def refuse(self, key: str, plan: GraspAssignment, exc: Exception) -> None:
         """Refuse a plan: the arms do not move; the reason is in the state and an ErrorReport."""
@@ -275,7 +271,7 @@ class Agent:
             self.phase = TaskPhase.REFUSED
             self.plan_seq = plan.seq
             self.detail = f"plan {plan.seq} refused: {exc}"
-        self.svc.counters["plans_refused"] += 1
+        self.svc.count("plans_refused")
         self.svc.report_error(key, exc, kind="PlanRefused")
         self.state_pub.put(self.state())
 
@@ -283,7 +279,7 @@ class Agent:
         """A withdrawal: stop the running motion, wait for it, then report."""
         with self._lock:
             if plan.stamp < self._plan_stamp:
-                self.svc.counters["void_plans_older_than_motion"] += 1
+                self.svc.count("void_plans_older_than_motion")
                 return  # older than the plan being carried out: it voids an earlier plan, not this one
         stopped = self.executor.stop()
         with self._lock:
@@ -318,13 +314,13 @@ class Agent:
             with self._lock:
                 self.phase = TaskPhase.FAILED
                 self.detail = f"plan {plan.seq}: execution stopped: {type(exc).__name__}: {exc}"
-            self.svc.counters["failed"] += 1
+            self.svc.count("failed")
             self.svc.report_error(key, exc, kind="ExecutionFailed")
             self.state_pub.put(self.state())
             return
         with self._lock:
             self.phase = TaskPhase.GRASPED if all(results) else TaskPhase.FAILED
-        self.svc.counters["grasped" if all(results) else "failed"] += 1
+        self.svc.count("grasped" if all(results) else "failed")
         self.state_pub.put(self.state())
 
 

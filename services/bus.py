@@ -134,7 +134,13 @@ class _Worker:
 
 
 class Publisher(Generic[M]):
-    """Publishes one model on one key with its typed encoding."""
+    """Publishes one model on one key with its typed encoding, and numbers the stream.
+
+    ``put`` stamps each message with the stream's next ``seq`` (a copy: messages are frozen) and sends it under
+    the publisher's lock, so threads sharing a stream never send one number twice and the wire order is the
+    numbering order. A reply that belongs to the stream (a queryable answering the same work) takes its number
+    from the same counter with ``number``. ``forward`` sends a message with the seq its source gave it.
+    """
 
     def __init__(self, session: zenoh.Session, key: str, model: type[M], *, droppable: bool = False) -> None:
         self.key = key
@@ -144,18 +150,47 @@ class Publisher(Generic[M]):
         # (measured through a router, DROP lost up to 23% of 4 MB messages). Only views may opt out.
         cc = zenoh.CongestionControl.DROP if droppable else zenoh.CongestionControl.BLOCK
         self._pub = session.declare_publisher(key, encoding=self.encoding, congestion_control=cc)
+        self._lock = threading.Lock()
+        self._next_seq = 0
         self.sent = 0
 
-    def put(self, message: M) -> None:
+    def _check(self, message: M) -> None:
         if not isinstance(message, self.model):
             raise TypeError(f"{self.key} carries {self.model.SCHEMA}, not {type(message).__name__}")
-        self._pub.put(codec.encode(message))
-        self.sent += 1
+
+    def _numbered(self, message: M) -> M:
+        """``message`` with the next seq (the lock is held)."""
+        numbered = message.model_copy(update={"seq": self._next_seq})
+        self._next_seq += 1
+        return numbered
+
+    def number(self, message: M) -> M:
+        """``message`` with the stream's next seq, not sent (a queryable's reply that shares the numbering)."""
+        self._check(message)
+        with self._lock:
+            return self._numbered(message)
+
+    def put(self, message: M, *, encode: Callable[[M], bytes] = codec.encode) -> M:
+        """Number ``message`` and send it (``encode``: a faster encoder giving the same bytes); what was sent."""
+        self._check(message)
+        with self._lock:
+            numbered = self._numbered(message)
+            self._pub.put(encode(numbered))
+            self.sent += 1
+        return numbered
+
+    def forward(self, message: M) -> None:
+        """Send ``message`` with the seq it has: a relay of another stream's message (its source numbered it)."""
+        self._check(message)
+        with self._lock:
+            self._pub.put(codec.encode(message))
+            self.sent += 1
 
     def put_raw(self, payload: bytes, encoding: str | None = None) -> None:
         """Publish bytes as they are (replay, fault injection)."""
-        self._pub.put(payload, encoding=encoding or self.encoding)
-        self.sent += 1
+        with self._lock:
+            self._pub.put(payload, encoding=encoding or self.encoding)
+            self.sent += 1
 
     def close(self) -> None:
         self._pub.undeclare()

@@ -9,6 +9,14 @@ waits for it can publish at once.
 
 Every entity the service declares is closed, newest first, when the ``with`` block ends; SIGINT and SIGTERM end
 ``run_until_stopped``.
+
+The service owns its health: nodes change it through methods, from any thread, and the status reads one
+consistent snapshot of it:
+
+    svc.count("plans")                       # a running total
+    svc.gauge("backlog", len(queue))         # a current value
+    svc.degrade("no pipe") / svc.recover("no pipe")
+    svc.set_detail("pipe: 4211 points from alpha in 0.016 s")
 """
 
 from __future__ import annotations
@@ -21,7 +29,9 @@ import sys
 import threading
 import time
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from types import MappingProxyType
 from typing import Any, Generic, Protocol, TypeVar
 
 import zenoh
@@ -67,6 +77,16 @@ class _Closable(Protocol):
     def close(self) -> None: ...
 
 
+@dataclass(frozen=True)
+class ServiceHealth:
+    """One consistent reading of a service's counters and state (what its status reports)."""
+
+    counters: Mapping[str, int]
+    degraded: frozenset[str]  # the reasons the service is degraded; empty when it is up
+    detail: str
+    last_error: str
+
+
 class Service:
     """One twingrasp process on the bus."""
 
@@ -74,18 +94,16 @@ class Service:
         self.name = name
         self.settings = settings
         self.prefix = settings.prefix
-        self.counters: Counter[str] = Counter()
-        self.last_error = ""
-        self.detail = ""
-        self.degraded_reasons: set[str] = set()
+        self._counters: Counter[str] = Counter()
+        self._degraded: set[str] = set()
+        self._detail = ""
+        self._last_error = ""
         self.stop_event = threading.Event()
         self._status_period = status_period
         self._started = time.monotonic()
         self._entities: list[_Closable] = []
         self._subscriptions: list[bus.Subscription] = []
-        self._lock = threading.Lock()
-        self._status_seq = 0
-        self._error_seq = 0
+        self._lock = threading.Lock()  # guards the health above and the lists of entities
         self._session: zenoh.Session | None = None
 
     # ------------------------------------------------------------------------------------------ lifetime
@@ -177,7 +195,7 @@ class Service:
         """Decoded subscription; inputs that do not decode are counted and reported, never passed on."""
 
         def guarded(key: str, message: Any) -> None:
-            self.counters["received"] += 1
+            self.count("received")
             try:
                 handler(key, message)
             except Exception as exc:  # the service keeps serving; the failure is in its status
@@ -190,12 +208,13 @@ class Service:
                 key_expr,
                 guarded,
                 model=model,
-                on_error=self._on_decode_error,
+                on_error=self.reject,
                 maxlen=maxlen,
                 per_key=per_key,
             )
         )
-        self._subscriptions.append(sub)
+        with self._lock:
+            self._subscriptions.append(sub)
         return sub
 
     def serve(self, key: str, request_model: type[M], handler: Callable[[M], Message]) -> bus.Queryable[M]:
@@ -206,47 +225,85 @@ class Service:
 
     # ------------------------------------------------------------------------------------------ health
 
-    def _on_decode_error(self, sample: bus.RawSample, exc: codec.DecodeError) -> None:
-        self.counters["received"] += 1
-        self.counters["rejected"] += 1
+    def count(self, name: str, n: int = 1) -> None:
+        """Add ``n`` to the running total ``name``."""
+        with self._lock:
+            self._counters[name] += n
+
+    def gauge(self, name: str, value: int) -> None:
+        """Set ``name`` to a current value (a backlog, a duration), replacing what it was."""
+        with self._lock:
+            self._counters[name] = value
+
+    def gauges(self, values: Mapping[str, int]) -> None:
+        """Set several current values at once: a status shows all of them or none."""
+        with self._lock:
+            for name, value in values.items():
+                self._counters[name] = value
+
+    def degrade(self, reason: str) -> None:
+        """The service is degraded for ``reason`` until ``recover(reason)``; the status lists every reason."""
+        with self._lock:
+            self._degraded.add(reason)
+
+    def recover(self, reason: str) -> None:
+        """``reason`` no longer holds (nothing happens if it did not)."""
+        with self._lock:
+            self._degraded.discard(reason)
+
+    def set_detail(self, detail: str) -> None:
+        """What the service did last, in words: the status's detail while it is not degraded."""
+        with self._lock:
+            self._detail = detail
+
+    def health(self) -> ServiceHealth:
+        """A consistent snapshot of the counters and state."""
+        with self._lock:
+            subscriptions = list(self._subscriptions)
+            counters = Counter(self._counters)  # a name never counted reads 0
+            degraded, detail, last_error = frozenset(self._degraded), self._detail, self._last_error
+        counters["dropped_stale"] = sum(s.inbox.dropped for s in subscriptions)
+        return ServiceHealth(MappingProxyType(counters), degraded, detail, last_error)
+
+    def reject(self, sample: bus.RawSample, exc: codec.DecodeError) -> None:
+        """Count a received sample that does not decode as rejected, and report it. Subscriptions call it from
+        the Zenoh callback thread (a sample screened out on arrival) or from their worker (one that fails to
+        decode) while ``received`` is counted on the worker: both are counted under the lock."""
+        with self._lock:
+            self._counters["received"] += 1
+            self._counters["rejected"] += 1
         self.report_error(sample.key, exc, count=False)
 
     def report_error(self, key: str, exc: Exception | str, *, kind: str | None = None, count: bool = True) -> None:
         """Count an error, remember it for the status, and publish an ErrorReport."""
-        if count:
-            self.counters["errors"] += 1
         kind = kind or (exc.kind if isinstance(exc, codec.DecodeError) else type(exc).__name__)
         detail = str(exc)
-        self.last_error = f"{kind} on {key}: {detail}"[:2000]
-        log.warning("%s: %s", self.name, self.last_error)
+        last_error = f"{kind} on {key}: {detail}"[:2000]
         with self._lock:
-            seq = self._error_seq
-            self._error_seq += 1
+            if count:
+                self._counters["errors"] += 1
+            self._last_error = last_error
+        log.warning("%s: %s", self.name, last_error)
         try:
-            self._error_pub.put(
-                ErrorReport(stamp=time.time_ns(), seq=seq, service=self.name, key=key, kind=kind, detail=detail)
-            )
+            self._error_pub.put(ErrorReport(stamp=time.time_ns(), service=self.name, key=key, kind=kind, detail=detail))
         except zenoh.ZError:
             log.exception("%s: could not publish an error report", self.name)
 
     def publish_status(self, state: ServiceState | None = None) -> ServiceStatus:
+        health = self.health()
         if state is None:
-            state = ServiceState.DEGRADED if self.degraded_reasons else ServiceState.UP
-        with self._lock:
-            seq = self._status_seq
-            self._status_seq += 1
-        status = ServiceStatus(
-            stamp=time.time_ns(),
-            seq=seq,
-            service=self.name,
-            state=state,
-            uptime=time.monotonic() - self._started,
-            counters={**self.counters, "dropped_stale": sum(s.inbox.dropped for s in self._subscriptions)},
-            last_error=self.last_error,
-            detail="; ".join(sorted(self.degraded_reasons)) or self.detail,
+            state = ServiceState.DEGRADED if health.degraded else ServiceState.UP
+        return self._status_pub.put(
+            ServiceStatus(
+                stamp=time.time_ns(),
+                service=self.name,
+                state=state,
+                uptime=time.monotonic() - self._started,
+                counters=dict(health.counters),
+                last_error=health.last_error,
+                detail="; ".join(sorted(health.degraded)) or health.detail,
+            )
         )
-        self._status_pub.put(status)
-        return status
 
     def _status_loop(self) -> None:
         while not self.stop_event.is_set():

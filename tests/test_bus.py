@@ -261,3 +261,43 @@ def test_newest_worker_skips_to_the_newest_item_and_keeps_its_rate():
     assert [i for i, _ in done][len(items) :] == [29]
     stop.set()
     w.close()
+
+
+def test_a_publisher_numbers_its_stream_even_when_two_threads_share_it(pair, prefix):
+    """The publisher stamps ``seq``: two threads putting on one stream at once send distinct numbers, in the
+    order they are sent; a reply numbered from the same stream takes its number from the same counter."""
+    a, b = pair
+    key = topics.STATE.key(prefix, vehicle="alpha")
+    got: list[int] = []
+    done = threading.Event()
+    n = 200
+
+    def on_state(_k, m):
+        got.append(m.seq)
+        if len(got) == 2 * n:
+            done.set()
+
+    sub = bus.Subscription(b, key, on_state, model=AgentState)
+    token = _ready(b, prefix, "listener")
+    alive = bus.Liveliness(a, prefix)
+    assert alive.wait_for({"listener"}, 10)
+    pub = bus.Publisher(a, key, AgentState)
+    start = threading.Barrier(2)
+
+    def put_many() -> None:
+        start.wait()
+        for _ in range(n):
+            pub.put(agent_state(0))
+
+    threads = [threading.Thread(target=put_many) for _ in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(30)
+    assert done.wait(10), f"{len(got)} of {2 * n} states arrived"
+    assert got == list(range(2 * n))  # every number once, and the wire order is the numbering order
+    reply = pub.number(agent_state(0))
+    assert reply.seq == 2 * n and pub.put(agent_state(0)).seq == 2 * n + 1
+    for e in (pub, sub, alive):
+        e.close()
+    token.undeclare()

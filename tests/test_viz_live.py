@@ -235,7 +235,7 @@ def test_the_bridge_draws_what_the_mission_publishes(router: str, session: objec
             finally:
                 pub.close()
         assert advertised[viz.viz_topic(prefix, "pipe_cloud")]["schemaName"] == "foxglove.PointCloud"
-        assert svc.counters["rejected"] == 0
+        assert svc.health().counters["rejected"] == 0
     finally:
         client.close()
         server.stop()

@@ -150,7 +150,7 @@ def run_record(args: argparse.Namespace) -> int:
                 failure = str(exc)
         _record_counters(svc, recorder, settings.prefix)
         if failure:
-            svc.degraded_reasons.add(failure)
+            svc.degrade(failure)
             svc.report_error(str(args.out), failure, kind="WriteFailed")
             svc.publish_status()
     total = sum(recorder.sink.counts.values())
@@ -170,11 +170,14 @@ def _record_counters(svc: Service, recorder: Recorder, prefix: str) -> None:
     from schemas import topics
 
     own = {topics.STATUS.key(prefix, service="recorder"), topics.ERROR.key(prefix, service="recorder")}
-    svc.counters["recorded"] = sum(n for k, n in recorder.sink.counts.items() if k not in own)
-    svc.counters["rejected_recorded"] = sum(recorder.sink.rejected.values())
-    svc.counters["viz_skipped"] = recorder.sink.viz_skipped
-    for name, value in recorder.counters().items():  # gauges: set, not added (Counter.update adds)
-        svc.counters[name] = value
+    svc.gauges(
+        {
+            "recorded": sum(n for k, n in recorder.sink.counts.items() if k not in own),
+            "rejected_recorded": sum(recorder.sink.rejected.values()),
+            "viz_skipped": recorder.sink.viz_skipped,
+            **recorder.counters(),
+        }
+    )
 
 
 # ---------------------------------------------------------------------------------------------- info

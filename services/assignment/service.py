@@ -9,6 +9,13 @@ recording holds them.
 A vehicle is present while it holds its liveliness token and its state was heard within ``--heartbeat``
 seconds (``heartbeat.py``). When a vehicle of the plan stops being present the plan is withdrawn at once
 (status names the vehicle and why); when it returns, the newest candidates are solved again.
+
+Two workers do the work. The solve worker takes the newest candidates, asks for reach and publishes the plan.
+The presence worker alone decides who is present and publishes withdrawals: the liveliness callback and the
+state subscription only record what they saw and wake it, and it ticks at least every 50 ms for the heartbeat.
+It is not the solve worker because a solve waits on the vehicles' answers (up to ``reach_timeout``), and a
+withdrawal must not wait for that. A plan and the withdrawal naming it are published under one lock, in that
+order; the plan stream and the ``assignment/solve`` replies are numbered by the plan publisher.
 """
 
 from __future__ import annotations
@@ -46,30 +53,31 @@ class AssignmentNode:
         self.pub = svc.publisher(topics.PLAN.key(svc.prefix), GraspAssignment)
         self.asked_pub = svc.publisher(topics.REACH_ASKED.key(svc.prefix), ReachQuery)
         self._answer_pubs: dict[str, bus.Publisher[ReachReport]] = {}
+        self._answer_pubs_lock = threading.Lock()  # the solve worker and the solve queryable both relay answers
         self.watch = VehicleWatch(timeout=heartbeat)
         self._why_lost: dict[str, str] = {}
         self.state_sub: bus.Subscription | None = None  # the vehicles' states: their heartbeat
-        self.seq = 0
         self.plan: GraspAssignment | None = None
         self.planned_vehicles: set[str] = set()  # vehicles of the last optimal plan, kept after a withdrawal
         self.last_optimal: GraspAssignment | None = None
         self.withdrawn_seq: int | None = None  # the optimal plan last withdrawn
-        self._lock = threading.Lock()
+        self._lock = threading.Lock()  # the plan state above, held while a plan or a withdrawal is published
         self._watch_lock = threading.Lock()
-        self._tick_lock = threading.Lock()
+        self._presence_wake = threading.Event()  # set by the callbacks: something to look at
         self.alive = svc.liveliness(self.on_token)
         self.worker: NewestWorker[GraspCandidates] = NewestWorker("assignment:solve", self._plan, svc.stop_event)
-        self._watchdog = threading.Thread(target=self._watch_loop, name="assignment:heartbeat", daemon=True)
+        self._presence = threading.Thread(target=self._presence_loop, name="assignment:presence", daemon=True)
 
     def start(self) -> None:
         self.worker.start()
-        self._watchdog.start()
+        self._presence.start()
 
     def close(self) -> None:
         """Stop solving and watching and wait, before the publishers close."""
         self.worker.close()
-        if self._watchdog.is_alive():
-            self._watchdog.join(5.0)
+        self._presence_wake.set()
+        if self._presence.is_alive():
+            self._presence.join(5.0)
 
     # ----------------------------------------------------------------------------------------- inputs
 
@@ -77,11 +85,12 @@ class AssignmentNode:
         self.worker.offer(candidates)
 
     def on_token(self, name: str, up: bool) -> None:
+        """Zenoh's liveliness callback: record the change; the presence worker acts on it."""
         with self._watch_lock:
             self.watch.token(name, up)
             if not up:
                 self._why_lost[name] = "lost its liveliness"
-        self._tick()
+        self._presence_wake.set()
 
     def on_state(self, key: str, state: AgentState) -> None:
         names = topics.STATE.match(key, self.svc.prefix)
@@ -89,18 +98,26 @@ class AssignmentNode:
             raise InputError(f"a state naming vehicle {state.vehicle!r} on {key}: not taken as its heartbeat")
         with self._watch_lock:
             self.watch.heard(state.vehicle, time.monotonic())
-        self._tick()
+        self._presence_wake.set()
 
     def present(self) -> frozenset[str]:
         """The vehicles holding a token whose state was heard within the heartbeat."""
         with self._watch_lock:
             return self.watch.present(time.monotonic())
 
-    def _tick(self) -> None:
-        with self._tick_lock:  # changes are delivered in the order they were seen
-            self._tick_locked()
+    # ----------------------------------------------------------------------------------------- presence
 
-    def _tick_locked(self) -> None:
+    def _presence_loop(self) -> None:
+        period = min(0.05, self.watch.timeout / 10)
+        while not self.svc.stop_event.is_set():
+            self._presence_wake.wait(period)
+            self._presence_wake.clear()  # before the tick: a change recorded during it wakes the next one
+            if self.svc.stop_event.is_set():
+                return
+            self._tick()
+
+    def _tick(self) -> None:
+        """Act on who came and went since the last tick (the presence worker only)."""
         if self.state_sub is not None and len(self.state_sub.inbox):
             return  # states wait to be handled: this process is behind, not the vehicles silent
         now = time.monotonic()
@@ -114,25 +131,20 @@ class AssignmentNode:
                 else:
                     why[name] = self._why_lost.get(name, "lost its liveliness")
         for name, up in changes:
-            self.on_liveliness(name, up, why[name])
+            self._presence_changed(name, up, why[name])
 
-    def _watch_loop(self) -> None:
-        period = min(0.05, self.watch.timeout / 10)
-        while not self.svc.stop_event.wait(period):
-            self._tick()
-
-    def on_liveliness(self, name: str, up: bool, why: str = "lost its liveliness") -> None:
+    def _presence_changed(self, name: str, up: bool, why: str) -> None:
         expected = set(self.config.expected_vehicles)
         with self._lock:
             planned = set(self.planned_vehicles)
         if not up and (name in expected or name in planned):
-            self.svc.degraded_reasons.add(f"vehicle {name} missing")
+            self.svc.degrade(f"vehicle {name} missing")
             self._withdraw(name, why)
         elif up and name in expected | planned:
-            self.svc.degraded_reasons.discard(f"vehicle {name} missing")
+            self.svc.recover(f"vehicle {name} missing")
             self.worker.kick()  # plan again with the newest candidates
 
-    def _withdraw(self, name: str, why: str = "lost its liveliness") -> None:
+    def _withdraw(self, name: str, why: str) -> None:
         """Publish a withdrawal naming ``name`` when the newest optimal plan needs it and nothing has withdrawn
         it yet, even if a non-optimal plan came after it (a reach query that raced the loss), so everyone who
         acts on the optimal plan hears that it is void."""
@@ -140,34 +152,29 @@ class AssignmentNode:
             last = self.last_optimal
             if last is None or name not in {a.vehicle for a in last.arms} or self.withdrawn_seq == last.seq:
                 return
-            withdrawn = GraspAssignment(
-                stamp=time.time_ns(),
-                seq=self._next_seq(),
-                status=AssignmentStatus.WITHDRAWN,
-                reasons=(f"vehicle {name} {why}: plan {last.seq} withdrawn",),
-                candidates_seq=last.candidates_seq,
-                candidates_stamp=last.candidates_stamp,
-                vehicles=tuple(v for v in last.vehicles if v != name),
-                missing=(name,),
+            self.plan = self.pub.put(
+                GraspAssignment(
+                    stamp=time.time_ns(),
+                    status=AssignmentStatus.WITHDRAWN,
+                    reasons=(f"vehicle {name} {why}: plan {last.seq} withdrawn",),
+                    candidates_seq=last.candidates_seq,
+                    candidates_stamp=last.candidates_stamp,
+                    vehicles=tuple(v for v in last.vehicles if v != name),
+                    missing=(name,),
+                )
             )
-            self.plan = withdrawn
             self.withdrawn_seq = last.seq
-        self.pub.put(withdrawn)
-        self.svc.counters["withdrawn"] += 1
-        self.svc.detail = f"plan withdrawn: vehicle {name} missing ({why})"
-
-    def _next_seq(self) -> int:
-        seq = self.seq
-        self.seq += 1
-        return seq
+        self.svc.count("withdrawn")
+        self.svc.set_detail(f"plan withdrawn: vehicle {name} missing ({why})")
 
     # ----------------------------------------------------------------------------------------- solving
 
     def _answer_pub(self, vehicle: str) -> bus.Publisher[ReachReport]:
-        pub = self._answer_pubs.get(vehicle)
-        if pub is None:
-            pub = self.svc.publisher(topics.REACH_ANSWER.key(self.svc.prefix, vehicle=vehicle), ReachReport)
-            self._answer_pubs[vehicle] = pub
+        with self._answer_pubs_lock:
+            pub = self._answer_pubs.get(vehicle)
+            if pub is None:
+                pub = self.svc.publisher(topics.REACH_ANSWER.key(self.svc.prefix, vehicle=vehicle), ReachReport)
+                self._answer_pubs[vehicle] = pub
         return pub
 
     def reports_for(self, candidates: GraspCandidates) -> list[ReachReport]:
@@ -176,33 +183,32 @@ class AssignmentNode:
         if candidates.frame_id != "world":
             raise InputError(f"candidates in frame {candidates.frame_id!r}: reach is asked in 'world' only")
         query = ReachQuery.of(candidates, stamp=time.time_ns())
-        self.asked_pub.put(query)
+        self.asked_pub.forward(query)  # the query as the vehicles get it: its seq is the candidate set's
         vehicles = sorted(self.present())
         keys = [topics.REACH.key(p, vehicle=v) for v in vehicles]
         answers = bus.ask_each(self.svc.session, keys, query, ReachReport, timeout=self.reach_timeout)
         for a in answers:
             names = topics.REACH.match(a.asked, p)
             if a.message is not None and names is not None:
-                self._answer_pub(names["vehicle"]).put(a.message)
+                self._answer_pub(names["vehicle"]).forward(a.message)  # the vehicle's answer, as it came
         taken = take_answers(answers, query, p)
         for err in taken.failed:
             self.svc.report_error(topics.REACH.wildcard(p), err, kind="ReachFailed")
         for why in taken.refused:
-            self.svc.counters["reach_refused"] += 1
+            self.svc.count("reach_refused")
             self.svc.report_error(topics.REACH.wildcard(p), ReachRefused(why))
         present = self.present()
         return [r for r in taken.reports if r.vehicle in present]
 
     def solve(self, candidates: GraspCandidates, reports: list[ReachReport] | None = None) -> GraspAssignment:
+        """The assignment for ``candidates``, not numbered yet (the plan publisher numbers it)."""
         t0 = time.perf_counter()
         if reports is None:
             reports = self.reports_for(candidates)
         t_reach = time.perf_counter() - t0
-        with self._lock:
-            seq = self._next_seq()
-        result = solve(candidates, reports, self.config, seq=seq, stamp=time.time_ns())
+        result = solve(candidates, reports, self.config, stamp=time.time_ns())
         result = result.model_copy(update={"total_seconds": time.perf_counter() - t0, "reach_seconds": t_reach})
-        self.svc.counters[f"plans_{result.status.value}"] += 1
+        self.svc.count(f"plans_{result.status.value}")
         return result
 
     def _plan(self, candidates: GraspCandidates) -> None:
@@ -211,22 +217,22 @@ class AssignmentNode:
         except Exception as exc:  # the service keeps serving; the failure shows in its status
             self.svc.report_error(topics.CANDIDATES.key(self.svc.prefix), exc)
             return
-        gone = {a.vehicle for a in result.arms} - self.present()
-        if gone:  # a vehicle vanished while we solved: do not hand out a plan that needs it
-            return
-        with self._lock:
-            self.plan = result
+        with self._lock:  # checked and published in one go: a withdrawal cannot slip in between
+            gone = {a.vehicle for a in result.arms} - self.present()
+            if gone:  # a vehicle vanished while we solved: do not hand out a plan that needs it
+                return
+            result = self.plan = self.pub.put(result)
             if result.status == AssignmentStatus.OPTIMAL:
                 self.planned_vehicles = {a.vehicle for a in result.arms}
                 self.last_optimal = result
-        self.pub.put(result)
-        self.svc.detail = f"plan {result.seq}: {result.status.value}" + (
-            f" ({'; '.join(result.reasons)})" if result.reasons else ""
+        self.svc.set_detail(
+            f"plan {result.seq}: {result.status.value}" + (f" ({'; '.join(result.reasons)})" if result.reasons else "")
         )
 
     def on_request(self, request: SolveRequest) -> GraspAssignment:
-        self.svc.counters["requests"] += 1
-        return self.solve(request.candidates, list(request.reports) if request.reports is not None else None)
+        self.svc.count("requests")
+        reports = list(request.reports) if request.reports is not None else None
+        return self.pub.number(self.solve(request.candidates, reports))  # numbered with the plan stream
 
 
 def main(

@@ -52,7 +52,6 @@ class PerceptionNode:
         self.fresh_ns = int(fresh_s * 1e9)
         self.latest: dict[str, CameraCloud] = {}
         self.memo = SelectionMemo()  # a cloud fused again with the other vehicle's next one is not re-filtered
-        self.seq = 0
         self._lock = threading.Lock()
         self.pub = svc.publisher(topics.PIPE.key(svc.prefix), PipeCloud)
         self.worker: NewestWorker[tuple[str, CameraCloud]] = NewestWorker(
@@ -69,12 +68,12 @@ class PerceptionNode:
     def on_cloud(self, key: str, cloud: CameraCloud) -> None:
         names = topics.CAMERA.match(key, self.svc.prefix)
         if names is None or names["vehicle"] != cloud.vehicle:
-            self.svc.counters["clouds_refused"] += 1
+            self.svc.count("clouds_refused")
             raise CloudRefused(
                 f"a cloud naming vehicle {cloud.vehicle!r} on {key}: clouds are fused only from their own vehicle's key"
             )
         if cloud.vehicle not in self.vehicles:
-            self.svc.counters["clouds_refused"] += 1
+            self.svc.count("clouds_refused")
             raise CloudRefused(
                 f"a cloud from vehicle {cloud.vehicle!r}, not one of the configured vehicles {sorted(self.vehicles)}: "
                 "not fused"
@@ -82,7 +81,7 @@ class PerceptionNode:
         with self._lock:
             self.latest[cloud.vehicle] = cloud
         self.worker.offer((key, cloud))
-        self.svc.counters["superseded"] = self.worker.superseded
+        self.svc.gauge("superseded", self.worker.superseded)
 
     def _fuse_newest(self, newest: tuple[str, CameraCloud]) -> None:
         key, cloud = newest
@@ -96,23 +95,19 @@ class PerceptionNode:
             pipe = perceive_clouds(sorted(clouds, key=lambda c: c.vehicle), self.config, self.memo)
         except PerceptionError as exc:
             self.svc.report_error(key, exc)
-            self.svc.degraded_reasons.add("last frame malformed")
+            self.svc.degrade("last frame malformed")
             return
-        self.svc.degraded_reasons.discard("last frame malformed")
-        pipe = pipe.model_copy(update={"seq": self.seq})
-        self.seq += 1
+        self.svc.recover("last frame malformed")
         self.pub.put(pipe)
-        self.svc.counters["frames"] += 1
-        self.svc.counters["pipes_found" if pipe.found else "no_pipe"] += 1
-        self.svc.detail = (
-            f"pipe: {pipe.points.count} points from {', '.join(pipe.sources)} in {time.perf_counter() - t0:.3f} s"
-            if pipe.found
-            else f"no pipe: {pipe.reason}"
-        )
+        self.svc.count("frames")
+        self.svc.count("pipes_found" if pipe.found else "no_pipe")
         if pipe.found:
-            self.svc.degraded_reasons.discard("no pipe")
+            self.svc.recover("no pipe")
+            took = time.perf_counter() - t0
+            self.svc.set_detail(f"pipe: {pipe.points.count} points from {', '.join(pipe.sources)} in {took:.3f} s")
         else:
-            self.svc.degraded_reasons.add("no pipe")
+            self.svc.degrade("no pipe")
+            self.svc.set_detail(f"no pipe: {pipe.reason}")
 
 
 def main(settings: BusSettings, config: PerceptionConfig | None = None, fresh_s: float = 1.0,

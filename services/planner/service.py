@@ -1,4 +1,8 @@
-"""The planner service: ``perception/pipe`` in, ``planner/candidates`` out; the same work on ``planner/plan``."""
+"""The planner service: ``perception/pipe`` in, ``planner/candidates`` out; the same work on ``planner/plan``.
+
+The stream and the queryable's replies are numbered by the candidates publisher, from one counter: a seq
+names one candidate set whichever way it left (the vehicles' reach answers and the plans refer to it).
+"""
 
 from __future__ import annotations
 
@@ -19,7 +23,6 @@ class PlannerNode:
     def __init__(self, svc: Service, config: PlannerConfig) -> None:
         self.svc = svc
         self.config = config
-        self.seq = 0
         self.pub = svc.publisher(topics.CANDIDATES.key(svc.prefix), GraspCandidates)
 
     def _plan(self, points_msg: PipeCloud | PlanRequest, method: str = "fit") -> GraspCandidates:
@@ -30,23 +33,21 @@ class PlannerNode:
             method,  # type: ignore[arg-type]
             frame_id=points_msg.frame_id,
             stamp=time.time_ns(),
-            seq=self.seq,
             pipe_stamp=points_msg.stamp,
             origins=origins,
         )
-        self.seq += 1
-        self.svc.counters["plans"] += 1
+        self.svc.count("plans")
         if result.candidates:
-            self.svc.degraded_reasons.discard("no candidates")
-            self.svc.detail = f"{len(result.candidates)} candidates in {result.seconds:.3f} s"
+            self.svc.recover("no candidates")
+            self.svc.set_detail(f"{len(result.candidates)} candidates in {result.seconds:.3f} s")
         else:
-            self.svc.degraded_reasons.add("no candidates")
-            self.svc.detail = f"no candidates: {result.note}"
+            self.svc.degrade("no candidates")
+            self.svc.set_detail(f"no candidates: {result.note}")
         return result
 
     def on_pipe(self, key: str, pipe: PipeCloud) -> None:
         if not pipe.found:
-            self.svc.counters["skipped_no_pipe"] += 1
+            self.svc.count("skipped_no_pipe")
             return
         try:
             result = self._plan(pipe)
@@ -56,8 +57,8 @@ class PlannerNode:
         self.pub.put(result)
 
     def on_request(self, request: PlanRequest) -> GraspCandidates:
-        self.svc.counters["requests"] += 1
-        return self._plan(request, request.method)
+        self.svc.count("requests")
+        return self.pub.number(self._plan(request, request.method))
 
 
 def load_planner_config(path: Path | None) -> PlannerConfig:

@@ -75,7 +75,6 @@ class CameraImport:
         self.topic = topic
         svc = bridge.svc
         self.pub = svc.publisher(topics.CAMERA.key(svc.prefix, vehicle=vehicle), CameraCloud)
-        self.seq = 0
         self.worker: NewestWorker[_Arrived] = NewestWorker(f"ros2:{vehicle}", self._handle, svc.stop_event)
         self.worker.start()
         ros = bridge.ros
@@ -96,18 +95,17 @@ class CameraImport:
         try:
             cloud = self.convert(s)
         except Ros2Error as exc:
-            svc.counters["ros_rejected"] += 1
+            svc.count("ros_rejected")
             svc.report_error(s.key, exc, kind=exc.kind)
             return
         except Exception as exc:  # anything else about one sample is reported too; the next one is handled
             log.exception("%s: converting a cloud failed", NAME)
-            svc.counters["ros_rejected"] += 1
+            svc.count("ros_rejected")
             svc.report_error(s.key, exc)
             return
-        self.pub.put_raw(fastpath.message_json(cloud))  # == codec.encode(cloud), 10x faster on 640x480
-        self.seq += 1
-        svc.counters["imported"] += 1
-        svc.counters["import_superseded"] = sum(c.worker.superseded for c in self.bridge.imports)
+        self.pub.put(cloud, encode=fastpath.message_json)  # == codec.encode(cloud), 10x faster on 640x480
+        svc.count("imported")
+        svc.gauge("import_superseded", sum(c.worker.superseded for c in self.bridge.imports))
 
     def convert(self, s: _Arrived) -> CameraCloud:
         """Check one sample and make it a CameraCloud; a Ros2Error says what is wrong, with numbers."""
@@ -129,7 +127,6 @@ class CameraImport:
         stamp = rostypes.ns_of(msg.header.stamp) or att.source_ns or s.recv_ns
         return CameraCloud(
             stamp=stamp,
-            seq=self.seq,
             vehicle=self.vehicle,
             frame_id=frame,
             intrinsics=nominal_intrinsics(int(msg.width), int(msg.height), self.bridge.options.hfov_deg),
@@ -196,15 +193,14 @@ class Bridge:
         names = topics.CAMERA.match(key, self.svc.prefix)
         if names is None or names["vehicle"] in self.translator.skip_cameras:
             return
-        self.svc.counters["received"] += 1
         try:
             cloud = codec.decode(sample.payload, CameraCloud)
         except codec.DecodeError as exc:
-            self.svc.counters["rejected"] += 1
-            self.svc.report_error(key, exc, count=False)
+            self.svc.reject(sample, exc)
             return
+        self.svc.count("received")
         self.export(key, cloud)
-        self.svc.counters["export_superseded"] = self._cameras.inbox.dropped
+        self.svc.gauge("export_superseded", self._cameras.inbox.dropped)
 
     def export(self, key: str, message: Any) -> None:
         if isinstance(message, CameraCloud):  # the big one touches no shared state: no lock
@@ -216,7 +212,7 @@ class Bridge:
     def _send(self, outs: list[Any]) -> None:
         for out in outs:
             self.ros.publisher(out.topic, out.typename).put(out.message)
-            self.svc.counters["exported"] += 1
+            self.svc.count("exported")
 
     def _on_tf(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
@@ -225,10 +221,10 @@ class Bridge:
             wire.Attachment.decode(None if sample.attachment is None else sample.attachment.to_bytes())
             self.tf.add(rostypes.deserialize(sample.payload.to_bytes(), rostypes.TF_MESSAGE))
         except Ros2Error as exc:
-            self.svc.counters["ros_rejected"] += 1
+            self.svc.count("ros_rejected")
             self.svc.report_error(key, exc, kind=exc.kind)
         except Exception as exc:  # never out of a Zenoh callback: reported, and the next TF message is read
-            self.svc.counters["ros_rejected"] += 1
+            self.svc.count("ros_rejected")
             self.svc.report_error(key, exc)
 
     def camera_pose(self, vehicle: str, frame: str) -> Pose | None:
@@ -253,7 +249,7 @@ def main(settings: BusSettings, options: BridgeOptions) -> None:
             raise
         svc.own(_Closing(bridge, ros_session))
         bridge.subscribe()
-        svc.detail = (
+        svc.set_detail(
             f"ROS domain {options.domain} via {', '.join(options.ros.connect) or 'its config'}; "
             f"importing {', '.join(f'{v}={t}' for v, t in options.cameras) or 'nothing'}"
         )
