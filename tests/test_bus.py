@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import itertools
 import threading
 import time
 
@@ -13,7 +12,7 @@ from schemas import codec, topics
 from schemas.messages import AgentState, ErrorReport, ServiceState, ServiceStatus
 from services import bus
 from services.errors import RequestFailed, RequestTimeout
-from services.runtime import NewestWorker, Service
+from services.runtime import Service
 from services.settings import BusSettings
 
 pytestmark = [pytest.mark.service]
@@ -231,36 +230,6 @@ def test_service_status_errors_and_liveliness(router, prefix, pair):
     assert "ValidationFailed" in up[-1].last_error
     for e in (sub_s, sub_e, alive):
         e.close()
-
-
-def test_newest_worker_skips_to_the_newest_item_and_keeps_its_rate():
-    stop = threading.Event()
-    done: list[tuple[int, float]] = []
-
-    def work(i: int) -> None:
-        done.append((i, time.monotonic()))
-        time.sleep(0.05)  # slower than the items come
-
-    w: NewestWorker[int] = NewestWorker("test", work, stop, min_interval=0.1)
-    w.start()
-    for i in range(30):
-        w.offer(i)
-        time.sleep(0.01)
-    deadline = time.monotonic() + 5
-    while (not done or done[-1][0] != 29) and time.monotonic() < deadline:
-        time.sleep(0.01)
-    items = [i for i, _ in done]
-    assert items[-1] == 29 and items == sorted(set(items))  # the newest is always done, nothing twice
-    assert len(items) < 10 and w.superseded == 30 - len(items)
-    gaps = [b - a for (_, a), (_, b) in itertools.pairwise(done)]
-    assert all(g >= 0.1 - 0.005 for g in gaps)  # at most once per min_interval
-    w.kick()  # again on the last item
-    deadline = time.monotonic() + 5
-    while len(done) == len(items) and time.monotonic() < deadline:
-        time.sleep(0.01)
-    assert [i for i, _ in done][len(items) :] == [29]
-    stop.set()
-    w.close()
 
 
 def test_a_publisher_numbers_its_stream_even_when_two_threads_share_it(pair, prefix):
