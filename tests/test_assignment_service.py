@@ -49,7 +49,7 @@ def test_the_liveliness_callback_does_not_wait_for_a_plan_being_published(router
             cond.notify_all()
 
     sub = bus.Subscription(session, topics.PLAN.key(prefix), on_plan, model=GraspAssignment)
-    token = session.liveliness().declare_token(topics.alive_key(prefix, "listener"))  # type: ignore[attr-defined]
+    token = session.liveliness().declare_token(topics.alive_key(prefix, "listener"))
     config = AssignmentConfig(expected_vehicles=("alpha", "beta"))
     with Service("assignment", BusSettings(connect=(router,), prefix=prefix)) as svc:
         node = AssignmentNode(svc, config, reach_timeout=1.0, heartbeat=30.0)
