@@ -78,6 +78,38 @@ def test_the_liveliness_callback_does_not_wait_for_a_plan_being_published(router
         assert withdrawn.status == AssignmentStatus.WITHDRAWN and withdrawn.missing == ("beta",)
         assert withdrawn.reasons == ("vehicle beta lost its liveliness: plan 41 withdrawn",)
         assert withdrawn.seq == 0 and withdrawn.candidates_seq == 7  # numbered by the plan stream's publisher
-        assert "vehicle beta missing" in svc.health().degraded and svc.health().counters["withdrawn"] == 1
+        _wait(lambda: svc.health().counters["withdrawn"] == 1, 10, "the withdrawal counted")  # counted once sent
+        assert "vehicle beta missing" in svc.health().degraded
+    token.undeclare()
+    sub.close()
+
+
+def test_a_plan_is_withdrawn_when_its_vehicle_is_gone_even_if_no_tick_saw_it_come(router, prefix, session) -> None:
+    """Withdrawal follows who is present now, not the arrivals and departures the presence worker happened to
+    see: here beta comes and goes before the worker's first look."""
+    cond = threading.Condition()
+    plans: list[GraspAssignment] = []
+
+    def on_plan(_key: str, plan: GraspAssignment) -> None:
+        with cond:
+            plans.append(plan)
+            cond.notify_all()
+
+    sub = bus.Subscription(session, topics.PLAN.key(prefix), on_plan, model=GraspAssignment)
+    token = session.liveliness().declare_token(topics.alive_key(prefix, "listener"))
+    with Service("assignment", BusSettings(connect=(router,), prefix=prefix)) as svc:
+        node = AssignmentNode(svc, AssignmentConfig(expected_vehicles=("alpha", "beta")), 1.0, heartbeat=30.0)
+        svc.own(node)
+        assert node.alive.wait_for({"listener"}, 10)
+        node.on_token("beta", True)
+        node.on_state(topics.STATE.key(prefix, vehicle="beta"), agent_state(0, vehicle="beta"))
+        assert "beta" in node.present()
+        with node._lock:
+            node.last_optimal, node.planned_vehicles = _plan_with("beta", seq=5), {"beta"}
+        node.on_token("beta", False)
+        node.start()  # the presence worker's first look: beta is not present, and never was to it
+        with cond:
+            assert cond.wait_for(lambda: plans, 10), "no withdrawal"
+        assert plans[0].status == AssignmentStatus.WITHDRAWN and plans[0].missing == ("beta",)
     token.undeclare()
     sub.close()

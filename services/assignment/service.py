@@ -117,41 +117,48 @@ class AssignmentNode:
             self._tick()
 
     def _tick(self) -> None:
-        """Act on who came and went since the last tick (the presence worker only)."""
+        """Act on who is present now (the presence worker only): an expected or planned vehicle that went
+        degrades the service, one that returns clears that and solves again, and the newest optimal plan is
+        withdrawn while a vehicle of it is not present (whether or not a tick saw that vehicle come)."""
         if self.state_sub is not None and len(self.state_sub.inbox):
             return  # states wait to be handled: this process is behind, not the vehicles silent
         now = time.monotonic()
+        with self._lock:
+            last = self.last_optimal
+            needed = {a.vehicle for a in last.arms} if last is not None and self.withdrawn_seq != last.seq else set()
+            watched = set(self.config.expected_vehicles) | self.planned_vehicles
         with self._watch_lock:
             changes = self.watch.changes(now)
-            why = {}
-            for name, up in changes:
-                silent = self.watch.silent_for(name, now)
-                if not up and name in self.watch.tokens and silent is not None:
-                    why[name] = f"not heard for {silent:.2f} s (heartbeat {self.watch.timeout:.2f} s)"
-                else:
-                    why[name] = self._why_lost.get(name, "lost its liveliness")
+            missing = needed - self.watch.present(now)
+            why = {name: self._why_gone(name, now) for name in missing}
         for name, up in changes:
-            self._presence_changed(name, up, why[name])
-
-    def _presence_changed(self, name: str, up: bool, why: str) -> None:
-        expected = set(self.config.expected_vehicles)
-        with self._lock:
-            planned = set(self.planned_vehicles)
-        if not up and (name in expected or name in planned):
+            if name in watched and up:
+                self.svc.recover(f"vehicle {name} missing")
+                self.worker.kick()  # plan again with the newest candidates
+            elif name in watched:
+                self.svc.degrade(f"vehicle {name} missing")
+        for name in sorted(missing):
             self.svc.degrade(f"vehicle {name} missing")
-            self._withdraw(name, why)
-        elif up and name in expected | planned:
-            self.svc.recover(f"vehicle {name} missing")
-            self.worker.kick()  # plan again with the newest candidates
+            self._withdraw(name, why[name])
+
+    def _why_gone(self, name: str, now: float) -> str:
+        """Why ``name`` is not present, in words (the watch lock is held)."""
+        silent = self.watch.silent_for(name, now)
+        if name in self.watch.tokens and silent is not None:
+            return f"not heard for {silent:.2f} s (heartbeat {self.watch.timeout:.2f} s)"
+        return self._why_lost.get(name, "lost its liveliness")
 
     def _withdraw(self, name: str, why: str) -> None:
-        """Publish a withdrawal naming ``name`` when the newest optimal plan needs it and nothing has withdrawn
-        it yet, even if a non-optimal plan came after it (a reach query that raced the loss), so everyone who
-        acts on the optimal plan hears that it is void."""
+        """Publish a withdrawal naming ``name`` when the newest optimal plan needs it, ``name`` is still not
+        present and nothing has withdrawn the plan yet, even if a non-optimal plan came after it (a reach query
+        that raced the loss), so everyone who acts on the optimal plan hears that it is void. Decided and
+        published under the lock a plan is published under: it names the plan that went out last."""
         with self._lock:
             last = self.last_optimal
             if last is None or name not in {a.vehicle for a in last.arms} or self.withdrawn_seq == last.seq:
                 return
+            if name in self.present():
+                return  # back since the tick looked (or in a plan published since, which checked it)
             self.plan = self.pub.put(
                 GraspAssignment(
                     stamp=time.time_ns(),
