@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import itertools
 import threading
 import time
 
@@ -13,7 +12,7 @@ from schemas import codec, topics
 from schemas.messages import AgentState, ErrorReport, ServiceState, ServiceStatus
 from services import bus
 from services.errors import RequestFailed, RequestTimeout
-from services.runtime import NewestWorker, Service
+from services.runtime import Service
 from services.settings import BusSettings
 
 pytestmark = [pytest.mark.service]
@@ -233,31 +232,41 @@ def test_service_status_errors_and_liveliness(router, prefix, pair):
         e.close()
 
 
-def test_newest_worker_skips_to_the_newest_item_and_keeps_its_rate():
-    stop = threading.Event()
-    done: list[tuple[int, float]] = []
+def test_a_publisher_numbers_its_stream_even_when_two_threads_share_it(pair, prefix):
+    """The publisher stamps ``seq``: two threads putting on one stream at once send distinct numbers, in the
+    order they are sent; a reply numbered from the same stream takes its number from the same counter."""
+    a, b = pair
+    key = topics.STATE.key(prefix, vehicle="alpha")
+    got: list[int] = []
+    done = threading.Event()
+    n = 200
 
-    def work(i: int) -> None:
-        done.append((i, time.monotonic()))
-        time.sleep(0.05)  # slower than the items come
+    def on_state(_k, m):
+        got.append(m.seq)
+        if len(got) == 2 * n:
+            done.set()
 
-    w: NewestWorker[int] = NewestWorker("test", work, stop, min_interval=0.1)
-    w.start()
-    for i in range(30):
-        w.offer(i)
-        time.sleep(0.01)
-    deadline = time.monotonic() + 5
-    while (not done or done[-1][0] != 29) and time.monotonic() < deadline:
-        time.sleep(0.01)
-    items = [i for i, _ in done]
-    assert items[-1] == 29 and items == sorted(set(items))  # the newest is always done, nothing twice
-    assert len(items) < 10 and w.superseded == 30 - len(items)
-    gaps = [b - a for (_, a), (_, b) in itertools.pairwise(done)]
-    assert all(g >= 0.1 - 0.005 for g in gaps)  # at most once per min_interval
-    w.kick()  # again on the last item
-    deadline = time.monotonic() + 5
-    while len(done) == len(items) and time.monotonic() < deadline:
-        time.sleep(0.01)
-    assert [i for i, _ in done][len(items) :] == [29]
-    stop.set()
-    w.close()
+    sub = bus.Subscription(b, key, on_state, model=AgentState)
+    token = _ready(b, prefix, "listener")
+    alive = bus.Liveliness(a, prefix)
+    assert alive.wait_for({"listener"}, 10)
+    pub = bus.Publisher(a, key, AgentState)
+    start = threading.Barrier(2)
+
+    def put_many() -> None:
+        start.wait()
+        for _ in range(n):
+            pub.put(agent_state(0))
+
+    threads = [threading.Thread(target=put_many) for _ in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(30)
+    assert done.wait(10), f"{len(got)} of {2 * n} states arrived"
+    assert got == list(range(2 * n))  # every number once, and the wire order is the numbering order
+    reply = pub.number(agent_state(0))
+    assert reply.seq == 2 * n and pub.put(agent_state(0)).seq == 2 * n + 1
+    for e in (pub, sub, alive):
+        e.close()
+    token.undeclare()
