@@ -1,6 +1,9 @@
-"""Mission scenarios: a simulated tank (one of agents.scene.SCENARIOS, with overrides) and what should happen.
+"""Mission files: a simulated tank (one of agents.scene.SCENARIOS, with overrides) and what should happen.
 
-Shipped missions live in ``agents/missions/*.toml``; ``load_mission`` takes a name or a path.
+Shipped missions live in ``agents/missions/*.toml``; a mission is named by its file's stem or given as a path.
+A mission file also holds one table per service (``[perception]``, ``[planner]``, ``[assignment]``): those are
+the services' settings, typed and validated by the composition layer (``services.app.missions``), which
+reads the whole file. The agents read the rest (:class:`MissionBase`): the tank their cameras see.
 """
 
 from __future__ import annotations
@@ -16,14 +19,15 @@ from services.configfile import describe_validation, read_text_bounded
 from services.errors import TwingraspError
 
 MISSIONS_DIR = Path(__file__).with_name("missions")
+SERVICE_SECTIONS = ("perception", "planner", "assignment")  # tables of a mission file read by the services
 
 
 class MissionError(TwingraspError, ValueError):
     """A mission file that cannot be used."""
 
 
-class Mission(BaseModel):
-    """One TWINBOT-style mission in the simulated tank."""
+class MissionBase(BaseModel):
+    """A TWINBOT-style mission in the simulated tank, without the services' settings."""
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
@@ -38,9 +42,6 @@ class Mission(BaseModel):
     lose_vehicle: str | None = Field(default=None, description="vehicle stopped after the first plan")
     lost_for: float = Field(default=5.0, ge=0, description="seconds before the lost vehicle is restarted [s]")
     seed: int = Field(default=0, description="simulation seed")
-    perception: dict[str, Any] = Field(default_factory=dict, description="perception config overrides")
-    planner: dict[str, Any] = Field(default_factory=dict, description="planner config overrides")
-    assignment: dict[str, Any] = Field(default_factory=dict, description="assignment config overrides")
 
     def tank_scenario(self):  # -> agents.scene.Scenario
         from agents.scene import SCENARIOS
@@ -57,16 +58,43 @@ def mission_names() -> list[str]:
     return sorted(p.stem for p in MISSIONS_DIR.glob("*.toml"))
 
 
-def load_mission(name_or_path: str | Path) -> Mission:
+def mission_path(name_or_path: str | Path) -> Path:
+    """The file of a shipped mission's name, or the path given (a name has no suffix)."""
     path = Path(name_or_path)
-    if not path.suffix:
-        path = MISSIONS_DIR / f"{name_or_path}.toml"
-        if not path.exists():
-            raise MissionError(f"no mission {name_or_path!r}; shipped: {', '.join(mission_names())}")
+    if path.suffix:
+        return path
+    path = MISSIONS_DIR / f"{name_or_path}.toml"
+    if not path.exists():
+        raise MissionError(f"no mission {name_or_path!r}; shipped: {', '.join(mission_names())}")
+    return path
+
+
+def read_mission_file(name_or_path: str | Path) -> tuple[Path, dict[str, Any]]:
+    """The path of a mission and its TOML document (MissionError with one line when it is not one)."""
+    path = mission_path(name_or_path)
     text = read_text_bounded(path, "mission file", MissionError)
     try:
-        return Mission.model_validate(tomllib.loads(text))
+        return path, tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise MissionError(f"mission {path} is not valid TOML: {exc}") from None
+
+
+def validate_mission(path: Path, data: dict[str, Any], model: type[MissionBase]) -> Any:
+    """``data`` (a mission file's document) as ``model``; MissionError naming the file and each bad key."""
+    try:
+        return model.model_validate(data)
     except ValidationError as exc:
         raise MissionError(f"mission {path} is invalid: {describe_validation(exc)}") from None
+
+
+def load_mission_base(name_or_path: str | Path) -> MissionBase:
+    """The mission without the services' tables (what an agent needs); the rest of the file is checked."""
+    path, data = read_mission_file(name_or_path)
+    rest = {k: v for k, v in data.items() if k not in SERVICE_SECTIONS}
+    result: MissionBase = validate_mission(path, rest, MissionBase)
+    return result
+
+
+def load_tank(name_or_path: str | Path):  # -> agents.scene.Scenario
+    """The simulated tank of a mission."""
+    return load_mission_base(name_or_path).tank_scenario()

@@ -30,7 +30,7 @@ import numpy as np
 from agents.body import hull_capsules, link_capsules
 from agents.executor import Executor
 from agents.kinematics import from_reported
-from agents.missions import load_mission
+from agents.missions import load_tank
 from agents.plan_check import AnsweredSets, PlanLimits, PlanRefused, check_plan
 from agents.reach import (
     ReachError,
@@ -332,7 +332,7 @@ def main(settings: BusSettings, options: AgentOptions) -> None:
     vehicle = vehicle_by_name(load_vehicles(options.vehicles_file), options.name)
     camera = None
     if options.scenario:
-        camera = SimCamera(load_mission(options.scenario).tank_scenario(), options.resolution, options.seed)
+        camera = SimCamera(load_tank(options.scenario), options.resolution, options.seed)
     vehicle = station_in_tank(vehicle, camera.pipe_centre if camera else None)
     with Service(vehicle.name, settings) as svc:
         agent = Agent(svc, vehicle, options, camera)

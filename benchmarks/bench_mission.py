@@ -19,6 +19,7 @@ import tempfile
 import threading
 import time
 from collections import Counter
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -27,13 +28,13 @@ import zenoh
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "tests"))
 
-from procs import Proc, free_port, wait_alive, wait_port  # noqa: E402
 
 from schemas import codec, topics  # noqa: E402
 from schemas.messages import CameraCloud, GraspAssignment, GraspCandidates, PipeCloud, ServiceStatus  # noqa: E402
 from services import bus, mcapfile  # noqa: E402
+from services.app.mission_procs import MissionLayout, MissionProcesses  # noqa: E402
+from services.app.process import Process, free_port, wait_port  # noqa: E402
 from services.runtime import freeze_startup_heap  # noqa: E402
 from services.settings import BusSettings  # noqa: E402
 
@@ -55,11 +56,11 @@ def _top_level_ints(payload: bytes) -> dict[str, int]:
 
 
 def frames(n: int) -> dict[str, list[CameraCloud]]:
-    from agents.missions import load_mission
+    from agents.missions import load_tank
     from agents.process import SimCamera, station_in_tank
     from agents.vehicle import default_vehicles
 
-    cam = SimCamera(load_mission("clean").tank_scenario(), "640x480", 0)
+    cam = SimCamera(load_tank("clean"), "640x480", 0)
     out: dict[str, list[CameraCloud]] = {}
     for v in default_vehicles():
         v = station_in_tank(v, cam.pipe_centre)
@@ -71,14 +72,16 @@ class Rig:
     def __init__(self, tmp: Path, secure: bool = False) -> None:
         port = free_port()
         self.extra: list[Any] = []  # the camera sessions of a secured rig
+        layout = MissionLayout(prefix=PREFIX, agent_args=["--scenario", "clean", "--camera-rate", "0"])
         if secure:  # mutual TLS + access control (twingrasp secure init); this process takes viz's identity
             from services.secure import init
 
             sec = tmp / "secure"
             init(sec, ("alpha", "beta"), ("127.0.0.1",), port, PREFIX)
-            self.endpoint = f"tls/127.0.0.1:{port}"
-            self.procs = {"router": Proc(["router", "--config", str(sec / "router.json5")], tmp, "router")}
-            wait_port(port, timeout=90)
+            names = ("router", "recorder", *layout.services, *layout.vehicles)
+            layout = replace(layout, zenoh_configs={n: sec / f"{n}.json5" for n in names})
+            self.procs = MissionProcesses(layout, tmp, f"tls/127.0.0.1:{port}")
+            self.procs.start_router(timeout=90)
             self.session = bus.open_session(BusSettings(config_file=sec / "viz.json5", prefix=PREFIX))
             cam_session = {
                 v: bus.open_session(BusSettings(config_file=sec / f"{v}.json5", prefix=PREFIX))
@@ -86,25 +89,18 @@ class Rig:
             }
             self.extra = list(cam_session.values())
         else:
-            self.endpoint = f"tcp/127.0.0.1:{port}"
-            self.procs = {"router": Proc(["router", "--listen", self.endpoint], tmp, "router")}
-            wait_port(port)
-            self.session = bus.open_session(BusSettings(connect=(self.endpoint,), prefix=PREFIX))
+            self.procs = MissionProcesses(layout, tmp, f"tcp/127.0.0.1:{port}")
+            self.procs.start_router()
+            self.session = bus.open_session(BusSettings(connect=(self.procs.endpoint,), prefix=PREFIX))
             cam_session = {"alpha": self.session, "beta": self.session}
         self.recording = tmp / "bench.mcap"
-        common = ["--connect", self.endpoint, "--prefix", PREFIX]
-        args = {
-            "recorder": ["record", str(self.recording)],
-            "perception": ["perception"],
-            "planner": ["planner"],
-            "assignment": ["assignment", "--vehicles", "alpha", "beta"],
-            "alpha": ["agent", "--name", "alpha", "--scenario", "clean", "--camera-rate", "0"],
-            "beta": ["agent", "--name", "beta", "--scenario", "clean", "--camera-rate", "0"],
-        }
-        for name, a in args.items():
-            conf = ["--config", str(tmp / "secure" / f"{name}.json5")] if secure else []
-            self.procs[name] = Proc([*a, *common, *conf], tmp, name)
-        wait_alive(self.session, PREFIX, *args, timeout=120)
+        self.procs.start_recorder(self.recording)
+        self.procs.start_services_and_agents()
+        alive = bus.Liveliness(self.session, PREFIX)
+        try:
+            self.procs.wait_ready(alive, timeout=120)
+        finally:
+            alive.close()
         self.lock = threading.Condition()
         # Pipes and candidates are kept raw (only their linking integers read) and decoded after the run: the
         # observer should not add two decodes per frame to the machine it measures.
@@ -170,17 +166,17 @@ class Rig:
             s.close()
         for p in self.pubs.values():
             p.close()
-        for name in ("assignment", "planner", "perception", "alpha", "beta"):
-            self.procs[name].stop()
+        procs = self.procs
+        procs.stop_group([*procs.layout.services, *procs.layout.vehicles])
         t0 = time.monotonic()
-        rc = self.procs["recorder"].stop(timeout=600)  # it keeps everything: let it write its backlog
+        rc = procs.stop_group(["recorder"], timeout=600)["recorder"]  # it keeps everything: let it write its backlog
         self.recorder_drain_s = time.monotonic() - t0
         if rc != 0:
-            print(f"recorder exited {rc}: {self.procs['recorder'].stderr[-1500:]}", file=sys.stderr)
+            print(f"recorder exited {rc}: {procs.procs['recorder'].tail(1500)}", file=sys.stderr)
         self.session.close()
         for extra in self.extra:
             extra.close()
-        self.procs["router"].stop()
+        procs.stop_all()
 
 
 def warm_up(rig: Rig, clouds: dict[str, list[CameraCloud]], rate: float = 5.0, timeout: float = 120.0) -> float:
@@ -400,10 +396,10 @@ def one_hop(tmp: Path, secure: bool, payload: bytes, n: int) -> list[float]:
 
         sec = tmp / "hop"
         init(sec, ("alpha", "beta"), ("127.0.0.1",), port, PREFIX)
-        router = Proc(["router", "--config", str(sec / "router.json5")], tmp, "hop-router")
+        router = Process(["router", "--config", str(sec / "router.json5")], tmp, "hop-router")
         pub_s, sub_s = (BusSettings(config_file=sec / f"{r}.json5", prefix=PREFIX) for r in ("alpha", "viz"))
     else:
-        router = Proc(["router", "--listen", f"tcp/127.0.0.1:{port}"], tmp, "hop-router")
+        router = Process(["router", "--listen", f"tcp/127.0.0.1:{port}"], tmp, "hop-router")
         pub_s = sub_s = BusSettings(connect=(f"tcp/127.0.0.1:{port}",), prefix=PREFIX)
     wait_port(port, timeout=90)
     key = topics.CAMERA.key(PREFIX, vehicle="alpha")

@@ -102,7 +102,7 @@ def _cpu_s(pid: int) -> float:
 
 
 def run(rate: float, seconds: float, budget: str, tmp: Path) -> dict[str, float]:
-    from procs import Proc, free_port, wait_alive, wait_port
+    from procs import Process, free_port, wait_alive, wait_port
 
     from schemas import topics
     from schemas.messages import ServiceStatus
@@ -111,7 +111,7 @@ def run(rate: float, seconds: float, budget: str, tmp: Path) -> dict[str, float]
 
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
-    router = Proc(["router", "--listen", endpoint], tmp, "router")
+    router = Process(["router", "--listen", endpoint], tmp, "router")
     out, fixed = tmp / "load.mcap", tmp / "fixed.mcap"
     pubs: list[subprocess.Popen[str]] = []
     try:
@@ -125,7 +125,7 @@ def run(rate: float, seconds: float, budget: str, tmp: Path) -> dict[str, float]
                 statuses.append(m)
 
         sub = bus.Subscription(session, topics.STATUS.key(PREFIX, service="recorder"), on_status, model=ServiceStatus)
-        rec = Proc(
+        rec = Process(
             ["record", str(out), "--connect", endpoint, "--prefix", PREFIX, "--memory-budget", budget], tmp, "recorder"
         )
         wait_alive(session, PREFIX, "recorder", timeout=60)

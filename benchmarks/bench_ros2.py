@@ -34,7 +34,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from bench_mission import PREFIX, Rig, frames  # noqa: E402
-from procs import Proc, free_port, wait_alive, wait_port  # noqa: E402
+from procs import Process, free_port, wait_alive, wait_port  # noqa: E402
 from ros2_peer import RosPeer  # noqa: E402
 from timing import Table  # noqa: E402
 
@@ -106,8 +106,8 @@ def work(cloud: CameraCloud, reps: int) -> None:
 def throughput(tmp: Path, clouds: dict[str, list[CameraCloud]], seconds: float, rate: float) -> None:
     bus_port, ros_port = free_port(), free_port()
     endpoint, ros_endpoint = f"tcp/127.0.0.1:{bus_port}", f"tcp/127.0.0.1:{ros_port}"
-    procs = [Proc(["router", "--listen", endpoint], tmp, "t-router"),
-             Proc(["router", "--listen", ros_endpoint, "--prefix", "rmw"], tmp, "t-rmw")]  # fmt: skip
+    procs = [Process(["router", "--listen", endpoint], tmp, "t-router"),
+             Process(["router", "--listen", ros_endpoint, "--prefix", "rmw"], tmp, "t-rmw")]  # fmt: skip
     wait_port(bus_port)
     wait_port(ros_port)
     session = bus.open_session(BusSettings(connect=(endpoint,), prefix=PREFIX))
@@ -125,7 +125,7 @@ def throughput(tmp: Path, clouds: dict[str, list[CameraCloud]], seconds: float, 
             bus.Subscription(session, topics.STATUS.key(PREFIX, service="ros2-bridge"),
                              lambda _k, m: status.append(m), model=ServiceStatus)]  # fmt: skip
     g, d = clouds["alpha"][0], clouds["beta"][0]
-    bridge = Proc(["ros2-bridge", "--connect", endpoint, "--prefix", PREFIX, "--ros-connect", ros_endpoint,
+    bridge = Process(["ros2-bridge", "--connect", endpoint, "--prefix", PREFIX, "--ros-connect", ros_endpoint,
                    "--camera", "gamma=/gamma/points", "--camera-pose", f"gamma={_pose(g)}",
                    "--camera", "delta=/delta/points", "--camera-pose", f"delta={_pose(d)}"],
                   tmp, "t-bridge")  # fmt: skip
@@ -183,11 +183,11 @@ def latency(tmp: Path, clouds: dict[str, list[CameraCloud]], n: int) -> None:
     rig = Rig(tmp)
     ros_port = free_port()
     ros_endpoint = f"tcp/127.0.0.1:{ros_port}"
-    rmw = Proc(["router", "--listen", ros_endpoint, "--prefix", "rmw"], tmp, "rmw")
+    rmw = Process(["router", "--listen", ros_endpoint, "--prefix", "rmw"], tmp, "rmw")
     wait_port(ros_port)
     ros = RosPeer(ros_endpoint)
     a, b = clouds["alpha"][0], clouds["beta"][0]
-    bridge = Proc(["ros2-bridge", "--connect", rig.endpoint, "--prefix", PREFIX, "--ros-connect", ros_endpoint,
+    bridge = Process(["ros2-bridge", "--connect", rig.endpoint, "--prefix", PREFIX, "--ros-connect", ros_endpoint,
                    "--camera", "alpha=/alpha/points", "--camera-pose", f"alpha={_pose(a)}",
                    "--camera", "beta=/beta/points", "--camera-pose", f"beta={_pose(b)}"], tmp, "bridge")  # fmt: skip
     arrived: dict[int, int] = {}  # camera stamp -> when its CameraCloud reached this process [ns]

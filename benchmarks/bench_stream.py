@@ -34,12 +34,12 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def render_frames(n: int) -> dict[str, list[bytes]]:
     sys.path.insert(0, str(ROOT))
-    from agents.missions import load_mission
+    from agents.missions import load_tank
     from agents.process import SimCamera, station_in_tank
     from agents.vehicle import default_vehicles
     from schemas import codec
 
-    cam = SimCamera(load_mission("clean").tank_scenario(), "640x480", 0)
+    cam = SimCamera(load_tank("clean"), "640x480", 0)
     out: dict[str, list[bytes]] = {}
     for v in default_vehicles():
         v = station_in_tank(v, cam.pipe_centre)

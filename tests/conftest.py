@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 import zenoh
-from procs import Proc, free_port, wait_port
+from procs import Process, free_port, wait_port
 
 from services import bus
 from services.settings import BusSettings
@@ -59,7 +59,7 @@ def prefix() -> str:
 def router(tmp_path: Path) -> Iterator[str]:
     """A `twingrasp router` process; yields its endpoint."""
     port = free_port()
-    proc = Proc(["router", "--listen", f"tcp/127.0.0.1:{port}"], tmp_path, "router")
+    proc = Process(["router", "--listen", f"tcp/127.0.0.1:{port}"], tmp_path, "router")
     try:
         wait_port(port)
         yield f"tcp/127.0.0.1:{port}"
@@ -68,9 +68,9 @@ def router(tmp_path: Path) -> Iterator[str]:
 
 
 @pytest.fixture
-def procs(tmp_path: Path) -> Iterator[list[Proc]]:
+def procs(tmp_path: Path) -> Iterator[list[Process]]:
     """Processes started by a test; any still running at the end are killed."""
-    started: list[Proc] = []
+    started: list[Process] = []
     yield started
     for p in started:
         if p.popen.poll() is None:

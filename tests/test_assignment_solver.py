@@ -354,7 +354,13 @@ def test_cli_assigns_from_files(default_scene, tmp_path, capsys):
     parser = argparse.ArgumentParser()
     cli.add_arguments(parser)
     args = parser.parse_args(
-        [str(tmp_path / "c.json"), str(DEFAULT_VEHICLES_FILE), "--config", str(tmp_path / "a.toml"), "--json"]
+        [
+            str(tmp_path / "c.json"),
+            str(DEFAULT_VEHICLES_FILE),
+            "--assignment-config",
+            str(tmp_path / "a.toml"),
+            "--json",
+        ]
     )
     assert cli.run(args) == 0
     plan = decode(capsys.readouterr().out.strip().encode(), GraspAssignment)
@@ -364,7 +370,7 @@ def test_cli_assigns_from_files(default_scene, tmp_path, capsys):
     # too wide a separation for a 2.5 m pipe: infeasible, exit code 1, reason printed
     (tmp_path / "b.toml").write_text("min_grasp_separation = 3.0\n")
     args = parser.parse_args(
-        [str(tmp_path / "c.json"), str(DEFAULT_VEHICLES_FILE), "--config", str(tmp_path / "b.toml")]
+        [str(tmp_path / "c.json"), str(DEFAULT_VEHICLES_FILE), "--assignment-config", str(tmp_path / "b.toml")]
     )
     assert cli.run(args) == 1
     assert "pipe visible length 2.50 m is shorter than min_grasp_separation 3.00 m" in capsys.readouterr().out

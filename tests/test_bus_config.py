@@ -7,7 +7,7 @@ import time
 from pathlib import Path
 
 import pytest
-from procs import Proc, free_port, wait_port
+from procs import Process, free_port, wait_port
 
 from services.settings import BusConfigError, BusSettings, listen_endpoints
 
@@ -55,7 +55,7 @@ def test_listen_endpoints_reports_the_configured_ones() -> None:
     assert listen_endpoints(BusSettings(mode="router", listen=("tcp/127.0.0.1:9",))) == ["tcp/127.0.0.1:9"]
 
 
-def _wait_for_line(proc: Proc, text: str, timeout: float = 20.0) -> bool:
+def _wait_for_line(proc: Process, text: str, timeout: float = 20.0) -> bool:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline and proc.popen.poll() is None:
         if text in proc.stdout:
@@ -71,7 +71,7 @@ def test_router_prints_what_it_listens_on(tmp_path: Path, how: str) -> None:
     endpoint = f"tcp/127.0.0.1:{port}"
     conf = tmp_path / "z.json5"
     conf.write_text("{}" if how == "flag" else json.dumps({"listen": {"endpoints": [endpoint]}}))
-    proc = Proc(["router", "--config", str(conf), *(["--listen", endpoint] if how == "flag" else [])], tmp_path, how)
+    proc = Process(["router", "--config", str(conf), *(["--listen", endpoint] if how == "flag" else [])], tmp_path, how)
     try:
         wait_port(port)
         assert _wait_for_line(proc, f"twingrasp router listening on {endpoint}"), proc.stdout + proc.stderr
@@ -83,6 +83,6 @@ def test_router_prints_what_it_listens_on(tmp_path: Path, how: str) -> None:
 def test_router_refuses_a_bad_config_with_a_clear_line(tmp_path: Path) -> None:
     conf = tmp_path / "z.json5"
     conf.write_text("{ secret: 'hunter2'")
-    proc = Proc(["router", "--config", str(conf)], tmp_path, "bad")
+    proc = Process(["router", "--config", str(conf)], tmp_path, "bad")
     assert proc.wait(30) == 2
     assert "is not valid JSON5" in proc.stderr and "hunter2" not in proc.stderr + proc.stdout

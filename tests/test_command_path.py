@@ -29,7 +29,7 @@ import pytest
 import zenoh
 from factories import camera_cloud
 from helpers_candidates import pipe_candidates
-from procs import Proc, free_port, wait_alive, wait_port
+from procs import Process, free_port, wait_alive, wait_port
 
 from schemas import codec, topics
 from schemas.arrays import PackedPoints
@@ -59,7 +59,7 @@ class Rig:
         self.tmp = tmp
         port = free_port()
         self.endpoint = f"tcp/127.0.0.1:{port}"
-        self.procs: dict[str, Proc] = {"router": Proc(["router", "--listen", self.endpoint], tmp, "router")}
+        self.procs: dict[str, Process] = {"router": Process(["router", "--listen", self.endpoint], tmp, "router")}
         wait_port(port)
         self.session = bus.open_session(BusSettings(connect=(self.endpoint,), prefix=P))
         self.cond = threading.Condition()
@@ -81,7 +81,7 @@ class Rig:
         self.wait(lambda: all(self.states[v] for v in ("alpha", "beta")), 30, "both vehicles' states")
 
     def start(self, name: str, args: list[str]) -> None:
-        self.procs[name] = Proc([*args, "--connect", self.endpoint, "--prefix", P], self.tmp, name)
+        self.procs[name] = Process([*args, "--connect", self.endpoint, "--prefix", P], self.tmp, name)
 
     def _on(self, key: str, s: bus.RawSample) -> None:
         try:

@@ -7,7 +7,8 @@ import tracemalloc
 
 import pytest
 
-from agents.missions import MissionError, load_mission
+from agents.missions import MissionError
+from services.app.missions import load_mission
 from services.assignment.config import load_config as load_assignment
 from services.configfile import MAX_CONFIG_BYTES
 from services.perception.config import load_config as load_perception

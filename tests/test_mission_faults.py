@@ -10,14 +10,13 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
-import signal
 import threading
 import time
 from collections import Counter
 from pathlib import Path
 
 import pytest
-from procs import Proc, free_port, wait_alive, wait_port
+from procs import wait_alive
 
 from schemas import codec, topics
 from schemas.arrays import PackedPoints
@@ -32,13 +31,13 @@ from schemas.messages import (
     TaskPhase,
 )
 from services import bus, mcapfile
+from services.app.mission_procs import SERVICES, MissionLayout, MissionProcesses
 from services.settings import BusSettings
 from services.testing.scans import half_visible_pipe
 
 pytestmark = [pytest.mark.service, pytest.mark.slow]
 
 PREFIX = "faults"
-SERVICES = ("perception", "planner", "assignment")
 
 
 class Mission:
@@ -46,37 +45,30 @@ class Mission:
 
     def __init__(self, tmp: Path) -> None:
         self.tmp = tmp
-        port = free_port()
-        self.endpoint = f"tcp/127.0.0.1:{port}"
-        self.procs: dict[str, Proc] = {}
-        self.procs["router"] = Proc(["router", "--listen", self.endpoint], tmp, "router")
-        wait_port(port)
-        self.session = bus.open_session(BusSettings(connect=(self.endpoint,), prefix=PREFIX))
-        self.seen: Counter[tuple[str, str]] = Counter()  # (key, sha256 of payload) -> count
-        self.plans: list[tuple[float, GraspAssignment]] = []
-        self.statuses: dict[str, ServiceStatus] = {}
-        self.states: dict[str, object] = {}
-        self.candidates: dict[int, GraspCandidates] = {}
-        self.payloads: dict[str, bytes] = {}  # digest -> the start of the payload, for failure messages
-        self.cond = threading.Condition()
-        self.raw = bus.Subscription(self.session, f"{PREFIX}/**", self._on_raw, raw=True)
-        self.alive = bus.Liveliness(self.session, PREFIX)
-        self.recording = tmp / "mission.mcap"
-        self.start("recorder", ["record", str(self.recording)])
-        wait_alive(self.session, PREFIX, "recorder")
-        for name in SERVICES:
-            self.start_service(name)
-        for v in ("alpha", "beta"):
-            self.start_agent(v)
-
-    def start(self, name: str, args: list[str]) -> None:
-        self.procs[name] = Proc([*args, "--connect", self.endpoint, "--prefix", PREFIX], self.tmp, name)
-
-    def start_service(self, name: str) -> None:
-        self.start(name, [name, *(["--vehicles", "alpha", "beta"] if name == "assignment" else [])])
-
-    def start_agent(self, v: str) -> None:
-        self.start(v, ["agent", "--name", v, "--scenario", "clean", "--camera-rate", "1"])
+        layout = MissionLayout(
+            prefix=PREFIX, vehicles=("alpha", "beta"), agent_args=["--scenario", "clean", "--camera-rate", "1"]
+        )
+        self.procs = MissionProcesses(layout, tmp)
+        try:
+            self.procs.start_router()
+            self.endpoint = self.procs.endpoint
+            self.session = bus.open_session(BusSettings(connect=(self.endpoint,), prefix=PREFIX))
+            self.seen: Counter[tuple[str, str]] = Counter()  # (key, sha256 of payload) -> count
+            self.plans: list[tuple[float, GraspAssignment]] = []
+            self.statuses: dict[str, ServiceStatus] = {}
+            self.states: dict[str, object] = {}
+            self.candidates: dict[int, GraspCandidates] = {}
+            self.payloads: dict[str, bytes] = {}  # digest -> the start of the payload, for failure messages
+            self.cond = threading.Condition()
+            self.raw = bus.Subscription(self.session, f"{PREFIX}/**", self._on_raw, raw=True)
+            self.alive = bus.Liveliness(self.session, PREFIX)
+            self.recording = tmp / "mission.mcap"
+            self.procs.start_recorder(self.recording)
+            self.procs.wait_ready(self.alive, ["recorder"], 30)
+            self.procs.start_services_and_agents()
+        except BaseException:
+            self.procs.stop_all()
+            raise
 
     def _on_raw(self, key: str, s: bus.RawSample) -> None:
         with self.cond:
@@ -102,14 +94,12 @@ class Mission:
             assert self.cond.wait_for(pred, timeout), f"{what} not seen within {timeout} s"
 
     def close(self) -> None:
-        for name in [n for n in self.procs if n not in ("router", "recorder")]:
-            self.procs[name].stop()
-        if "recorder" in self.procs and self.procs["recorder"].popen.poll() is None:
-            self.procs["recorder"].stop()
-        self.raw.close()
-        self.alive.close()
-        self.session.close()
-        self.procs["router"].stop()
+        try:
+            self.raw.close()
+            self.alive.close()
+            self.session.close()
+        finally:
+            self.procs.stop_all()
 
 
 @pytest.fixture(scope="module")
@@ -198,10 +188,9 @@ def test_malformed_messages_on_every_topic_leave_services_serving(mission: Missi
 
 
 def test_planner_killed_and_restarted_mission_goes_on(mission: Mission):
-    mission.procs["planner"].signal(signal.SIGKILL)
-    mission.procs["planner"].wait(10)
+    mission.procs.kill("planner")
     assert mission.alive.wait_for({"planner"}, 10, present=False)
-    mission.start_service("planner")
+    mission.procs.restart("planner")
     t = time.monotonic()
     wait_alive(mission.session, PREFIX, "planner", timeout=60)
     mission.wait(lambda: _optimal_after(mission, t), 120, "an optimal plan from the restarted planner")
@@ -210,9 +199,8 @@ def test_planner_killed_and_restarted_mission_goes_on(mission: Mission):
 def test_vehicle_vanishes_plan_withdrawn_then_replanned(mission: Mission):
     t = time.monotonic()
     mission.wait(lambda: _optimal_after(mission, t - 60), 120, "a current optimal plan")
-    mission.procs["beta"].signal(signal.SIGKILL)
     killed = time.monotonic()
-    mission.procs["beta"].wait(10)
+    mission.procs.kill("beta")
     mission.wait(
         lambda: any(
             ts > killed and p.status == AssignmentStatus.WITHDRAWN and "beta" in p.missing for ts, p in mission.plans
@@ -225,7 +213,7 @@ def test_vehicle_vanishes_plan_withdrawn_then_replanned(mission: Mission):
     mission.wait(lambda: "beta" in mission.statuses["assignment"].detail, 3, "assignment status naming beta")
     # no optimal plan while beta is gone
     time_gone = time.monotonic()
-    mission.start_agent("beta")
+    mission.procs.restart("beta")
     wait_alive(mission.session, PREFIX, "beta", timeout=60)
     mission.wait(lambda: _optimal_after(mission, time_gone), 120, "an optimal plan once beta is back")
     back = next(p for ts, p in mission.plans if ts > time_gone and p.status == AssignmentStatus.OPTIMAL)
@@ -235,11 +223,11 @@ def test_vehicle_vanishes_plan_withdrawn_then_replanned(mission: Mission):
 
 
 def test_recording_keeps_every_message_seen_on_the_bus(mission: Mission):
-    for name in (*SERVICES, "alpha", "beta"):
-        mission.procs[name].stop()
+    codes = mission.procs.stop_group([*SERVICES, "alpha", "beta"])
+    assert all(code == 0 for code in codes.values()), codes
     with mission.cond:
         seen = Counter(mission.seen)
-    assert mission.procs["recorder"].stop() == 0
+    assert mission.procs.stop("recorder", timeout=120) == 0
     recorded: Counter[tuple[str, str]] = Counter(
         (m.topic, hashlib.sha256(m.data).hexdigest()) for m in mcapfile.read_messages(mission.recording)
     )

@@ -249,7 +249,7 @@ def test_cli_bad_input_exit_codes(tmp_path, capsys) -> None:
     assert _run_cli([str(tmp_path / "missing.pcd")], capsys)[0] == 2
     bad_cfg = tmp_path / "planner.toml"
     bad_cfg.write_text("standoff = -3\n")
-    assert _run_cli([str(tmp_path / "missing.pcd"), "--config", str(bad_cfg)], capsys)[0] == 2
+    assert _run_cli([str(tmp_path / "missing.pcd"), "--planner-config", str(bad_cfg)], capsys)[0] == 2
     box = tmp_path / "box.pcd"
     write_organised_pcd(str(box), visible_box((0.3, 0.2, 0.15), seed=2).reshape(1, -1, 3))
     code, out = _run_cli([str(box)], capsys)

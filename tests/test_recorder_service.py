@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 from factories import message_mix
-from procs import Proc, start, wait_alive
+from procs import Process, start, wait_alive
 
 from schemas import codec
 from services import bus, mcapfile
@@ -16,7 +16,7 @@ from services import bus, mcapfile
 pytestmark = [pytest.mark.service]
 
 
-def _publisher(procs: list[Proc], tmp: Path, router: str, prefix: str, *extra: str) -> Proc:
+def _publisher(procs: list[Process], tmp: Path, router: str, prefix: str, *extra: str) -> Process:
     script = str(Path(__file__).with_name("busproc.py"))
     return start(
         procs,

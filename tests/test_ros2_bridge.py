@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import xxhash
-from procs import Proc, free_port, wait_alive, wait_port
+from procs import Process, free_port, wait_alive, wait_port
 from ros2_peer import RosPeer, dds_to_type, decode_independently, pointcloud2
 
 from schemas import codec, topics
@@ -64,11 +64,13 @@ def recorded_samples() -> dict[type, tuple[str, Message]]:
 
 class Rig:
     def __init__(self, tmp: Path) -> None:
-        self.procs: list[Proc] = []
+        self.procs: list[Process] = []
         bus_port, ros_port = free_port(), free_port()
         self.endpoint, self.ros_endpoint = f"tcp/127.0.0.1:{bus_port}", f"tcp/127.0.0.1:{ros_port}"
-        self.procs.append(Proc(["router", "--listen", self.endpoint], tmp, "router"))
-        self.procs.append(Proc(["router", "--listen", self.ros_endpoint, "--prefix", "rmw_zenohd"], tmp, "rmw_zenohd"))
+        self.procs.append(Process(["router", "--listen", self.endpoint], tmp, "router"))
+        self.procs.append(
+            Process(["router", "--listen", self.ros_endpoint, "--prefix", "rmw_zenohd"], tmp, "rmw_zenohd")
+        )
         wait_port(bus_port)
         wait_port(ros_port)
         self.session = bus.open_session(BusSettings(connect=(self.endpoint,), prefix=PREFIX))
@@ -84,7 +86,7 @@ class Rig:
             bus.Subscription(s, topics.STATUS.key(PREFIX, service="ros2-bridge"), self._on, model=ServiceStatus),
         ]
         pose = ",".join(str(v) for v in (1.0, 2.0, 3.0, 0.0, 0.0, 0.6, 0.8))
-        self.bridge = Proc(
+        self.bridge = Process(
             ["ros2-bridge", "--connect", self.endpoint, "--prefix", PREFIX, "--ros-connect", self.ros_endpoint,
              "--camera", "gamma=/gamma/points", "--camera-pose", f"gamma={pose}", "--camera", "delta=/delta/points"],
             tmp, "bridge",

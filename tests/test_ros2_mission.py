@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from procs import Proc, free_port, wait_alive, wait_port
+from procs import Process, free_port, wait_alive, wait_port
 from ros2_peer import RosPeer, decode_independently, pointcloud2
 
 from schemas import topics
@@ -32,11 +32,11 @@ PREFIX = "rosmission"
 
 
 def render_frames() -> dict[str, CameraCloud]:
-    from agents.missions import load_mission
+    from agents.missions import load_tank
     from agents.process import SimCamera, station_in_tank
     from agents.vehicle import default_vehicles
 
-    cam = SimCamera(load_mission("clean").tank_scenario(), "640x480", 0)
+    cam = SimCamera(load_tank("clean"), "640x480", 0)
     out = {}
     for v in default_vehicles():
         v = station_in_tank(v, cam.pipe_centre)
@@ -70,11 +70,11 @@ def _tf_enu(c: CameraCloud, child: str) -> bytes:
 
 def test_ros2_clouds_drive_a_whole_plan_and_the_plan_goes_back_to_ros(tmp_path: Path):
     frames = render_frames()
-    procs: list[Proc] = []
+    procs: list[Process] = []
     bus_port, ros_port = free_port(), free_port()
     endpoint, ros_endpoint = f"tcp/127.0.0.1:{bus_port}", f"tcp/127.0.0.1:{ros_port}"
-    procs.append(Proc(["router", "--listen", endpoint], tmp_path, "router"))
-    procs.append(Proc(["router", "--listen", ros_endpoint, "--prefix", "rmw_zenohd"], tmp_path, "rmw_zenohd"))
+    procs.append(Process(["router", "--listen", endpoint], tmp_path, "router"))
+    procs.append(Process(["router", "--listen", ros_endpoint, "--prefix", "rmw_zenohd"], tmp_path, "rmw_zenohd"))
     wait_port(bus_port)
     wait_port(ros_port)
     session = bus.open_session(BusSettings(connect=(endpoint,), prefix=PREFIX))
@@ -100,12 +100,12 @@ def test_ros2_clouds_drive_a_whole_plan_and_the_plan_goes_back_to_ros(tmp_path: 
     common = ["--connect", endpoint, "--prefix", PREFIX]
     try:
         for name in ("perception", "planner"):
-            procs.append(Proc([name, *common], tmp_path, name))
-        procs.append(Proc(["assignment", "--vehicles", "alpha", "beta", *common], tmp_path, "assignment"))
+            procs.append(Process([name, *common], tmp_path, name))
+        procs.append(Process(["assignment", "--vehicles", "alpha", "beta", *common], tmp_path, "assignment"))
         for v in ("alpha", "beta"):
             args = ["agent", "--name", v, "--scenario", "clean", "--camera-rate", "0", *common]
-            procs.append(Proc(args, tmp_path, v))
-        bridge = Proc(
+            procs.append(Process(args, tmp_path, v))
+        bridge = Process(
             ["ros2-bridge", *common, "--ros-connect", ros_endpoint, "--camera", "alpha=/alpha/depth/points",
              "--camera-pose", f"alpha={_pose_text(frames['alpha'])}", "--camera", "beta=/beta/points"],
             tmp_path, "bridge",

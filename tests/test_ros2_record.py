@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
-from procs import Proc, wait_alive
+from procs import Process, wait_alive
 from test_ros2_bridge import recorded_samples
 
 from schemas import topics
@@ -22,7 +22,9 @@ pytestmark = [pytest.mark.service]
 
 def test_record_writes_the_ros2_copy_as_it_goes(router: str, session: object, prefix: str, tmp_path: Path):
     out, ros_out = tmp_path / "mission.mcap", tmp_path / "mission_ros2.mcap"
-    rec = Proc(["record", str(out), "--ros2", str(ros_out), "--connect", router, "--prefix", prefix], tmp_path, "rec")
+    rec = Process(
+        ["record", str(out), "--ros2", str(ros_out), "--connect", router, "--prefix", prefix], tmp_path, "rec"
+    )
     wait_alive(session, prefix, "recorder")
     cond = threading.Condition()
     recorded = [0]

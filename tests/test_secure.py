@@ -19,7 +19,7 @@ from pathlib import Path
 import pytest
 import zenoh
 from benchrun import quick
-from procs import ROOT, Proc, free_port, wait_alive, wait_port
+from procs import ROOT, Process, free_port, wait_alive, wait_port
 
 from schemas import codec, topics
 from schemas.geometry import Pose
@@ -79,7 +79,7 @@ class Secured:
         self.dir = tmp / "secure"
         init(self.dir, ("alpha", "beta"), ("127.0.0.1",), self.port, P)
         self.endpoint = f"tls/127.0.0.1:{self.port}"
-        self.router = Proc(["router", "--config", str(self.dir / "router.json5")], tmp, "router")
+        self.router = Process(["router", "--config", str(self.dir / "router.json5")], tmp, "router")
         wait_port(self.port, timeout=90)
         self.sessions: list[zenoh.Session] = []
         self.viz = self.client("viz")
@@ -87,7 +87,7 @@ class Secured:
         self.cond = threading.Condition()
         self.states: list[AgentState] = []
         self.sub = bus.Subscription(self.viz, f"{P}/**", self._on, raw=True)
-        self.alpha = Proc(["agent", "--name", "alpha", "--camera-rate", "0", "--prefix", P, "--config",
+        self.alpha = Process(["agent", "--name", "alpha", "--camera-rate", "0", "--prefix", P, "--config",
                            str(self.dir / "alpha.json5")], tmp, "alpha")  # fmt: skip
         wait_alive(self.viz, P, "alpha", timeout=120)
 

@@ -24,7 +24,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.description = "Choose one grasp per arm from candidate and vehicle files (cvxpy MILP with HiGHS)."
     parser.add_argument("candidates", type=Path, metavar="CANDIDATES.json", help="GraspCandidates message JSON")
     parser.add_argument("vehicles", type=Path, metavar="VEHICLES.toml", help="vehicle configuration TOML")
-    parser.add_argument("--config", type=Path, default=None, help="assignment config (.toml or .json)")
+    parser.add_argument("--assignment-config", type=Path, default=None, help="assignment config (.toml or .json)")
     parser.add_argument("--json", action="store_true", help="print the GraspAssignment message as JSON")
 
 
@@ -38,7 +38,7 @@ def run(args: argparse.Namespace) -> int:
     from services.assignment.solver import solve
 
     try:
-        config = load_config(args.config) if args.config else AssignmentConfig()
+        config = load_config(args.assignment_config) if args.assignment_config else AssignmentConfig()
         candidates = decode(Path(args.candidates).read_bytes(), GraspCandidates)
     except (OSError, DecodeError, AssignmentError) as exc:
         print(f"twingrasp assign: {exc}", file=sys.stderr)

@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from services.app.config_flags import add_service_config_arguments
 from services.recordoptions import COMPRESSION_NAMES, DEFAULT_BUDGET, DEFAULT_COMPRESSION, DEFAULT_MAX_LAG
 from services.settings import add_bus_arguments, settings_from_args
 
@@ -236,6 +237,7 @@ def _add_regression_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-clouds", type=int, metavar="N", help="replay only the last N camera clouds")
     p.add_argument("--workdir", type=Path, help="where the services' logs go (default: a temporary folder, removed)")
     p.add_argument("--quiet", action="store_true")
+    add_service_config_arguments(p)
 
 
 def run_replay(args: argparse.Namespace) -> int:

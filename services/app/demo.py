@@ -12,7 +12,6 @@ the log directory, the router on mutual TLS with access control by certificate, 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import threading
 import time
@@ -29,11 +28,11 @@ from schemas.messages import (
     ServiceStatus,
     TaskPhase,
 )
-from services.app.children import Children, free_port
+from services.app.mission_procs import RECORDER, SERVICES, LaunchError, MissionLayout, MissionProcesses
+from services.app.process import free_port
+from services.errors import TwingraspError
 from services.runtime import Service, install_stop_signals
 from services.settings import BusSettings
-
-SERVICES = ("perception", "planner", "assignment")
 
 
 @dataclass
@@ -109,17 +108,23 @@ class Watch:
 
 
 def run_mission(args: argparse.Namespace) -> int:
-    from agents.missions import load_mission  # the demo is the harness above both layers: it may know the tank
+    from services.app.config_flags import config_files_given
+    from services.app.missions import load_mission, service_config_files
 
-    mission = load_mission(args.scenario)
-    out: Path = args.out or Path("out") / f"demo-{mission.name}.mcap"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    logdir = out.with_suffix(".logs")
-    logdir.mkdir(exist_ok=True)
+    try:
+        mission = load_mission(args.scenario)
+        out: Path = args.out or Path("out") / f"demo-{mission.name}.mcap"
+        out.parent.mkdir(parents=True, exist_ok=True)
+        logdir = out.with_suffix(".logs")
+        logdir.mkdir(exist_ok=True)
+        configs = service_config_files(mission, config_files_given(args), logdir)
+    except (TwingraspError, OSError) as exc:  # a bad mission or config file, an output that cannot be made
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     port = free_port()
     prefix = args.prefix
     vehicles = mission.vehicles
-    config: dict[str, list[str]] = {}  # child name -> its --config arguments
+    zenoh_configs: dict[str, Path] = {}  # process name -> its Zenoh --config
     if args.secure:
         from services.secure import init as secure_init
 
@@ -127,14 +132,30 @@ def run_mission(args: argparse.Namespace) -> int:
         secure_init(secdir, tuple(vehicles), ("127.0.0.1",), port, prefix, force=True)
         endpoint = f"tls/127.0.0.1:{port}"
         settings = BusSettings(mode="router", config_file=secdir / "router.json5", prefix=prefix)
-        config = {n: ["--config", str(secdir / f"{n}.json5")] for n in ("recorder", *SERVICES, *vehicles)}
+        zenoh_configs = {n: secdir / f"{n}.json5" for n in (RECORDER, *SERVICES, *vehicles)}
     else:
         endpoint = f"tcp/127.0.0.1:{port}"
         settings = BusSettings(mode="router", listen=(endpoint,), prefix=prefix)
+    layout = MissionLayout(
+        prefix=prefix,
+        vehicles=vehicles,
+        service_configs=configs,
+        agent_args=[
+            "--scenario",
+            args.scenario,
+            "--camera-rate",
+            str(mission.camera_rate),
+            "--resolution",
+            mission.resolution,
+            "--seed",
+            str(mission.seed),
+        ],
+        zenoh_configs=zenoh_configs,
+    )
     stop = threading.Event()
     install_stop_signals(stop)
     watch = Watch()
-    children = Children(endpoint, prefix, logdir)
+    children = MissionProcesses(layout, logdir, endpoint)
     t0 = time.monotonic()
     lost_at: float | None = None
     withdrawn_after: float | None = None
@@ -149,38 +170,16 @@ def run_mission(args: argparse.Namespace) -> int:
         alive = svc.liveliness()
         svc.announce()
         say(f"mission {mission.name}: {mission.description}")
-        children.start(
-            "recorder",
-            ["record", str(out), "--overwrite", "--metadata", f"mission={args.scenario}", *config.get("recorder", [])],
-        )
-        if not alive.wait_for({"recorder"}, 30):
-            print("error: the recorder did not start; see " + str(logdir), file=sys.stderr)
-            children.stop_all()
-            return 1
-        for name in SERVICES:
-            extra = ["--vehicles", *vehicles] if name in ("assignment", "perception") else []
-            extra += config.get(name, [])
-            overrides = getattr(mission, name)
-            if overrides:
-                cfg = logdir / f"{name}.json"
-                cfg.write_text(json.dumps(overrides))
-                extra += [f"--{name}-config", str(cfg)]
-            children.start(name, [name, *extra])
-        agent_args = [
-            "--scenario",
-            args.scenario,
-            "--camera-rate",
-            str(mission.camera_rate),
-            "--resolution",
-            mission.resolution,
-            "--seed",
-            str(mission.seed),
-        ]
-        for v in vehicles:
-            children.start(v, ["agent", "--name", v, *agent_args, *config.get(v, [])])
         outcome = "timeout"
-        last_line = -5.0
         try:
+            children.start_recorder(out, "--overwrite", "--metadata", f"mission={args.scenario}")
+            try:
+                children.wait_ready(alive, [RECORDER], 30)
+            except LaunchError as exc:
+                print(f"error: the recorder did not start: {exc}", file=sys.stderr)
+                return 1
+            children.start_services_and_agents()
+            last_line = -5.0
             while not stop.is_set():
                 watch.changed.wait(0.5)
                 watch.changed.clear()
@@ -190,7 +189,7 @@ def run_mission(args: argparse.Namespace) -> int:
                 elif not args.quiet and now - last_line >= 5.0:
                     print(watch.progress(now, vehicles), file=sys.stderr, flush=True)
                     last_line = now
-                dead = children.dead()
+                dead = [n for n in children.dead() if not (n == mission.lose_vehicle and lost_at and not restarted)]
                 if dead:
                     outcome = f"process(es) {', '.join(dead)} exited early; logs in {logdir}"
                     break
@@ -212,8 +211,7 @@ def run_mission(args: argparse.Namespace) -> int:
                     withdrawn_after = watch.plans[-1][0] - lost_at
                 if lost_at is not None and not restarted and time.monotonic() - lost_at >= mission.lost_for:
                     assert mission.lose_vehicle is not None
-                    lost = mission.lose_vehicle
-                    children.start(lost, ["agent", "--name", lost, *agent_args, *config.get(lost, [])])
+                    children.restart(mission.lose_vehicle)
                     restarted = True
                 if mission.expect == "infeasible" and plan is not None and plan.status == AssignmentStatus.INFEASIBLE:
                     outcome = "infeasible"
@@ -231,8 +229,6 @@ def run_mission(args: argparse.Namespace) -> int:
                 print(file=sys.stderr)
         finally:
             watch.final_states = dict(watch.states)
-            for name in (*reversed(SERVICES), *vehicles, "recorder"):  # services first: no plan is withdrawn
-                children.stop(name)
             children.stop_all()
     from services.app.demo_report import draw_png, summary
 

@@ -8,6 +8,7 @@ from pathlib import Path
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from agents.missions import mission_names
+    from services.app.config_flags import add_service_config_arguments
 
     p.add_argument("--scenario", default="clean", help=f"mission: {', '.join(mission_names())} or a TOML file")
     p.add_argument("--out", type=Path, help="recording (default out/demo-<scenario>.mcap)")
@@ -19,6 +20,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="mutual TLS and access control by certificate (a fresh CA in the log directory)",
     )
+    add_service_config_arguments(p)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -11,8 +11,8 @@ from schemas.messages import AssignmentStatus, PipeModel
 from services.assignment.report import plan_lines
 
 if TYPE_CHECKING:
-    from agents.missions import Mission
     from services.app.demo import Watch
+    from services.app.missions import Mission
 
 
 def pipe_errors(

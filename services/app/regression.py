@@ -22,13 +22,14 @@ import numpy as np
 from schemas import codec, topics
 from schemas.arrays import PackedPoints
 from schemas.messages import AssignmentStatus, CameraCloud, GraspAssignment, GraspCandidates, PipeCloud
-from services.app.children import Children, free_port
+from services.app.config_flags import config_files_given
+from services.app.mission_procs import RECORDER, SERVICES, LaunchError, MissionLayout, MissionProcesses
+from services.app.missions import load_mission, service_config_files
+from services.errors import TwingraspError
 from services.mcapfile import RecordedMessage, RecordingError, info, read_messages
 from services.plancompare import TOLERANCES, compare_plans
 from services.runtime import Service
 from services.settings import BusSettings
-
-SERVICES = ("perception", "planner", "assignment")
 
 
 def downsample_cloud(cloud: CameraCloud, factor: int) -> CameraCloud:
@@ -114,12 +115,21 @@ def _run(
         clouds = clouds[-args.max_clouds :]
     clouds = [downsample_cloud(c, args.downsample) for c in clouds]
     vehicles = sorted({c.vehicle for c in clouds})
-    port = free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
-    children = Children(endpoint, prefix, workdir)
+    try:
+        configs = service_config_files(load_mission(mission), config_files_given(args), workdir)
+    except TwingraspError as exc:  # the recording's mission, or a config file given, that cannot be used
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    layout = MissionLayout(
+        prefix=prefix,
+        vehicles=tuple(vehicles),
+        service_configs=configs,
+        agent_args=["--scenario", mission, "--camera-rate", "0"],
+    )
+    children = MissionProcesses(layout, workdir)
     got = Collected()
     new_final: GraspAssignment | None = None
-    settings = BusSettings(mode="router", listen=(endpoint,), prefix=prefix)
+    settings = BusSettings(mode="router", listen=(children.endpoint,), prefix=prefix)
     with Service("regression", settings) as svc:
         svc.subscribe(topics.PIPE.key(prefix), PipeCloud, lambda k, m: got.add(got.pipes, m))
         svc.subscribe(topics.CANDIDATES.key(prefix), GraspCandidates, lambda k, m: got.add(got.candidates, m))
@@ -128,17 +138,13 @@ def _run(
         pubs = {v: svc.publisher(topics.CAMERA.key(prefix, vehicle=v), CameraCloud) for v in vehicles}
         svc.announce()
         try:
-            names = set(SERVICES) | set(vehicles)
             if args.write:
-                children.start("recorder", ["record", str(args.write), "--metadata", f"mission={mission}"])
-                names.add("recorder")
-            for name in SERVICES:
-                extra = ["--vehicles", *vehicles] if name == "assignment" else []
-                children.start(name, [name, *extra])
-            for v in vehicles:
-                children.start(v, ["agent", "--name", v, "--scenario", mission, "--camera-rate", "0"])
-            if not alive.wait_for(names, 60):
-                print(f"error: {sorted(names - alive.alive)} did not start; logs in {workdir}", file=sys.stderr)
+                children.start_recorder(args.write, "--metadata", f"mission={mission}")
+            children.start_services_and_agents()
+            try:
+                children.wait_ready(alive, timeout=60)
+            except LaunchError as exc:
+                print(f"error: {exc}", file=sys.stderr)
                 return 1
             for i, cloud in enumerate(clouds):
                 n_pipes, n_plans = len(got.pipes), len(got.plans)
@@ -159,9 +165,10 @@ def _run(
                     )
             new_final = got.plans[-1] if got.plans else None  # the plan of the last cloud, before teardown
         finally:
-            for name in (*reversed(SERVICES), *vehicles):  # services first: no plan is withdrawn at the end
-                children.stop(name)
-            children.stop_all()
+            codes = children.stop_all()
+    if args.write and codes.get(RECORDER) != 0:
+        print(f"error: the recorder exited {codes.get(RECORDER)}; logs in {workdir}", file=sys.stderr)
+        return 1
     old_final = _final(recorded)
     print(
         f"replayed {len(clouds)} clouds through {', '.join(SERVICES)} and {', '.join(vehicles)}: "

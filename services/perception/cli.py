@@ -75,7 +75,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "image (PNG or .npy with --intrinsics) or a CAD mesh (STL/OBJ/PLY)."
     )
     parser.add_argument("cloud", type=Path, metavar="CLOUD_FILE", help="cloud, depth image or mesh")
-    parser.add_argument("--config", type=Path, default=None, help="perception config (.toml or .json)")
+    parser.add_argument("--perception-config", type=Path, default=None, help="perception config (.toml or .json)")
     parser.add_argument("--out", type=Path, default=None, metavar="PIPE.pcd", help="write the pipe points here")
     parser.add_argument("--json", action="store_true", help="print the result as JSON instead of a summary")
     parser.add_argument(
@@ -90,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
     from services.perception.pipeline import segment
 
     try:
-        config = load_config(args.config) if args.config else PerceptionConfig()
+        config = load_config(args.perception_config) if args.perception_config else PerceptionConfig()
         scan, config = read_input(args, config)
         result = segment(scan.xyz, scan.rgb, config, sensor_frame=scan.sensor_frame)
         if args.out is not None and result.found:

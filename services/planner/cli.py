@@ -29,7 +29,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("cloud", type=Path, metavar="CLOUD_FILE", help="point cloud (PCD/PLY/XYZ), metres")
     parser.add_argument("--segment", action="store_true", help="run the perception stages first")
     parser.add_argument("--method", choices=("fit", "pca"), default="fit", help="cylinder fit or thesis PCA")
-    parser.add_argument("--config", type=Path, default=None, help="planner config (.toml or .json)")
+    parser.add_argument("--planner-config", type=Path, default=None, help="planner config (.toml or .json)")
     parser.add_argument("--perception-config", type=Path, default=None, help="perception config for --segment")
     parser.add_argument(
         "--viewpoint",
@@ -114,7 +114,7 @@ def run(args: argparse.Namespace) -> int:
     from services.planner.plan import plan
 
     try:
-        config = PlannerConfig.load(args.config) if args.config else PlannerConfig()
+        config = PlannerConfig.load(args.planner_config) if args.planner_config else PlannerConfig()
     except PlannerError as exc:
         print(f"twingrasp plan: {exc}", file=sys.stderr)
         return 2

@@ -1,0 +1,117 @@
+"""One child process: a ``twingrasp`` command (``python -m services ...``) or a Python script, its output in files.
+
+Every harness that starts processes (the mission launcher, the tests, the benchmarks) uses :class:`Process`: it
+captures stdout and stderr to ``<logdir>/<name>.out`` and ``.err``, runs the same code as its parent (the
+parent's source tree is put first on the child's ``PYTHONPATH``), and stops with SIGINT, a bounded wait and
+SIGKILL as the last resort.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+CODE_ROOT = Path(__file__).resolve().parents[2]  # the tree holding schemas/, services/, agents/
+STOP_TIMEOUT = 20.0  # seconds a process may take to stop after SIGINT before it is killed
+
+
+def free_port() -> int:
+    """A TCP port of 127.0.0.1 that was free a moment ago."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def wait_port(port: int, timeout: float = 20.0) -> None:
+    """Block until something accepts TCP connections on 127.0.0.1:``port`` (TimeoutError after ``timeout``)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=0.5):
+                return
+        except OSError:
+            time.sleep(0.05)  # polling a port with a deadline: there is nothing to wait on
+    raise TimeoutError(f"nothing listens on 127.0.0.1:{port} after {timeout} s")
+
+
+def _child_env() -> dict[str, str]:
+    path = os.environ.get("PYTHONPATH", "")
+    return {
+        **os.environ,
+        "PYTHONUNBUFFERED": "1",
+        "PYTHONPATH": os.pathsep.join(p for p in (str(CODE_ROOT), path) if p),
+    }
+
+
+class Process:
+    """A child process with its stdout and stderr captured to ``<logdir>/<name>.out`` and ``.err``.
+
+    ``args`` are the arguments of ``python -m services`` (a twingrasp command) or, with ``module=False``, of
+    ``python`` (a script and its arguments).
+    """
+
+    def __init__(self, args: list[str], logdir: Path, name: str, *, module: bool = True) -> None:
+        self.name = name
+        self.args = list(args)
+        self.out_path = logdir / f"{name}.out"
+        self.err_path = logdir / f"{name}.err"
+        self.killed = False  # stopped by SIGKILL because it did not stop in time
+        cmd = [sys.executable, "-m", "services", *args] if module else [sys.executable, *args]
+        with open(self.out_path, "wb") as out, open(self.err_path, "wb") as err:  # the child keeps its copies
+            self.popen = subprocess.Popen(cmd, env=_child_env(), stdout=out, stderr=err)
+
+    @property
+    def pid(self) -> int:
+        return self.popen.pid
+
+    @property
+    def running(self) -> bool:
+        return self.popen.poll() is None
+
+    @property
+    def returncode(self) -> int | None:
+        return self.popen.poll()
+
+    def signal(self, sig: int) -> None:
+        """Send ``sig`` if the process still runs."""
+        if self.popen.poll() is None:
+            self.popen.send_signal(sig)
+
+    def wait(self, timeout: float | None = 60.0) -> int:
+        """The exit code; ``subprocess.TimeoutExpired`` if it still runs after ``timeout`` seconds."""
+        return self.popen.wait(timeout)
+
+    def kill(self) -> int:
+        """SIGKILL, then wait for it: the exit code (``-9`` unless it had already exited)."""
+        self.signal(signal.SIGKILL)
+        return self.popen.wait()
+
+    def stop(self, timeout: float = STOP_TIMEOUT) -> int:
+        """SIGINT and wait up to ``timeout`` seconds; SIGKILL if it has not exited by then. The exit code."""
+        self.signal(signal.SIGINT)
+        try:
+            return self.popen.wait(timeout)
+        except subprocess.TimeoutExpired:
+            self.killed = True
+            return self.kill()
+
+    @property
+    def stdout(self) -> str:
+        return self.out_path.read_text(errors="replace")
+
+    @property
+    def stderr(self) -> str:
+        return self.err_path.read_text(errors="replace")
+
+    def tail(self, n: int = 2000) -> str:
+        """The end of its stderr, for an error message."""
+        return self.stderr[-n:]
+
+    def __repr__(self) -> str:
+        state = "running" if self.running else f"exited {self.returncode}"
+        return f"Process({self.name!r}, pid {self.pid}, {state})"

@@ -1,0 +1,131 @@
+"""The mission launcher and its process wrapper, with real processes on 127.0.0.1.
+
+A mission's ``[planner]`` table reaches the planner process through the launcher and ``--planner-config``
+(the planner's reply quotes the setting); a restarted planner keeps it; a process that exits before it is
+ready fails the wait at once, naming it; one that ignores SIGINT is killed after the bounded wait.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import pytest
+
+from schemas import topics
+from schemas.arrays import PackedPoints
+from schemas.messages import GraspCandidates, PlanRequest
+from services import bus
+from services.app.mission_procs import LaunchError, MissionLayout, MissionProcesses
+from services.app.missions import load_mission, service_config_files
+from services.app.process import Process
+from services.settings import BusSettings
+from services.testing.scans import half_visible_pipe
+
+pytestmark = pytest.mark.service
+
+
+def _plan_note(session: object, prefix: str) -> GraspCandidates:
+    scan = half_visible_pipe(0.0375, 2.0, n_points=5000, seed=3)
+    request = PlanRequest(points=PackedPoints.from_xyz_rgb(scan.points))
+    return bus.request(session, topics.PLAN_QUERY.key(prefix), request, GraspCandidates, timeout=60)  # type: ignore[arg-type]
+
+
+def test_a_mission_table_reaches_the_planner_and_survives_its_restart(tmp_path: Path, prefix: str):
+    mission_file = tmp_path / "m.toml"
+    mission_file.write_text('name = "m"\n[planner]\nmin_points = 100000\n')
+    configs = service_config_files(load_mission(mission_file), {}, tmp_path)
+    assert set(configs) == {"planner"}
+    layout = MissionLayout(prefix=prefix, vehicles=(), services=("planner",), service_configs=configs)
+    with MissionProcesses(layout, tmp_path) as procs:
+        procs.start_router()
+        procs.start_services_and_agents()
+        assert procs.procs["planner"].args[:3] == ["planner", "--planner-config", str(configs["planner"])]
+        with bus.open_session(BusSettings(connect=(procs.endpoint,), prefix=prefix)) as session:
+            alive = bus.Liveliness(session, prefix)
+            try:
+                procs.wait_ready(alive, timeout=60)
+                reply = _plan_note(session, prefix)
+                assert not reply.candidates and "need at least 100000" in reply.note, reply.note
+                old = procs.procs["planner"].pid
+                procs.kill("planner")
+                assert procs.dead() == ["planner"]
+                assert alive.wait_for({"planner"}, 10, present=False)
+                procs.restart("planner")
+                assert procs.procs["planner"].pid != old
+                procs.wait_ready(alive, ["planner"], timeout=60)
+                assert "need at least 100000" in _plan_note(session, prefix).note
+            finally:
+                alive.close()
+        codes = procs.stop_all()
+    assert codes == {"planner": 0, "router": 0}, codes
+    assert "Traceback" not in procs.procs["planner"].stderr
+
+
+def test_a_process_that_exits_before_it_is_ready_fails_the_wait_naming_it(tmp_path: Path, prefix: str):
+    layout = MissionLayout(
+        prefix=prefix, vehicles=(), services=("planner",), service_configs={"planner": tmp_path / "missing.toml"}
+    )
+    with MissionProcesses(layout, tmp_path) as procs:
+        procs.start_router()
+        procs.start_services_and_agents()
+        with bus.open_session(BusSettings(connect=(procs.endpoint,), prefix=prefix)) as session:
+            alive = bus.Liveliness(session, prefix)
+            t0 = time.monotonic()
+            try:
+                with pytest.raises(LaunchError, match="planner exited") as info:
+                    procs.wait_ready(alive, timeout=120)
+            finally:
+                alive.close()
+    assert time.monotonic() - t0 < 60  # at its exit, not at the deadline
+    assert str(tmp_path) in str(info.value)  # where its logs are
+
+
+def test_stop_kills_a_process_that_ignores_sigint_after_the_bounded_wait(tmp_path: Path):
+    script = (
+        "import signal, time\nsignal.signal(signal.SIGINT, signal.SIG_IGN)\nprint('ready', flush=True)\ntime.sleep(60)"
+    )
+    p = Process(["-c", script], tmp_path, "stubborn", module=False)
+    deadline = time.monotonic() + 30
+    while "ready" not in p.stdout and time.monotonic() < deadline:
+        time.sleep(0.05)  # polling a file the child writes, with a deadline
+    assert "ready" in p.stdout
+    t0 = time.monotonic()
+    assert p.stop(timeout=1.0) == -9
+    assert p.killed and 1.0 <= time.monotonic() - t0 < 10
+
+
+_STOPPED_AT = """
+import signal, sys, time
+def stop(*_):
+    print(time.monotonic_ns(), flush=True)
+    sys.exit(0)
+signal.signal(signal.SIGINT, stop)
+print("ready", flush=True)
+time.sleep(60)
+"""
+
+
+def test_stop_all_stops_services_then_agents_then_the_recorder_then_the_router(tmp_path: Path):
+    procs = MissionProcesses(MissionLayout(prefix="order"), tmp_path)
+    names = ("router", "recorder", "perception", "planner", "assignment", "alpha", "beta", "viewer")
+    for name in names:
+        procs.procs[name] = Process(["-c", _STOPPED_AT], tmp_path, name, module=False)
+    try:
+        deadline = time.monotonic() + 60
+        while not all("ready" in p.stdout for p in procs.procs.values()) and time.monotonic() < deadline:
+            time.sleep(0.05)  # polling the files the children write, with a deadline
+        assert procs.stop_order() == [
+            ["assignment", "planner", "perception"],
+            ["alpha", "beta", "viewer"],
+            ["recorder"],
+            ["router"],
+        ]
+        assert procs.stop_all(timeout=10) == dict.fromkeys(names, 0)
+    finally:
+        for p in procs.procs.values():
+            p.kill()
+    at = {n: int(procs.procs[n].stdout.split()[1]) for n in names}  # when each saw its SIGINT
+    services, agents = ("perception", "planner", "assignment"), ("alpha", "beta", "viewer")
+    assert max(at[n] for n in services) < min(at[n] for n in agents)
+    assert max(at[n] for n in agents) < at["recorder"] < at["router"]
