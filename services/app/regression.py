@@ -5,6 +5,8 @@ where the mission puts them) on an embedded router, publishes the recorded cloud
 cloud's pipe, candidates and plan, and compares the final plan with the recording's. One cloud at a time keeps
 the run deterministic: the same inputs and seeds give the same plan. ``--write OUT.mcap`` records the run, which
 is how the sample missions in ``recordings/`` are made (``--downsample N`` keeps every N-th row and column).
+The services run with the recorded mission's tables and any ``--<service>-config`` file given
+(``services.app.missions``), started and stopped by ``services.app.mission_procs``.
 """
 
 from __future__ import annotations
