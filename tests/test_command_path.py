@@ -29,7 +29,7 @@ import pytest
 import zenoh
 from factories import camera_cloud
 from helpers_candidates import pipe_candidates
-from procs import Process, free_port, wait_alive, wait_port
+from procs import wait_alive
 
 from schemas import codec, topics
 from schemas.arrays import PackedPoints
@@ -47,6 +47,7 @@ from schemas.messages import (
     TaskPhase,
 )
 from services import bus, mcapfile
+from services.app.mission_procs import MissionLayout, MissionProcesses
 from services.settings import BusSettings
 
 pytestmark = [pytest.mark.service, pytest.mark.slow]
@@ -57,10 +58,10 @@ P = "attack"
 class Rig:
     def __init__(self, tmp: Path) -> None:
         self.tmp = tmp
-        port = free_port()
-        self.endpoint = f"tcp/127.0.0.1:{port}"
-        self.procs: dict[str, Process] = {"router": Process(["router", "--listen", self.endpoint], tmp, "router")}
-        wait_port(port)
+        self.launcher = MissionProcesses(MissionLayout(prefix=P, agent_args=["--camera-rate", "0"]), tmp)
+        self.procs = self.launcher.procs
+        self.launcher.start_router()
+        self.endpoint = self.launcher.endpoint
         self.session = bus.open_session(BusSettings(connect=(self.endpoint,), prefix=P))
         self.cond = threading.Condition()
         self.states: dict[str, list[tuple[float, AgentState]]] = {"alpha": [], "beta": []}
@@ -70,18 +71,11 @@ class Rig:
         self.pipes: list[PipeCloud] = []
         self.sub = bus.Subscription(self.session, f"{P}/**", self._on, raw=True)
         self.recording = tmp / "attack.mcap"
-        self.start("recorder", ["record", str(self.recording), "--no-viz"])
+        self.launcher.start_recorder(self.recording, "--no-viz")
         wait_alive(self.session, P, "recorder")
-        self.start("perception", ["perception", "--vehicles", "alpha", "beta"])
-        self.start("planner", ["planner"])
-        self.start("assignment", ["assignment", "--vehicles", "alpha", "beta"])
-        for v in ("alpha", "beta"):
-            self.start(v, ["agent", "--name", v, "--camera-rate", "0"])
+        self.launcher.start_services_and_agents()
         wait_alive(self.session, P, "perception", "planner", "assignment", "alpha", "beta", timeout=120)
         self.wait(lambda: all(self.states[v] for v in ("alpha", "beta")), 30, "both vehicles' states")
-
-    def start(self, name: str, args: list[str]) -> None:
-        self.procs[name] = Process([*args, "--connect", self.endpoint, "--prefix", P], self.tmp, name)
 
     def _on(self, key: str, s: bus.RawSample) -> None:
         try:
@@ -116,13 +110,11 @@ class Rig:
         pub.undeclare()
 
     def close(self) -> None:
-        for name in [n for n in self.procs if n not in ("router", "recorder")]:
-            self.procs[name].signal(signal.SIGCONT)
-            self.procs[name].stop()
-        self.procs["recorder"].stop()
-        self.sub.close()
-        self.session.close()
-        self.procs["router"].stop()
+        try:
+            self.sub.close()
+            self.session.close()
+        finally:
+            self.launcher.stop_all()  # each sent SIGCONT first: beta may have been left stopped
 
 
 @pytest.fixture(scope="module")
@@ -373,9 +365,8 @@ def test_hung_vehicle_withdrawn_by_the_heartbeat(rig: Rig) -> None:
 
 
 def test_recording_holds_reach_queries_and_answers(rig: Rig) -> None:
-    for name in ("perception", "planner", "assignment", "alpha", "beta"):
-        rig.procs[name].stop()
-    assert rig.procs["recorder"].stop() == 0
+    rig.launcher.stop_group(("perception", "planner", "assignment", "alpha", "beta"))
+    assert rig.launcher.stop("recorder", timeout=120) == 0
     keys: dict[str, int] = {}
     for m in mcapfile.read_messages(rig.recording):
         keys[m.topic] = keys.get(m.topic, 0) + 1

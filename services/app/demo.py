@@ -189,7 +189,8 @@ def run_mission(args: argparse.Namespace) -> int:
                 elif not args.quiet and now - last_line >= 5.0:
                     print(watch.progress(now, vehicles), file=sys.stderr, flush=True)
                     last_line = now
-                dead = [n for n in children.dead() if not (n == mission.lose_vehicle and lost_at and not restarted)]
+                gone = mission.lose_vehicle if lost_at is not None and not restarted else None  # killed on purpose
+                dead = [n for n in children.dead() if n != gone]
                 if dead:
                     outcome = f"process(es) {', '.join(dead)} exited early; logs in {logdir}"
                     break
