@@ -203,13 +203,12 @@ def run_mission(args: argparse.Namespace) -> int:
                 ):
                     children.kill(mission.lose_vehicle)
                     lost_at = time.monotonic()
-                if (
-                    lost_at is not None
-                    and withdrawn_after is None
-                    and plan is not None
-                    and plan.status == AssignmentStatus.WITHDRAWN
-                ):
-                    withdrawn_after = watch.plans[-1][0] - lost_at
+                if lost_at is not None and withdrawn_after is None:  # any withdrawal since, not only the latest plan
+                    t_withdrawn = next(
+                        (t for t, p in list(watch.plans) if t >= lost_at and p.status == AssignmentStatus.WITHDRAWN),
+                        None,
+                    )
+                    withdrawn_after = None if t_withdrawn is None else t_withdrawn - lost_at
                 if lost_at is not None and not restarted and time.monotonic() - lost_at >= mission.lost_for:
                     assert mission.lose_vehicle is not None
                     children.restart(mission.lose_vehicle)
