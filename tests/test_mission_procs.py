@@ -1,20 +1,28 @@
 """The mission launcher and its process wrapper, with real processes on 127.0.0.1.
 
 A mission's ``[planner]`` table reaches the planner process through the launcher and ``--planner-config``
-(the planner's reply quotes the setting); a restarted planner keeps it; a process that exits before it is
-ready fails the wait at once, naming it; one that ignores SIGINT is killed after the bounded wait.
+(the planner's reply quotes the setting); a restarted planner keeps it; ``--perception-config`` and
+``--assignment-config`` reach theirs (the pipe's stage notes and the solve reply show the setting); a process
+that exits before it is ready fails the wait at once, naming it; one that ignores SIGINT is killed after the
+bounded wait; ``stop_all`` stops services, then agents, then the recorder, then the router.
 """
 
 from __future__ import annotations
 
+import contextlib
+import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
+from factories import camera_cloud
+from helpers_candidates import pipe_candidates
 
 from schemas import topics
 from schemas.arrays import PackedPoints
-from schemas.messages import GraspCandidates, PlanRequest
+from schemas.messages import CameraCloud, GraspAssignment, GraspCandidates, PipeCloud, PlanRequest, SolveRequest
 from services import bus
 from services.app.mission_procs import LaunchError, MissionLayout, MissionProcesses
 from services.app.missions import load_mission, service_config_files
@@ -60,6 +68,54 @@ def test_a_mission_table_reaches_the_planner_and_survives_its_restart(tmp_path: 
         codes = procs.stop_all()
     assert codes == {"planner": 0, "router": 0}, codes
     assert "Traceback" not in procs.procs["planner"].stderr
+
+
+@contextlib.contextmanager
+def _one_service(tmp_path: Path, prefix: str, name: str, config: str) -> Iterator[tuple[MissionProcesses, Any]]:
+    """Router and one service (its config file holding ``config``) started by the launcher, ready; a session."""
+    path = tmp_path / f"{name}.toml"
+    path.write_text(config)
+    layout = MissionLayout(prefix=prefix, vehicles=(), services=(name,), service_configs={name: path})
+    with MissionProcesses(layout, tmp_path) as procs:
+        procs.start_router()
+        procs.start_services_and_agents()
+        with bus.open_session(BusSettings(connect=(procs.endpoint,), prefix=prefix)) as session:
+            alive = bus.Liveliness(session, prefix)
+            try:
+                procs.wait_ready(alive, timeout=60)
+            finally:
+                alive.close()
+            yield procs, session
+
+
+def test_the_perception_config_flag_reaches_perception(tmp_path: Path, prefix: str):
+    got: list[PipeCloud] = []
+    cond = threading.Condition()
+
+    def on_pipe(_key: str, m: PipeCloud) -> None:
+        with cond:
+            got.append(m)
+            cond.notify_all()
+
+    with _one_service(tmp_path, prefix, "perception", "[guard]\nmax_points = 1000\n") as (_procs, session):
+        sub = bus.Subscription(session, topics.PIPE.key(prefix), on_pipe, model=PipeCloud)
+        pub = bus.Publisher(session, topics.CAMERA.key(prefix, vehicle="alpha"), CameraCloud)
+        try:
+            pub.put(camera_cloud(0, 80, 60).model_copy(update={"stamp": time.time_ns()}))
+            with cond:
+                assert cond.wait_for(lambda: got, 60), "no pipe message"
+        finally:
+            pub.close()
+            sub.close()
+    notes = " ".join(s.note for s in got[0].stages)
+    assert "exceed guard.max_points 1000" in notes, notes
+
+
+def test_the_assignment_config_flag_reaches_the_assignment(tmp_path: Path, prefix: str):
+    with _one_service(tmp_path, prefix, "assignment", 'expected_vehicles = ["gamma"]\n') as (_procs, session):
+        request = SolveRequest(candidates=pipe_candidates(), reports=())
+        reply = bus.request(session, topics.SOLVE_QUERY.key(prefix), request, GraspAssignment, timeout=60)
+    assert "gamma" in reply.missing, (reply.status, reply.missing, reply.reasons)
 
 
 def test_a_process_that_exits_before_it_is_ready_fails_the_wait_naming_it(tmp_path: Path, prefix: str):

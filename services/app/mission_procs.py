@@ -52,7 +52,7 @@ class MissionLayout:
 
     def service_command(self, name: str) -> list[str]:
         args = [name]
-        if name in ("perception", "assignment"):
+        if name in ("perception", "assignment") and self.vehicles:
             args += ["--vehicles", *self.vehicles]
         if name in self.service_configs:
             args += [f"--{name}-config", str(self.service_configs[name])]
