@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from procs import Proc, wait_alive
+from procs import Process, wait_alive
 
 from schemas import topics
 from schemas.arrays import PackedPoints
@@ -27,7 +27,7 @@ def _points() -> PackedPoints:
 
 
 def test_stream_and_queryable_answered_at_once_never_share_a_seq(router, prefix, session, tmp_path: Path) -> None:
-    planner = Proc(["planner", "--connect", router, "--prefix", prefix], tmp_path, "planner")
+    planner = Process(["planner", "--connect", router, "--prefix", prefix], tmp_path, "planner")
     try:
         wait_alive(session, prefix, "planner")
         points = _points()
