@@ -376,23 +376,27 @@ def fit_detailed(
         )
     else:
         cyl = _robust_cylinder(pool, normals, config, rng, band)
+        shape_cyl, shape_noise = cyl, noise  # what the shape is judged on: the depth fit
         if cyl is not None and o_pool is not None and config.ray_fit:
             sub = slice(0, config.refine_points)
             refined = _along_rays(cyl, pool[sub], o_pool[sub], noise, band, config)
             if refined is not None:
                 cyl, noise = refined
                 band, rayed = inlier_band(noise, config), True
+                shape_cyl, shape_noise = cyl, noise
+                # the depth profile says whether the points curve; the silhouette may say by how much
                 cyl, noise, radius_note = _silhouette_check(cyl, pool[sub], o_pool[sub], noise, band, config)
                 band = inlier_band(noise, config)
-        sigma = band / config.inlier_sigmas if config.inlier_threshold is None else noise.sigma_ref
-        dist, rays = (None if cyl is None else cyl.residuals(sample)), None
-        if rayed and cyl is not None and o_pool is not None:
+        shape_band = inlier_band(shape_noise, config)
+        sigma = shape_band / config.inlier_sigmas if config.inlier_threshold is None else shape_noise.sigma_ref
+        dist, rays = (None if shape_cyl is None else shape_cyl.residuals(sample)), None
+        if rayed and shape_cyl is not None and o_pool is not None:
             v = sample - o_pool[: sample.shape[0]]
             t = np.linalg.norm(v, axis=1)
             rays = v / np.maximum(t, 1e-12)[:, None]
-            dist = ray_residuals(cyl, o_pool[: sample.shape[0]], rays, t)
+            dist = ray_residuals(shape_cyl, o_pool[: sample.shape[0]], rays, t)
         kind, note = shapes.classify(
-            sample, dist, rng, band, sigma, config.min_inlier_ratio, config.max_residual, config.model_penalty,
+            sample, dist, rng, shape_band, sigma, config.min_inlier_ratio, config.max_residual, config.model_penalty,
             config.box_plane_share, rays,
         )  # fmt: skip
         note = radius_note if kind == ShapeKind.CYLINDER else note
