@@ -319,7 +319,12 @@ def _silhouette_check(
     # off-centre: part of the pipe's width is hidden (or the points are not one cylinder): the depth fit stays
     if sil.offset > _SILHOUETTE_OFFSET * r_sil or not config.min_radius <= r_sil <= config.max_radius:
         return cyl, noise, ""
-    new, res = refine_along_rays(p, o, Cylinder(cyl.c, cyl.d, r_sil), noise, fixed_radius=True)
+    # start with the near surface where the depth fit put it: the axis moved towards the cameras by the change
+    view = np.mean(p - o, axis=0)
+    view -= (view @ cyl.d) * cyl.d
+    toward = -view / max(float(np.linalg.norm(view)), 1e-12)
+    start = Cylinder(cyl.c + (cyl.r - r_sil) * toward, cyl.d, r_sil)
+    new, res = refine_along_rays(p, o, start, noise, fixed_radius=True)
     if not _valid(new, config) or abs(float(new.d @ cyl.d)) < np.cos(np.radians(10.0)) or res.size < 30:
         return cyl, noise, ""
     ranges = np.linalg.norm(p - o, axis=1)[: res.size]
