@@ -121,8 +121,9 @@ def measure(sc: Scenario, seed: int, model: str, resolution: str, r: float, fuse
             end_err.append(float(np.linalg.norm(nearest - e)))
     contact = nan
     if res.candidates:
-        best = max(res.candidates, key=lambda c: c.scores.total)
-        g, k = best.T_frame_grasp.position.to_numpy(), best.closing.to_numpy()
+        a = res.arrays()
+        best = int(np.argmax(a.total))
+        g, k = a.grasp_xyz[best], a.closing()[best]
         errs = []
         for s in (1.0, -1.0):
             x = g + s * p.radius * k / max(np.linalg.norm(k), 1e-12) - c_true

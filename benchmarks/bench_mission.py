@@ -34,7 +34,6 @@ from procs import Proc, free_port, wait_alive, wait_port  # noqa: E402
 from schemas import codec, topics  # noqa: E402
 from schemas.messages import CameraCloud, GraspAssignment, GraspCandidates, PipeCloud, ServiceStatus  # noqa: E402
 from services import bus, mcapfile  # noqa: E402
-from services.runtime import freeze_startup_heap  # noqa: E402
 from services.settings import BusSettings  # noqa: E402
 
 PREFIX = "bench"
@@ -129,7 +128,6 @@ class Rig:
         }
         self.sent: Counter[str] = Counter()
         self.recorder_drain_s = float("nan")
-        freeze_startup_heap()  # the observer's heap, like every service's (services/runtime.py)
 
     def _on(self, key: str, m: GraspAssignment) -> None:
         t = time.time_ns()

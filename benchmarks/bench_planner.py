@@ -49,7 +49,7 @@ def accuracy(seeds: int) -> None:
                     res = plan(truth.points, wide, method=method, viewpoint=truth.camera)  # type: ignore[arg-type]
                     rows[method].append(list(_errors(res.pipe, truth)))
                     if res.candidates:
-                        cp = contact_points(list(res.candidates), res.pipe.radius).reshape(-1, 3)
+                        cp = contact_points(res.arrays(), res.pipe.radius).reshape(-1, 3)
                         surf[method].append(1000 * float(truth.surface_distance(cp).max()))
     n = len(rows["fit"])
     print(f"accuracy on {n} simulated pipes (R 0.03-0.06 m, L 1-3 m, sigma 3 mm, 5% outliers): median / p95 / max")

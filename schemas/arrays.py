@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import binascii
 from enum import IntEnum
+from functools import lru_cache
 
 import numpy as np
 import pybase64
@@ -69,6 +70,19 @@ class _DecodeCache:
     __hash__ = None  # type: ignore[assignment]
 
 
+@lru_cache(maxsize=64)
+def _record_dtype(fields: tuple[PackedField, ...], stride: int) -> np.dtype:
+    """The numpy dtype of a record layout (a message stream repeats its layout: built once)."""
+    return np.dtype(
+        {
+            "names": [f.name for f in fields],
+            "formats": [_DTYPES[f.type] for f in fields],
+            "offsets": [f.offset for f in fields],
+            "itemsize": stride,
+        }
+    )
+
+
 class PackedPoints(BaseModel):
     """Points as little-endian packed records, base64 (standard alphabet) in ``data``."""
 
@@ -115,15 +129,7 @@ class PackedPoints(BaseModel):
             raw = pybase64.b64decode(self.data, validate=True)
         except (binascii.Error, ValueError) as exc:
             raise ValueError(f"array data is not standard base64: {exc}") from exc
-        dtype = np.dtype(
-            {
-                "names": [f.name for f in self.fields],
-                "formats": [_DTYPES[f.type] for f in self.fields],
-                "offsets": [f.offset for f in self.fields],
-                "itemsize": self.point_stride,
-            }
-        )
-        records = np.frombuffer(raw, dtype=dtype)
+        records = np.frombuffer(raw, dtype=_record_dtype(self.fields, self.point_stride))
         cache.records, cache.source = records, (self.data, self.fields, self.point_stride)
         return records
 

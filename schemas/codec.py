@@ -6,10 +6,7 @@ with a ``jsonschema`` schema from ``model_json_schema()``.
 
 from __future__ import annotations
 
-import gc
 import json
-from collections.abc import Iterator
-from contextlib import contextmanager
 from typing import Any, TypeVar
 
 import pydantic
@@ -116,27 +113,6 @@ def screen(payload: bytes, encoding: str, model: type[Message] | None) -> Decode
     return None
 
 
-@contextmanager
-def paused_gc() -> Iterator[None]:
-    """Pause the cyclic garbage collector while thousands of small frozen models are made.
-
-    They hold no reference cycles, but their allocation triggers collections: measured, building a planner's
-    candidates 16.5 -> 13.7 ms (median), decoding a 480-candidate message in a service ~5.0 -> 4.0 ms. The
-    previous state is restored even on error; a thread that finds the collector paused leaves it to the
-    thread that paused it.
-    """
-    was = gc.isenabled()
-    gc.disable()
-    try:
-        yield
-    finally:
-        if was:
-            gc.enable()
-
-
-PAUSE_GC_BYTES = 64 * 1024  # payloads this large decode with the collector paused
-
-
 def decode(payload: bytes | bytearray | memoryview, model: type[M] | str) -> M:
     """Decode bytes into ``model`` (a class, or an encoding string naming it).
 
@@ -146,9 +122,6 @@ def decode(payload: bytes | bytearray | memoryview, model: type[M] | str) -> M:
     cls: type[Any] = model_for(model) if isinstance(model, str) else model
     data = bytes(payload)
     try:
-        if len(data) >= PAUSE_GC_BYTES:
-            with paused_gc():
-                return cls.model_validate_json(data)  # type: ignore[no-any-return]
         return cls.model_validate_json(data)  # type: ignore[no-any-return]
     except pydantic.ValidationError:
         pass
@@ -186,7 +159,7 @@ def _classify(model: type[Message], exc: pydantic.ValidationError) -> DecodeErro
     for err in exc.errors(include_url=False):
         where = ".".join(str(p) for p in err["loc"]) or "<root>"
         msg = err["msg"]
-        if err["type"] == "finite_number":
+        if err["type"] == "finite_number" or (err["type"] == "value_error" and "is not finite" in msg):
             cls = NonFinite
         elif err["type"] == "value_error" and ("point_stride" in msg or "base64" in msg):
             cls = BadArray if cls is ValidationFailed else cls

@@ -15,7 +15,8 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from schemas.arrays import PackedPoints
-from schemas.geometry import Capsule, Pose, Vector3, matrices_of, pose_array
+from schemas.candidates import POSE_FIELDS, CandidateArrays, PackedCandidates
+from schemas.geometry import Capsule, Pose, Vector3, matrices_of
 from schemas.ints import I64, U63
 
 SCHEMA_VERSION = 1
@@ -233,47 +234,26 @@ class PipeModel(BaseModel):
     note: str = Field(default="", description="why the shape is not a cylinder, with numbers")
 
 
-class GraspScores(BaseModel):
-    """Per-candidate scores, each in [0, 1], larger is better."""
-
-    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
-
-    support: float = Field(ge=0, le=1, description="share of the jaw's footprint with surface points under it")
-    fit: float = Field(ge=0, le=1, description="1 - local fit residual / tolerance")
-    com: float = Field(ge=0, le=1, description="1 - |axial distance to the centre of mass| / half length")
-    normal: float = Field(ge=0, le=1, description="agreement of the approach with the local surface normals")
-    total: float = Field(ge=0, le=1, description="weighted combination used by the assignment")
-
-
-class GraspCandidate(BaseModel):
-    """One 6-DoF grasp of the Bravo 7 jaw on the pipe.
-
-    Grasp frame (the tool point frame of the jaw at the grasp): origin on the pipe axis, z along the approach
-    (towards the pipe), y along the jaw's closing direction, x = y x z, parallel to the pipe axis.
-    """
-
-    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
-
-    id: U63 = Field(ge=0, description="stable id: axial index * angular bins + angular index")
-    T_frame_grasp: Pose = Field(description="grasp pose (tool point frame) in the candidates' frame [m]")
-    approach: Vector3 = Field(description="unit approach direction, towards the pipe, candidates' frame")
-    closing: Vector3 = Field(description="unit jaw closing direction, perpendicular to the pipe axis")
-    T_frame_pregrasp: Pose = Field(description="pre-grasp pose, backed off along -approach by the standoff")
-    axial: float = Field(description="position along the axis from ends[0] [m]")
-    angle: float = Field(description="approach angle about the axis [rad]")
-    width: float = Field(ge=0, description="jaw opening needed: pipe diameter plus clearance [m]")
-    scores: GraspScores = Field(description="quality scores")
-
-
 class GraspCandidates(Message):
-    """A fitted pipe and its grasp candidates."""
+    """A fitted pipe and its grasp candidates, packed (one record per candidate, see ``PackedCandidates``)."""
 
+    VERSION: ClassVar[int] = 2  # 1 held the candidates as a list of objects
+
+    schema_version: I64 = Field(default=VERSION, description="version of this message's schema")
     frame_id: str = Field(default="world", description="frame of the pipe model and every pose")
     pipe: PipeModel = Field(description="the fitted pipe")
-    candidates: tuple[GraspCandidate, ...] = Field(description="grasp candidates, possibly empty")
+    candidates: PackedCandidates = Field(
+        description="grasp candidates, possibly none: id uint32, grasp and pre-grasp poses (x, y, z [m], "
+        "qx, qy, qz, qw, frame_id), axial [m], angle [rad], width [m], scores support, fit, com, normal, "
+        "total in [0, 1]; float64"
+    )
     pipe_stamp: U63 = Field(default=0, ge=0, description="stamp of the PipeCloud planned on [ns]")
     seconds: float = Field(default=0.0, ge=0, description="planning time [s]")
     note: str = Field(default="", description="why there are no candidates, with numbers")
+
+    def arrays(self) -> CandidateArrays:
+        """The candidates as numpy columns (decoded once)."""
+        return self.candidates.arrays()
 
 
 class PlanRequest(Message):
@@ -287,7 +267,6 @@ class PlanRequest(Message):
 # ------------------------------------------------------------------------------------------------- reach
 
 
-POSE_FIELDS = ("x", "y", "z", "qx", "qy", "qz", "qw")
 REACH_QUERY_DTYPE = np.dtype(
     [("id", "<u4")] + [(f"grasp_{f}", "<f8") for f in POSE_FIELDS] + [(f"pregrasp_{f}", "<f8") for f in POSE_FIELDS]
 )
@@ -296,15 +275,14 @@ REACH_QUERY_DTYPE = np.dtype(
 class ReachQuery(Message):
     """The ``<vehicle>/reach`` request: each candidate's id with its grasp and pre-grasp poses, packed.
 
-    It is what a vehicle needs of GraspCandidates: a fifth of the bytes, and it decodes without building
-    thousands of small models (0.2 ms instead of ~10 ms for 480 candidates).
+    It is what a vehicle needs of GraspCandidates: the ids and poses, without the pipe model and the scores.
     """
 
     frame_id: str = Field(default="world", description="frame of every pose")
     candidates_seq: Seq = Field(description="seq of the GraspCandidates asked about")
     candidates_stamp: Stamp = Field(description="stamp of the GraspCandidates asked about [ns]")
     poses: PackedPoints = Field(
-        description="one record per candidate: id (uint32, GraspCandidate.id), grasp_x/y/z [m] and "
+        description="one record per candidate: id (uint32, candidate id (PackedCandidates id)), grasp_x/y/z [m] and "
         "grasp_qx/qy/qz/qw (T_frame_grasp), pregrasp_x/.../qw (T_frame_pregrasp), float64"
     )
 
@@ -334,15 +312,10 @@ class ReachQuery(Message):
     @classmethod
     def of(cls, candidates: GraspCandidates, *, stamp: int = 0) -> ReachQuery:
         """The query for a candidate set."""
-        ids = [c.id for c in candidates.candidates]
-        if ids and max(ids) >= 2**32:
-            raise ValueError(f"candidate id {max(ids)} does not fit the query's uint32 ids")
-        rec = np.zeros(len(ids), dtype=REACH_QUERY_DTYPE)
-        rec["id"] = ids
-        for part, attr in (("grasp", "T_frame_grasp"), ("pregrasp", "T_frame_pregrasp")):
-            a = pose_array([getattr(c, attr) for c in candidates.candidates])
-            for k, f in enumerate(POSE_FIELDS):
-                rec[f"{part}_{f}"] = a[:, k]
+        full = candidates.arrays().records()  # the candidates' records hold every field of the query's
+        rec = np.zeros(full.shape[0], dtype=REACH_QUERY_DTYPE)
+        for name in REACH_QUERY_DTYPE.names or ():
+            rec[name] = full[name]
         return cls(
             stamp=stamp,
             seq=candidates.seq,
@@ -371,7 +344,7 @@ class CandidateReach(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
-    candidate_id: U63 = Field(ge=0, description="GraspCandidate.id")
+    candidate_id: U63 = Field(ge=0, description="candidate id (PackedCandidates id)")
     reachable: bool = Field(description="grasp and pre-grasp both solved within joint limits")
     grasp_joints: tuple[float, ...] = Field(default=(), description="joint solution at the grasp [rad]")
     pregrasp_joints: tuple[float, ...] = Field(default=(), description="joint solution at the pre-grasp [rad]")
@@ -491,7 +464,7 @@ class ArmAssignment(BaseModel):
 
     vehicle: str = Field(description="vehicle name")
     arm: str = Field(description="arm name")
-    candidate_id: U63 = Field(ge=0, description="GraspCandidate.id")
+    candidate_id: U63 = Field(ge=0, description="candidate id (PackedCandidates id)")
     T_world_grasp: Pose = Field(description="grasp pose, world [m]")
     T_world_pregrasp: Pose = Field(description="pre-grasp pose, world [m]")
     grasp_joints: tuple[float, ...] = Field(description="joint solution at the grasp [rad]")
@@ -537,6 +510,10 @@ class GraspAssignment(Message):
 
 class SolveRequest(Message):
     """Request for the assignment's queryable: solve for these candidates and reach reports."""
+
+    VERSION: ClassVar[int] = 2  # 1 held GraspCandidates version 1
+
+    schema_version: I64 = Field(default=VERSION, description="version of this message's schema")
 
     candidates: GraspCandidates = Field(description="candidates to assign")
     reports: tuple[ReachReport, ...] | None = Field(

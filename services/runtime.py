@@ -13,7 +13,6 @@ Every entity the service declares is closed, newest first, when the ``with`` blo
 
 from __future__ import annotations
 
-import gc
 import logging
 import os
 import signal
@@ -133,15 +132,8 @@ class Service:
         return self._session
 
     def announce(self) -> None:
-        """Declare the liveliness token: call it once every subscriber and queryable is declared.
-
-        The start-up heap (numpy, scipy, cvxpy, open3d, the models...) is frozen first, out of the cyclic
-        collector's reach: otherwise each full collection, which the thousands of small models of every decoded
-        message trigger, walks those ~140k objects again. Measured in a process with that heap: decoding a
-        480-candidate message took 17.0 ms on average (84 ms at worst), 5.2 ms (6.1 ms) once frozen.
-        """
+        """Declare the liveliness token: call it once every subscriber and queryable is declared."""
         if self._token is None:
-            freeze_startup_heap()
             self._token = self.session.liveliness().declare_token(topics.alive_key(self.prefix, self.name))
 
     def run_until_stopped(self, *, install_signals: bool = True) -> None:
@@ -312,13 +304,6 @@ class NewestWorker(Generic[T]):
                 continue
             next_start = time.monotonic() + self.min_interval
             self._work(item)
-
-
-def freeze_startup_heap() -> None:
-    """Collect what start-up left as garbage, then move every live object to the collector's permanent
-    generation (``gc.freeze``): later collections look only at objects made afterwards."""
-    gc.collect()
-    gc.freeze()
 
 
 def install_stop_signals(event: threading.Event) -> None:

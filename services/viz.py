@@ -129,18 +129,19 @@ def _candidates(msg: GraspCandidates, prefix: str) -> list[VizMessage]:
     pipe_update = {"deletions": [], "entities": [model]}
 
     entities = []
-    for c in msg.candidates:
-        tail = _v(c.T_frame_pregrasp.position)
-        tip = _v(c.T_frame_grasp.position)
+    cand = msg.arrays()
+    rows = zip(cand.ids.tolist(), cand.pregrasp_xyz.tolist(), cand.grasp_xyz.tolist(), cand.approach().tolist(),
+               cand.axial.tolist(), cand.angle.tolist(), cand.total.tolist(), strict=True)  # fmt: skip
+    for cid, tail, tip, approach, axial, angle, total in rows:
         ent = _entity(
-            f"candidate/{c.id}",
+            f"candidate/{cid}",
             msg.frame_id,
             msg.stamp,
-            metadata=_pairs(id=c.id, axial=f"{c.axial:.3f}", angle=f"{c.angle:.3f}", score=f"{c.scores.total:.3f}"),
+            metadata=_pairs(id=cid, axial=f"{axial:.3f}", angle=f"{angle:.3f}", score=f"{total:.3f}"),
         )
-        ent["arrows"].append(_arrow(tail, tip, _v(c.approach), _score_colour(c.scores.total), 0.008))
+        ent["arrows"].append(_arrow(tuple(tail), tuple(tip), tuple(approach), _score_colour(total), 0.008))
         entities.append(ent)
-    if not msg.candidates:
+    if not len(cand):
         ent = _entity("candidate/none", msg.frame_id, msg.stamp)
         ent["texts"].append(_text(p_axis, f"no candidates: {msg.note}".strip(), _WARN))
         entities.append(ent)

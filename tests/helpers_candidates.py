@@ -1,6 +1,6 @@
 """Grasp candidates along a straight pipe, built directly (no planner), for the vehicle-model tests.
 
-Grasp frame as in ``schemas.messages.GraspCandidate``: origin on the pipe axis, z = approach (towards the
+Grasp frame as in ``schemas.candidates``: origin on the pipe axis, z = approach (towards the
 pipe), y = jaw closing direction, x = y x z along the pipe axis. Approach angle 0 is "from above": the approach
 is world +z (NED down) projected perpendicular to the axis; positive angles turn it about the axis direction.
 """
@@ -9,8 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from schemas.geometry import Pose, Vector3
-from schemas.messages import GraspCandidate, GraspCandidates, GraspScores, PipeModel, ShapeKind
+from schemas.candidates import CandidateArrays, PackedCandidates
+from schemas.geometry import Vector3, matrix_to_xyzw
+from schemas.messages import GraspCandidates, PipeModel, ShapeKind
 
 DEFAULT_PIPE_CENTRE = (2.0, 0.0, 3.0)  # NED world [m], the simulated scene's default
 DEFAULT_PIPE_AXIS = (0.0, 1.0, 0.0)  # along world y (east)
@@ -52,27 +53,33 @@ def pipe_candidates(
     a = np.asarray(axis, dtype=float)
     a = a / np.linalg.norm(a)
     e0, e1 = c - 0.5 * length * a, c + 0.5 * length * a
-    cands = []
+    ids, grasp, q, pregrasp, axial, angle, com = [], [], [], [], [], [], []
     for i, s in enumerate(np.linspace(end_margin, length - end_margin, n_axial)):
         for j, ang in enumerate(angles):
             T = grasp_matrix(e0 + s * a, a, ang)
-            app = T[:3, 2]
-            Tp = T.copy()
-            Tp[:3, 3] -= standoff * app
-            com = 1.0 - abs(s - 0.5 * length) / (0.5 * length)
-            cands.append(
-                GraspCandidate(
-                    id=i * len(angles) + j,
-                    T_frame_grasp=Pose.of_matrix(T),
-                    approach=Vector3.of(app),
-                    closing=Vector3.of(T[:3, 1]),
-                    T_frame_pregrasp=Pose.of_matrix(Tp),
-                    axial=float(s),
-                    angle=float(ang),
-                    width=2 * radius + 0.01,
-                    scores=GraspScores(support=1.0, fit=1.0, com=com, normal=1.0, total=0.5 + 0.5 * com),
-                )
-            )
+            ids.append(i * len(angles) + j)
+            grasp.append(T[:3, 3])
+            q.append(matrix_to_xyzw(T[:3, :3]))
+            pregrasp.append(T[:3, 3] - standoff * T[:3, 2])
+            axial.append(float(s))
+            angle.append(float(ang))
+            com.append(1.0 - abs(s - 0.5 * length) / (0.5 * length))
+    n = len(ids)
+    cands = CandidateArrays.of(
+        ids=ids,
+        grasp_xyz=np.reshape(grasp, (n, 3)),
+        grasp_q_xyzw=np.reshape(q, (n, 4)),
+        pregrasp_xyz=np.reshape(pregrasp, (n, 3)),
+        pregrasp_q_xyzw=np.reshape(q, (n, 4)),
+        axial=axial,
+        angle=angle,
+        width=np.full(n, 2 * radius + 0.01),
+        support=np.ones(n),
+        fit=np.ones(n),
+        com=com,
+        normal=np.ones(n),
+        total=0.5 + 0.5 * np.asarray(com),
+    )
     pipe = PipeModel(
         shape=ShapeKind.CYLINDER,
         method="fit",
@@ -87,19 +94,13 @@ def pipe_candidates(
         inlier_ratio=1.0,
         point_count=1000,
     )
-    return GraspCandidates(frame_id=frame_id, seq=seq, pipe=pipe, candidates=tuple(cands))
+    return GraspCandidates(frame_id=frame_id, seq=seq, pipe=pipe, candidates=PackedCandidates.of(cands))
 
 
 def moved_candidates(cands: GraspCandidates, dx: float) -> GraspCandidates:
     """The same candidate ids with every grasp and pre-grasp moved ``dx`` along world x (next seq)."""
 
-    def shift(p: Pose) -> Pose:
-        T = p.to_matrix()
-        T[0, 3] += dx
-        return Pose.of_matrix(T)
-
-    moved = tuple(
-        c.model_copy(update={"T_frame_grasp": shift(c.T_frame_grasp), "T_frame_pregrasp": shift(c.T_frame_pregrasp)})
-        for c in cands.candidates
-    )
-    return cands.model_copy(update={"candidates": moved, "seq": cands.seq + 1})
+    a = cands.arrays()
+    step = np.array([dx, 0.0, 0.0])
+    moved = a.replace(grasp_xyz=a.grasp_xyz + step, pregrasp_xyz=a.pregrasp_xyz + step)
+    return cands.model_copy(update={"candidates": PackedCandidates.of(moved), "seq": cands.seq + 1})

@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 
 from schemas import codec
 from schemas.arrays import PackedPoints
+from schemas.candidates import SCORE_NAMES, CandidateArrays, PackedCandidates
 from schemas.geometry import Capsule, Pose, Quaternion, Vector3, matrix_to_xyzw, xyzw_to_matrix
 from schemas.messages import (
     GRASP,
@@ -25,9 +26,7 @@ from schemas.messages import (
     CandidateReach,
     ErrorReport,
     GraspAssignment,
-    GraspCandidate,
     GraspCandidates,
-    GraspScores,
     Margin,
     ObjectiveTerms,
     PipeCloud,
@@ -101,25 +100,28 @@ def pipe_models(draw: st.DrawFn) -> PipeModel:
 
 @st.composite
 def grasp_candidates(draw: st.DrawFn) -> GraspCandidates:
-    cands = tuple(
-        GraspCandidate(
-            id=i,
-            T_frame_grasp=draw(poses()),
-            approach=draw(vectors()),
-            closing=draw(vectors()),
-            T_frame_pregrasp=draw(poses()),
-            axial=draw(finite),
-            angle=draw(finite),
-            width=draw(st.floats(0, 1)),
-            scores=GraspScores(support=draw(unit), fit=draw(unit), com=draw(unit), normal=draw(unit), total=draw(unit)),
-        )
-        for i in range(draw(st.integers(0, 3)))
+    n = draw(st.integers(0, 3))
+    grasps, pregrasps = [draw(poses()) for _ in range(n)], [draw(poses()) for _ in range(n)]
+
+    def column(strategy: st.SearchStrategy[float]) -> list[float]:
+        return [draw(strategy) for _ in range(n)]
+
+    cands = CandidateArrays.of(
+        ids=draw(st.lists(st.integers(0, 2**32 - 1), min_size=n, max_size=n, unique=True)),
+        grasp_xyz=np.reshape([p.position.to_numpy() for p in grasps], (n, 3)),
+        grasp_q_xyzw=np.reshape([p.orientation.to_xyzw() for p in grasps], (n, 4)),
+        pregrasp_xyz=np.reshape([p.position.to_numpy() for p in pregrasps], (n, 3)),
+        pregrasp_q_xyzw=np.reshape([p.orientation.to_xyzw() for p in pregrasps], (n, 4)),
+        axial=column(finite),
+        angle=column(finite),
+        width=column(st.floats(0, 1)),
+        **{name: column(unit) for name in SCORE_NAMES},
     )
     return GraspCandidates(
         stamp=draw(stamps),
         seq=draw(st.integers(0, 10**9)),
         pipe=draw(pipe_models()),
-        candidates=cands,
+        candidates=PackedCandidates.of(cands),
         seconds=draw(st.floats(0, 10)),
     )
 
@@ -240,10 +242,11 @@ def test_solve_request_nests_messages(cands, report):
 @given(grasp_candidates())
 def test_reach_query_carries_each_candidates_id_and_poses(cands):
     q = codec.decode(codec.encode(ReachQuery.of(cands, stamp=7)), ReachQuery)
-    assert q.count == len(cands.candidates) and q.candidates_seq == cands.seq and q.stamp == 7
-    assert q.ids().tolist() == [c.id for c in cands.candidates]
+    a = cands.arrays()
+    assert q.count == len(a) and q.candidates_seq == cands.seq and q.stamp == 7
+    assert q.ids().tolist() == a.ids.tolist()
     for part, attr in (("grasp", "T_frame_grasp"), ("pregrasp", "T_frame_pregrasp")):
-        want = np.array([getattr(c, attr).to_matrix() for c in cands.candidates]).reshape(-1, 4, 4)
+        want = np.array([getattr(a.at(i), attr).to_matrix() for i in range(len(a))]).reshape(-1, 4, 4)
         assert np.allclose(q.matrices(part), want, atol=1e-12)  # type: ignore[arg-type]
 
 
@@ -410,25 +413,6 @@ def test_messages_are_frozen():
     msg = service_status(1)
     with pytest.raises(Exception, match="frozen"):
         msg.seq = 3  # type: ignore[misc]
-
-
-def test_large_decodes_leave_the_garbage_collector_as_they_found_it():
-    import gc
-
-    big = camera_cloud(0, 160, 120)  # ~400 kB: decoded with the collector paused
-    data = codec.encode(big)
-    assert len(data) >= codec.PAUSE_GC_BYTES
-    assert gc.isenabled()
-    assert codec.decode(data, type(big)) == big and gc.isenabled()
-    with pytest.raises(codec.DecodeError):
-        codec.decode(data.replace(b'"schema_version":1', b'"schema_version":9'), type(big))
-    assert gc.isenabled()
-    gc.disable()
-    try:
-        codec.decode(data, type(big))
-        assert not gc.isenabled()  # paused by someone else: left paused
-    finally:
-        gc.enable()
 
 
 @pytest.mark.parametrize(

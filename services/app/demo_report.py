@@ -98,7 +98,7 @@ def draw_png(watch: Watch, path: Path) -> None:
             xyz = pipe_cloud.points.xyz()
             ax.scatter(xyz[:, i], xyz[:, j], s=0.5, c="goldenrod", label="pipe cloud")
         if cands is not None and cands.candidates:
-            g = np.array([c.T_frame_grasp.position.to_numpy() for c in cands.candidates])
+            g = cands.arrays().grasp_xyz
             ax.scatter(g[:, i], g[:, j], s=4, c="grey", label="candidates")
         for v, st in sorted((watch.final_states or watch.states).items()):
             for cap in st.hull:

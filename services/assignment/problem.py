@@ -53,7 +53,7 @@ class ArmLinks:
 
 @dataclass
 class Problem:
-    """Tables over k arms and N candidates. Rows follow ``arms``, columns follow ``candidates.candidates``."""
+    """Tables over k arms and N candidates. Rows follow ``arms``, columns the candidates' rows."""
 
     candidates: GraspCandidates
     config: AssignmentConfig
@@ -199,9 +199,7 @@ def build_problem(candidates: GraspCandidates, reports: Sequence[ReachReport], c
         raise InputError(
             f"candidates are in frame {candidates.frame_id!r}; the assignment needs 'world' (reach reports are)"
         )
-    ids = [c.id for c in candidates.candidates]
-    if len(set(ids)) != len(ids):
-        raise InputError(f"{len(ids) - len(set(ids))} duplicate candidate ids in GraspCandidates")
+    cand = candidates.arrays()  # validated on decoding: finite, distinct ids
     names = [r.vehicle for r in reports]
     if len(set(names)) != len(names):
         raise InputError(f"more than one reach report for a vehicle: {sorted(names)}")
@@ -209,15 +207,8 @@ def build_problem(candidates: GraspCandidates, reports: Sequence[ReachReport], c
     e0 = np.array(_xyz(pipe.ends[0]))
     u = np.array(_xyz(pipe.axis_direction))
     com_axial = float((np.array(_xyz(pipe.center_of_mass)) - e0) @ u)
-    n = len(ids)
-    index = {cid: i for i, cid in enumerate(ids)}
-    axial = np.array([c.axial for c in candidates.candidates], dtype=float)
-    score = np.array([c.scores.total for c in candidates.candidates], dtype=float)
-    g = np.array([_xyz(c.T_frame_grasp.position) for c in candidates.candidates], dtype=float).reshape(n, 3)
-    pg = np.array([_xyz(c.T_frame_pregrasp.position) for c in candidates.candidates], dtype=float).reshape(n, 3)
-    numbers = np.concatenate([axial, score, g.ravel(), pg.ravel(), e0, u, [com_axial, pipe.length]])
-    if not np.isfinite(numbers).all():
-        raise InputError("candidates hold non-finite numbers (NaN or infinity) in poses, axial positions or scores")
+    n = len(cand)
+    index = _Index(cand.ids)
     arms: list[ArmInfo] = []
     results: list[list[CandidateReach | None]] = []
     links: list[ArmLinks] = []
@@ -228,12 +219,13 @@ def build_problem(candidates: GraspCandidates, reports: Sequence[ReachReport], c
         for a in rep.arms:
             arms.append(ArmInfo(rep.vehicle, a.arm, v, np.array(_xyz(a.shoulder)), float(a.reach)))
             row: list[CandidateReach | None] = [None] * n
-            for res in a.results:
-                ci = index.get(res.candidate_id)
-                if ci is not None:
+            rows = index.rows(np.fromiter((r.candidate_id for r in a.results), np.int64, len(a.results)))
+            for res, ci in zip(a.results, rows.tolist(), strict=True):
+                if ci >= 0:
                     row[ci] = res
             results.append(row)
-            links.append(_links(a, row, index))
+            ok = np.fromiter((r is not None and r.reachable for r in row), bool, n)
+            links.append(_links(a, ok, index))
     k = len(arms)
     reachable = np.array([[r is not None and r.reachable for r in row] for row in results], dtype=bool)
     reachable = reachable.reshape(k, n)
@@ -260,10 +252,10 @@ def build_problem(candidates: GraspCandidates, reports: Sequence[ReachReport], c
         vehicles=tuple(names),
         length=float(pipe.length),
         com_axial=com_axial,
-        axial=axial,
-        score=score,
-        grasp_xyz=g,
-        pregrasp_xyz=pg,
+        axial=cand.axial,
+        score=cand.total,
+        grasp_xyz=cand.grasp_xyz,
+        pregrasp_xyz=cand.pregrasp_xyz,
         results=results,
         reachable=reachable,
         residual_ok=residual_ok,
@@ -283,9 +275,24 @@ def _min_pair(A: CapsuleArray, B: CapsuleArray) -> float:
     return float(d.min())
 
 
-def _links(arm: ArmReach, row: list[CandidateReach | None], index: dict[int, int]) -> ArmLinks:
+class _Index:
+    """Candidate id -> row, vectorised (ids distinct)."""
+
+    def __init__(self, ids: np.ndarray) -> None:
+        self.order = np.argsort(ids, kind="stable")
+        self.sorted = ids[self.order]
+
+    def rows(self, ids: np.ndarray) -> np.ndarray:
+        """(M,) rows of ``ids``, -1 where an id is not a candidate."""
+        if self.sorted.size == 0:
+            return np.full(ids.shape, -1, dtype=np.int64)
+        pos = np.clip(np.searchsorted(self.sorted, ids), 0, self.sorted.size - 1)
+        return np.where(self.sorted[pos] == ids, self.order[pos], -1)
+
+
+def _links(arm: ArmReach, reachable: np.ndarray, index: _Index) -> ArmLinks:
     """The grasp + pre-grasp link capsules of every reachable candidate as padded (N, 2L) arrays."""
-    n, n_links = len(row), len(arm.link_names)
+    n, n_links = reachable.shape[0], len(arm.link_names)
     m = 2 * n_links
     a = np.zeros((n, m, 3))
     b = np.zeros((n, m, 3))
@@ -293,9 +300,9 @@ def _links(arm: ArmReach, row: list[CandidateReach | None], index: dict[int, int
     valid = np.zeros((n, m), dtype=bool)
     if arm.links is not None and arm.links.count:
         rec = arm.links.to_records()
-        ci = np.array([index.get(int(c), -1) for c in rec["candidate_id"]])
+        ci = index.rows(rec["candidate_id"].astype(np.int64))
         keep = ci >= 0
-        keep[keep] = [row[c] is not None and row[c].reachable for c in ci[keep]]  # type: ignore[union-attr]
+        keep[keep] = reachable[ci[keep]]
         rows, slots = ci[keep], (rec["phase"][keep].astype(int) * n_links + rec["link"][keep].astype(int))
         a[rows, slots] = np.column_stack([rec["ax"][keep], rec["ay"][keep], rec["az"][keep]])
         b[rows, slots] = np.column_stack([rec["bx"][keep], rec["by"][keep], rec["bz"][keep]])

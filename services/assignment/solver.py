@@ -220,8 +220,9 @@ def _arm_assignments(problem: Problem, choice: dict[int, int]) -> tuple[ArmAssig
     shares = np.clip(raw, 0.0, None)
     shares = shares / shares.sum() if shares.sum() > 0 else np.full(len(arms), 1.0 / len(arms))
     out = []
+    table = problem.candidates.arrays()
     for i, c, share in zip(arms, cands, shares, strict=True):
-        cand = problem.candidates.candidates[c]
+        cand = table.at(c)
         res = problem.results[i][c]
         assert res is not None
         out.append(
@@ -236,7 +237,7 @@ def _arm_assignments(problem: Problem, choice: dict[int, int]) -> tuple[ArmAssig
                 axial=cand.axial,
                 load_share=float(np.clip(share, 0.0, 1.0)),
                 manipulability=res.manipulability,
-                score=cand.scores.total,
+                score=cand.total,
             )
         )
     return tuple(out)

@@ -1,6 +1,6 @@
 """Grasp candidates on a fitted pipe: stations along the axis, approach directions around it, scores.
 
-Grasp frame (``GraspCandidate``): origin on the axis at the tool point, x along the axis, z the approach
+Grasp frame (``schemas.candidates``): origin on the axis at the tool point, x along the axis, z the approach
 (towards the axis), y = z x x the jaw's closing direction. Angles about the axis are measured from
 ``e_ref``, the part of the configured ``up`` perpendicular to the axis (any perpendicular when the axis is
 vertical): at angle theta the gripper sits on the side u = cos(theta) e_ref + sin(theta) (d x e_ref) and
@@ -26,15 +26,12 @@ jaw), so a grasp at the edge of the seen side, where the patch is one-sided and 
 
 from __future__ import annotations
 
-from functools import cache
-
 import numpy as np
-from pydantic import TypeAdapter
 from scipy.spatial import cKDTree
 
-from schemas.codec import paused_gc
-from schemas.geometry import Quaternion, Vector3, matrix_to_xyzw
-from schemas.messages import GraspCandidate, PipeModel, ShapeKind
+from schemas.candidates import MAX_ID, CandidateArrays
+from schemas.geometry import matrix_to_xyzw
+from schemas.messages import PipeModel, ShapeKind
 from services.planner.config import PlannerConfig
 from services.planner.cylinder import basis_perpendicular, smallest_eigenvectors
 from services.planner.errors import PlannerError
@@ -43,11 +40,6 @@ from services.planner.fit import FitDetail, clean_points, draw_pool
 ID_OFFSET = 1_000_000  # added to the signed lattice index so that ids are >= 0 (50 km either side at 5 cm)
 _AXIAL_CELL = 0.01  # [m] footprint cell along the axis
 _ANGLE_CELL = np.radians(7.5)  # [rad] footprint cell around the axis
-
-
-@cache
-def _candidates_adapter() -> TypeAdapter[list[GraspCandidate]]:
-    return TypeAdapter(list[GraspCandidate])  # built on first use, not at import
 
 
 def reference_frame(pipe: PipeModel, config: PlannerConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -190,14 +182,14 @@ def candidate_set(
     config: PlannerConfig,
     viewpoint: np.ndarray | None = None,
     detail: FitDetail | None = None,
-) -> tuple[list[GraspCandidate], str]:
+) -> tuple[CandidateArrays, str]:
     """Candidates and, when there are none, why; ``detail`` (from :func:`fit_detailed`) saves recomputing."""
     why = _why_none(pipe, config)
     if why:
-        return [], why
+        return CandidateArrays.empty(), why
     det = detail if detail is not None else _detail(points, pipe, config)
     if det.points.shape[0] == 0:
-        return [], "no candidates: no points to score the grasps on"
+        return CandidateArrays.empty(), "no candidates: no points to score the grasps on"
     d, e_ref, e2 = reference_frame(pipe, config)
     end0 = pipe.ends[0].to_numpy()
     # Angle bins on the full circle, kept where the gripper side lies in the reachable window.
@@ -216,13 +208,18 @@ def candidate_set(
     k_lo = int(np.ceil((a0 + config.end_margin) / config.axial_spacing - 1e-9))
     k_hi = int(np.floor((a0 + pipe.length - config.end_margin) / config.axial_spacing + 1e-9))
     if k_hi < k_lo:
-        return [], (
+        return CandidateArrays.empty(), (
             f"no candidates: no station {config.end_margin:.2f} m clear of both ends "
             f"(extent {pipe.length:.3f} m, stations every {config.axial_spacing:.3f} m)"
         )
     if k_lo + ID_OFFSET < 0 or k_hi > ID_OFFSET:
         raise PlannerError(
             f"the pipe is {abs(a0):.0f} m along its axis from the frame origin: too far for candidate ids"
+        )
+    if (k_hi + ID_OFFSET + 1) * n_bins > MAX_ID:
+        raise PlannerError(
+            f"candidate ids of {n_bins} angle bins at station {k_hi} exceed {MAX_ID} (uint32): "
+            f"angle_step_deg {config.angle_step_deg} is too fine"
         )
     K2, J2 = np.meshgrid(np.arange(k_lo, k_hi + 1), bins, indexing="ij")
     K, J = K2.ravel(), J2.ravel()
@@ -252,7 +249,7 @@ def candidate_set(
     total = np.clip(scores @ weights / max(weights.sum(), 1e-12), 0, 1)
     keep = np.flatnonzero(support >= config.min_support)
     if keep.size == 0:
-        return [], (
+        return CandidateArrays.empty(), (
             f"no candidates: none of {S.size} grasps ({k_hi - k_lo + 1} stations x {bins.size} angles) has "
             f"support >= {config.min_support:.2f} (best {support.max(initial=0.0):.2f})"
         )
@@ -264,57 +261,43 @@ def _build(
     pipe: PipeModel, config: PlannerConfig, d: np.ndarray, e_ref: np.ndarray, e2: np.ndarray,
     theta_b: np.ndarray, u_b: np.ndarray, n_bins: int, K: np.ndarray, J: np.ndarray, S: np.ndarray,
     centres: np.ndarray, scores: np.ndarray,
-) -> list[GraspCandidate]:  # fmt: skip
-    """GraspCandidate models; frozen sub-models that depend only on the angle bin are built once, shared."""
-    q_b = _orientations(d, e_ref, e2, theta_b)
-    closing_b = np.cross(-u_b, d)
-    used = np.unique(J).tolist()
-    quat = {j: Quaternion.of_xyzw(q_b[j]) for j in used}
-    appr = {j: Vector3.of(-u_b[j]) for j in used}
-    clos = {j: Vector3.of(closing_b[j]) for j in used}
-    angle = {j: float(theta_b[j]) for j in used}
-    pre = centres + config.standoff * u_b[J]
-    width = jaw_width(pipe, config)
-    ids = (K + ID_OFFSET) * n_bins + J
-    rows = zip(ids.tolist(), J.tolist(), centres.tolist(), pre.tolist(), S.tolist(), scores.tolist(), strict=True)
-    with paused_gc():
-        dicts = [
-            {
-                "id": i,
-                "T_frame_grasp": {"position": {"x": g[0], "y": g[1], "z": g[2]}, "orientation": quat[j]},
-                "approach": appr[j],
-                "closing": clos[j],
-                "T_frame_pregrasp": {"position": {"x": r[0], "y": r[1], "z": r[2]}, "orientation": quat[j]},
-                "axial": s,
-                "angle": angle[j],
-                "width": width,
-                "scores": {"support": c[0], "fit": c[1], "com": c[2], "normal": c[3], "total": c[4]},
-            }
-            for i, j, g, r, s, c in rows
-        ]
-        return _candidates_adapter().validate_python(dicts)
+) -> CandidateArrays:  # fmt: skip
+    """The candidate columns: orientations depend only on the angle bin, pre-grasps back off along -approach."""
+    q = _orientations(d, e_ref, e2, theta_b)[J]
+    return CandidateArrays.of(
+        ids=(K + ID_OFFSET) * n_bins + J,
+        grasp_xyz=centres,
+        grasp_q_xyzw=q,
+        pregrasp_xyz=centres + config.standoff * u_b[J],
+        pregrasp_q_xyzw=q,
+        axial=S,
+        angle=theta_b[J],
+        width=np.full(S.shape, jaw_width(pipe, config)),
+        support=scores[:, 0],
+        fit=scores[:, 1],
+        com=scores[:, 2],
+        normal=scores[:, 3],
+        total=scores[:, 4],
+    )
 
 
 def generate_candidates(
     points: np.ndarray, pipe: PipeModel, config: PlannerConfig, viewpoint: np.ndarray | None = None
-) -> list[GraspCandidate]:
-    """6-DoF grasp candidates on ``pipe`` scored against (N, 3) ``points`` (same frame); [] when none apply.
+) -> CandidateArrays:
+    """6-DoF grasp candidates on ``pipe`` scored against (N, 3) ``points`` (same frame); none when none apply.
 
     ``viewpoint`` (3,), the camera position in the same frame, centres the reachable window; without it the
-    window faces ``config.up``. :func:`candidate_set` also says why a list is empty.
+    window faces ``config.up``. :func:`candidate_set` also says why there are none.
     """
     return candidate_set(points, pipe, config, viewpoint)[0]
 
 
-def contact_points(candidates: list[GraspCandidate], radius: float) -> np.ndarray:
+def contact_points(candidates: CandidateArrays, radius: float) -> np.ndarray:
     """(M, 3, 3) surface points of each grasp on a pipe of ``radius``: [palm, finger +y, finger -y].
 
     The palm point is where the approach meets the surface (origin - radius * z); the fingers close along
     +-y and touch at origin +- radius * y.
     """
-    out = np.empty((len(candidates), 3, 3))
-    for k, c in enumerate(candidates):
-        T = c.T_frame_grasp.to_matrix()
-        o, y, z = T[:3, 3], T[:3, 1], T[:3, 2]
-        out[k] = [o - radius * z, o + radius * y, o - radius * y]
-    return out
+    T = candidates.matrices("grasp")
+    o, y, z = T[:, :3, 3], T[:, :3, 1], T[:, :3, 2]
+    return np.stack([o - radius * z, o + radius * y, o - radius * y], axis=1)

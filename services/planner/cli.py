@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from schemas.candidates import SCORE_NAMES
 from schemas.geometry import Vector3
 from schemas.messages import GraspCandidates
 
@@ -57,21 +58,23 @@ def result_document(result: GraspCandidates) -> dict[str, Any]:
     for key in ("axis_point", "axis_direction", "center_of_mass"):
         pipe[key] = _vec(getattr(result.pipe, key))
     pipe["ends"] = [_vec(e) for e in result.pipe.ends]
+    a = result.arrays()
+    approach, closing = a.approach().tolist(), a.closing().tolist()
     candidates = [
         {
-            "id": c.id,
-            "position": _vec(c.T_frame_grasp.position),
-            "orientation_xyzw": c.T_frame_grasp.orientation.to_xyzw().tolist(),
-            "approach": _vec(c.approach),
-            "closing": _vec(c.closing),
-            "pregrasp_position": _vec(c.T_frame_pregrasp.position),
-            "axial": c.axial,
-            "angle": c.angle,
-            "width": c.width,
-            "score": c.scores.total,
-            "scores": c.scores.model_dump(),
+            "id": int(a.ids[i]),
+            "position": a.grasp_xyz[i].tolist(),
+            "orientation_xyzw": a.grasp_q_xyzw[i].tolist(),
+            "approach": approach[i],
+            "closing": closing[i],
+            "pregrasp_position": a.pregrasp_xyz[i].tolist(),
+            "axial": float(a.axial[i]),
+            "angle": float(a.angle[i]),
+            "width": float(a.width[i]),
+            "score": float(a.total[i]),
+            "scores": {n: float(getattr(a, n)[i]) for n in SCORE_NAMES},
         }
-        for c in result.candidates
+        for i in range(len(a))
     ]
     return {
         "frame_id": result.frame_id,
@@ -95,13 +98,13 @@ def _summary(result: GraspCandidates, segment_line: str) -> str:
     if p.note:
         lines.append(f"note: {p.note}")
     if result.candidates:
-        best = sorted(result.candidates, key=lambda c: -c.scores.total)[:5]
-        lines.append(f"{len(result.candidates)} candidates in {1000 * result.seconds:.1f} ms; best:")
-        for c in best:
-            x = c.T_frame_grasp.position
+        a = result.arrays()
+        lines.append(f"{len(a)} candidates in {1000 * result.seconds:.1f} ms; best:")
+        for i in np.argsort(-a.total, kind="stable")[:5]:
+            x = a.grasp_xyz[i]
             lines.append(
-                f"  id {c.id:6d}  axial {c.axial:6.3f} m  angle {np.degrees(c.angle):6.1f} deg  "
-                f"at ({x.x:.3f}, {x.y:.3f}, {x.z:.3f})  score {c.scores.total:.2f}"
+                f"  id {int(a.ids[i]):6d}  axial {a.axial[i]:6.3f} m  angle {np.degrees(a.angle[i]):6.1f} deg  "
+                f"at ({x[0]:.3f}, {x[1]:.3f}, {x[2]:.3f})  score {a.total[i]:.2f}"
             )
     else:
         lines.append(result.note or "no candidates")

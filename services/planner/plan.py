@@ -6,8 +6,8 @@ import time
 
 import numpy as np
 
-from schemas.codec import paused_gc
-from schemas.messages import GraspCandidate, GraspCandidates, ShapeKind
+from schemas.candidates import CandidateArrays, PackedCandidates
+from schemas.messages import GraspCandidates, ShapeKind
 from services.planner.candidates import candidate_set
 from services.planner.config import PlannerConfig
 from services.planner.fit import Method, fit_detailed
@@ -35,22 +35,22 @@ def plan(
     """
     t0 = time.perf_counter()
     pipe, detail = fit_detailed(points, config, method, origins)
-    candidates: list[GraspCandidate]
+    candidates: CandidateArrays
     if detail is None or pipe.shape != ShapeKind.CYLINDER:
         candidates, note = (
-            [],
+            CandidateArrays.empty(),
             f"not a pipe: {pipe.note}" if pipe.note else f"not a pipe (shape {pipe.shape.value})",
         )
     else:
         candidates, note = candidate_set(detail.points, pipe, config, viewpoint, detail)
-    with paused_gc():
-        return GraspCandidates(
-            stamp=stamp,
-            seq=seq,
-            frame_id=frame_id,
-            pipe=pipe,
-            candidates=tuple(candidates),
-            pipe_stamp=pipe_stamp,
-            seconds=time.perf_counter() - t0,
-            note=note,
-        )
+    packed = PackedCandidates.of(candidates)
+    return GraspCandidates(
+        stamp=stamp,
+        seq=seq,
+        frame_id=frame_id,
+        pipe=pipe,
+        candidates=packed,
+        pipe_stamp=pipe_stamp,
+        seconds=time.perf_counter() - t0,
+        note=note,
+    )

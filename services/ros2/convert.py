@@ -230,8 +230,14 @@ def pipe_cloud(pipe: PipeCloud) -> Any:
 
 
 def pose_array(c: GraspCandidates) -> Any:
-    return msg(POSE_ARRAY)(header=rostypes.header(c.stamp, c.frame_id),
-                           poses=[ros_pose(g.T_frame_grasp) for g in c.candidates])  # fmt: skip
+    """The grasp poses, one geometry_msgs/Pose each (the packed columns, read once)."""
+    point, quaternion = msg("geometry_msgs/msg/Point"), msg("geometry_msgs/msg/Quaternion")
+    pose = msg("geometry_msgs/msg/Pose")
+    a = c.arrays()
+    rows = zip(a.grasp_xyz.tolist(), a.grasp_q_xyzw.tolist(), strict=True)
+    poses = [pose(position=point(x=x, y=y, z=z), orientation=quaternion(x=qx, y=qy, z=qz, w=qw))
+             for (x, y, z), (qx, qy, qz, qw) in rows]  # fmt: skip
+    return msg(POSE_ARRAY)(header=rostypes.header(c.stamp, c.frame_id), poses=poses)
 
 
 @dataclass

@@ -13,15 +13,14 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from schemas.geometry import Capsule, Pose, Vector3
+from schemas.candidates import CandidateArrays, PackedCandidates
+from schemas.geometry import Capsule, Pose, Vector3, matrix_to_xyzw
 from schemas.messages import (
     GRASP,
     PREGRASP,
     ArmReach,
     CandidateReach,
-    GraspCandidate,
     GraspCandidates,
-    GraspScores,
     PipeModel,
     ReachReport,
     ShapeKind,
@@ -44,34 +43,27 @@ def make_candidates(
     axial = np.sort(rng.uniform(0.03 * length, 0.97 * length, n))
     angle = rng.uniform(-max_angle, max_angle, n)
     radius = 0.04
-    cands = []
-    for i, (s, th) in enumerate(zip(axial, angle, strict=True)):
-        p = np.array([s, 0.0, depth])
-        approach = np.array([0.0, -np.sin(th), np.cos(th)])  # towards the pipe, from above when th = 0
-        x_axis = np.array([1.0, 0.0, 0.0])
-        y_axis = np.cross(approach, x_axis)
-        R = np.column_stack([x_axis, y_axis, approach])
-        T = np.eye(4)
-        T[:3, :3] = R
-        T[:3, 3] = p
-        Tp = T.copy()
-        Tp[:3, 3] = p - STANDOFF * approach
-        sc = rng.uniform(0.2, 1.0, 4)
-        cands.append(
-            GraspCandidate(
-                id=i,
-                T_frame_grasp=Pose.of_matrix(T),
-                approach=Vector3.of(approach),
-                closing=Vector3.of(y_axis),
-                T_frame_pregrasp=Pose.of_matrix(Tp),
-                axial=float(s),
-                angle=float(th),
-                width=2 * radius + 0.01,
-                scores=GraspScores(
-                    support=sc[0], fit=sc[1], com=sc[2], normal=sc[3], total=float(np.clip(sc.mean(), 0, 1))
-                ),
-            )
-        )
+    grasp = np.column_stack([axial, np.zeros(n), np.full(n, depth)])
+    approach = np.column_stack([np.zeros(n), -np.sin(angle), np.cos(angle)])  # towards the pipe, from above at 0
+    x_axis = np.tile([1.0, 0.0, 0.0], (n, 1))
+    R = np.stack([x_axis, np.cross(approach, x_axis), approach], axis=2)  # columns x, y = closing, z = approach
+    q = np.array([matrix_to_xyzw(r) for r in R]).reshape(n, 4)
+    sc = rng.uniform(0.2, 1.0, (n, 4))
+    cands = CandidateArrays.of(
+        ids=np.arange(n),
+        grasp_xyz=grasp,
+        grasp_q_xyzw=q,
+        pregrasp_xyz=grasp - STANDOFF * approach,
+        pregrasp_q_xyzw=q,
+        axial=axial,
+        angle=angle,
+        width=np.full(n, 2 * radius + 0.01),
+        support=sc[:, 0],
+        fit=sc[:, 1],
+        com=sc[:, 2],
+        normal=sc[:, 3],
+        total=np.clip(sc.mean(axis=1), 0, 1),
+    )
     end0, end1 = np.array([0.0, 0.0, depth]), np.array([length, 0.0, depth])
     pipe = PipeModel(
         shape=ShapeKind.CYLINDER,
@@ -87,7 +79,7 @@ def make_candidates(
         inlier_ratio=0.95,
         point_count=1000,
     )
-    return GraspCandidates(seq=seq, pipe=pipe, candidates=tuple(cands))
+    return GraspCandidates(seq=seq, pipe=pipe, candidates=PackedCandidates.of(cands))
 
 
 def _rot_z(yaw: float) -> np.ndarray:
@@ -147,28 +139,29 @@ def make_report(
         shoulder = p_v + R @ np.array([0.74, off, 0.55])
         results = []
         links: list[tuple[int, int, int, np.ndarray, np.ndarray, float]] = []
-        for c in candidates.candidates:
-            g = c.T_frame_grasp.position.to_numpy()
-            pg = c.T_frame_pregrasp.position.to_numpy()
-            ap = c.approach.to_numpy()
+        cand = candidates.arrays()
+        approach = cand.approach()
+        for c in range(len(cand)):
+            cid, angle = int(cand.ids[c]), float(cand.angle[c])
+            g, pg, ap = cand.grasp_xyz[c], cand.pregrasp_xyz[c], approach[c]
             at_grasp = _chain(shoulder, g, ap)
             at_pre = _chain(shoulder, pg, ap)
             dropped = rng is not None and dropout > 0 and rng.uniform() < dropout
             if at_grasp is None or at_pre is None or dropped:
-                results.append(CandidateReach(candidate_id=c.id, reachable=False, reason="wrist out of reach"))
+                results.append(CandidateReach(candidate_id=cid, reachable=False, reason="wrist out of reach"))
                 continue
             for phase, tool, (elbow, _q2, _) in ((GRASP, g, at_grasp), (PREGRASP, pg, at_pre)):
                 wrist = tool - JAW * ap
                 for link, (a, b, r) in enumerate(
                     ((shoulder, elbow, link_radius), (elbow, wrist, link_radius), (wrist, tool, link_radius * 0.8))
                 ):
-                    links.append((c.id, phase, link, a, b, r))
+                    links.append((cid, phase, link, a, b, r))
             d = g - shoulder
-            joints = (float(np.arctan2(d[1], d[0])), 0.5, float(at_grasp[1]), 0.0, 0.3, float(c.angle))
-            pre_joints = (joints[0], 0.5, float(at_pre[1]), 0.0, 0.3, float(c.angle))
+            joints = (float(np.arctan2(d[1], d[0])), 0.5, float(at_grasp[1]), 0.0, 0.3, angle)
+            pre_joints = (joints[0], 0.5, float(at_pre[1]), 0.0, 0.3, angle)
             results.append(
                 CandidateReach(
-                    candidate_id=c.id,
+                    candidate_id=cid,
                     reachable=True,
                     grasp_joints=joints,
                     pregrasp_joints=pre_joints,
