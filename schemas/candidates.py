@@ -271,6 +271,13 @@ class CandidateArrays:
         """(N, 3) unit jaw closing directions (the grasp frames' y)."""
         return xyzw_to_matrix(self.grasp_q_xyzw)[:, :, 1].reshape(-1, 3)
 
+    def row(self, candidate_id: int) -> int:
+        """The row of a candidate id; KeyError when the set has no such candidate."""
+        hit = np.flatnonzero(self.ids == candidate_id)
+        if hit.size == 0:
+            raise KeyError(f"no candidate with id {candidate_id}")
+        return int(hit[0])
+
     def at(self, i: int) -> Candidate:
         """The candidate in row ``i``."""
 

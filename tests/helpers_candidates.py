@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from schemas.candidates import CandidateArrays, PackedCandidates
+from schemas.candidates import Candidate, CandidateArrays, PackedCandidates
 from schemas.geometry import Vector3, matrix_to_xyzw
 from schemas.messages import GraspCandidates, PipeModel, ShapeKind
 
@@ -104,3 +104,22 @@ def moved_candidates(cands: GraspCandidates, dx: float) -> GraspCandidates:
     step = np.array([dx, 0.0, 0.0])
     moved = a.replace(grasp_xyz=a.grasp_xyz + step, pregrasp_xyz=a.pregrasp_xyz + step)
     return cands.model_copy(update={"candidates": PackedCandidates.of(moved), "seq": cands.seq + 1})
+
+
+def candidate(cands: GraspCandidates, candidate_id: int) -> Candidate:
+    """The candidate with that id, as a view."""
+    a = cands.arrays()
+    return a.at(a.row(candidate_id))
+
+
+def views(cands: GraspCandidates) -> list[Candidate]:
+    """Every candidate, as views, in order."""
+    a = cands.arrays()
+    return [a.at(i) for i in range(len(a))]
+
+
+def with_rows(cands: GraspCandidates, rows: slice | list[int] | np.ndarray) -> GraspCandidates:
+    """The same message holding only the candidates at ``rows``."""
+    a = cands.arrays()
+    picked = a.take(np.arange(len(a))[rows])
+    return cands.model_copy(update={"candidates": PackedCandidates.of(picked)})

@@ -9,6 +9,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from schemas.arrays import PackedPoints
+from schemas.candidates import PackedCandidates
 from schemas.messages import AssignmentStatus, GraspAssignment, GraspCandidates, ReachReport
 from services.assignment import AssignmentConfigError
 from services.assignment.clearance import CapsuleArray, min_distance
@@ -27,7 +29,8 @@ def check_plan(cands: GraspCandidates, reports: list[ReachReport], cfg: Assignme
     assert plan.status == AssignmentStatus.OPTIMAL
     arms = [(r.vehicle, a.arm) for r in reports for a in r.arms]
     assert sorted((a.vehicle, a.arm) for a in plan.arms) == sorted(arms)
-    by_id = {c.id: c for c in cands.candidates}
+    table = cands.arrays()
+    by_id = {int(cid): table.at(i) for i, cid in enumerate(table.ids)}
     ids = [a.candidate_id for a in plan.arms]
     assert len(set(ids)) == len(ids), "two arms on one candidate"
     for x, a in enumerate(plan.arms):
@@ -204,7 +207,7 @@ def test_pipe_shorter_than_separation():
 
 def test_no_candidates():
     cands, reports = make_instance(0, 20, (1, 1))
-    empty = cands.model_copy(update={"candidates": (), "note": "no yellow points"})
+    empty = cands.model_copy(update={"candidates": PackedCandidates.empty(), "note": "no yellow points"})
     assert "no grasp candidates" in _only(solve(empty, reports, AssignmentConfig()))
 
 
@@ -214,7 +217,7 @@ def test_vehicle_that_reaches_nothing():
 
     far = make_report("beta", (2.0, -2.5, 1.0), cands)
     shoulder = far.arms[0].shoulder.to_numpy()
-    nearest = min(np.linalg.norm(c.T_frame_grasp.position.to_numpy() - shoulder) for c in cands.candidates)
+    nearest = float(np.linalg.norm(cands.arrays().grasp_xyz - shoulder, axis=1).min())
     why = _only(solve(cands, [reports[0], far], AssignmentConfig()))
     assert f"vehicle beta arm bravo reaches no candidate: nearest is {nearest:.2f} m from its shoulder" in why
     assert "reach 0.88 m" in why
@@ -274,9 +277,12 @@ def test_bad_inputs_are_errors_not_crashes():
     cands, reports = make_instance(0, 20, (1, 1))
     other = cands.model_copy(update={"frame_id": "alpha/camera"})
     assert "'alpha/camera'" in _only(solve(other, reports, AssignmentConfig()), AssignmentStatus.ERROR)
-    bad = cands.candidates[0].model_construct(**{**dict(cands.candidates[0]), "axial": float("nan")})
-    nan = cands.model_copy(update={"candidates": (bad, *cands.candidates[1:])})
-    assert "non-finite" in _only(solve(nan, reports, AssignmentConfig()), AssignmentStatus.ERROR)
+    rec = cands.arrays().records()
+    rec["axial"][3] = np.nan  # past validation, as a model_construct or a copy with an update would be
+    bad = PackedCandidates.model_construct(**dict(PackedPoints.of_records(rec)))
+    nan = cands.model_copy(update={"candidates": bad})
+    why = _only(solve(nan, reports, AssignmentConfig()), AssignmentStatus.ERROR)
+    assert "axial: candidate 3 (id 3) is not finite" in why
     stale = [reports[0], reports[1].model_copy(update={"candidates_seq": 99})]
     assert "answers candidates seq 99" in _only(solve(cands, stale, AssignmentConfig()), AssignmentStatus.ERROR)
     twice = [reports[0], reports[0]]

@@ -28,7 +28,7 @@ import numpy as np
 import pytest
 import zenoh
 from factories import camera_cloud
-from helpers_candidates import pipe_candidates
+from helpers_candidates import candidate, moved_candidates, pipe_candidates
 from procs import Proc, free_port, wait_alive, wait_port
 
 from schemas import codec, topics
@@ -149,31 +149,7 @@ def test_reach_memory_is_keyed_on_the_poses_and_frame(rig: Rig) -> None:
     q = ReachQuery.of(cands)
     first = _ask(rig, "alpha", q)
     assert sum(r.reachable for r in first.arms[0].results) > 0
-    moved = cands.model_copy(
-        update={
-            "candidates": tuple(
-                c.model_copy(
-                    update={
-                        "T_frame_grasp": c.T_frame_grasp.model_copy(
-                            update={
-                                "position": c.T_frame_grasp.position.model_copy(
-                                    update={"x": c.T_frame_grasp.position.x + 10}
-                                )
-                            }
-                        ),
-                        "T_frame_pregrasp": c.T_frame_pregrasp.model_copy(
-                            update={
-                                "position": c.T_frame_pregrasp.position.model_copy(
-                                    update={"x": c.T_frame_pregrasp.position.x + 10}
-                                )
-                            }
-                        ),
-                    }
-                )
-                for c in cands.candidates
-            )
-        }
-    )
+    moved = moved_candidates(cands, 10.0).model_copy(update={"seq": cands.seq})  # every pose 10 m along x
     again = _ask(rig, "alpha", ReachQuery.of(moved))
     assert (again.candidates_seq, ReachQuery.of(moved).count) == (900, q.count)
     assert sum(r.reachable for r in again.arms[0].results) == 0
@@ -193,7 +169,7 @@ def alpha_answer(rig: Rig) -> tuple[GraspCandidates, ReachReport]:
 
 def _plan(cands: GraspCandidates, report: ReachReport, seq: int, **arm_update: object) -> GraspAssignment:
     res = next(r for r in report.arms[0].results if r.reachable)
-    cand = next(c for c in cands.candidates if c.id == res.candidate_id)
+    cand = candidate(cands, res.candidate_id)
     arm = ArmAssignment(
         vehicle="alpha", arm="bravo", candidate_id=cand.id, T_world_grasp=cand.T_frame_grasp,
         T_world_pregrasp=cand.T_frame_pregrasp, grasp_joints=res.grasp_joints, pregrasp_joints=res.pregrasp_joints,

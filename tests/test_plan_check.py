@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 import pytest
-from helpers_candidates import pipe_candidates
+from helpers_candidates import candidate, pipe_candidates
 
 from agents.plan_check import AnsweredSets, PlanLimits, PlanRefused, check_plan
 from agents.reach import reach_report
@@ -29,7 +29,7 @@ def answered_plan() -> tuple[AnsweredSets, GraspAssignment]:
     answered = AnsweredSets()
     answered.note(cands.seq, cands.stamp, report)
     res = next(r for r in report.arms[0].results if r.reachable)
-    cand = next(c for c in cands.candidates if c.id == res.candidate_id)
+    cand = candidate(cands, res.candidate_id)
     arm = ArmAssignment(
         vehicle="alpha", arm="bravo", candidate_id=cand.id, T_world_grasp=cand.T_frame_grasp,
         T_world_pregrasp=cand.T_frame_pregrasp, grasp_joints=res.grasp_joints, pregrasp_joints=res.pregrasp_joints,

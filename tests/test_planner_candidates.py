@@ -13,6 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
+from schemas.candidates import Candidate, CandidateArrays, PackedCandidates
 from schemas.codec import decode, encode
 from schemas.messages import GraspCandidates, ShapeKind
 from services.planner import PlannerConfig, PointArrayError, candidate_set, fit_pipe, generate_candidates, plan
@@ -22,6 +23,12 @@ from services.planner.fit import fit_detailed
 from services.testing.scans import half_visible_pipe, table_scan, visible_box, write_organised_pcd
 
 CONFIG = PlannerConfig()
+
+
+def views(cands: GraspCandidates | CandidateArrays) -> list[Candidate]:
+    a = cands.arrays() if isinstance(cands, GraspCandidates) else cands
+    return [a.at(i) for i in range(len(a))]
+
 WIDE_JAW = PlannerConfig(jaw_max_opening=0.2)  # lets the larger radii through to check their geometry
 
 
@@ -36,39 +43,37 @@ def test_grasp_frame_follows_the_documented_convention(pipe_plan) -> None:
     d = res.pipe.axis_direction.to_numpy()
     c0 = res.pipe.ends[0].to_numpy()
     assert len(res.candidates) >= 200
-    for cand in res.candidates:
+    for cand in views(res):
         T = cand.T_frame_grasp.to_matrix()
         R, o = T[:3, :3], T[:3, 3]
         assert np.allclose(R.T @ R, np.eye(3), atol=1e-9) and np.linalg.det(R) == pytest.approx(1.0)
         assert np.allclose(R[:, 0], d, atol=1e-9)  # x parallel to the axis
-        assert np.allclose(R[:, 2], cand.approach.to_numpy(), atol=1e-9)  # z = approach
-        assert np.allclose(R[:, 1], cand.closing.to_numpy(), atol=1e-9)  # y = closing
+        assert np.allclose(cand.approach, R[:, 2]) and np.allclose(cand.closing, R[:, 1])  # the view's columns
         w = o - c0  # origin on the axis, at ``axial`` from ends[0]
         assert np.linalg.norm(w - (w @ d) * d) < 1e-9 and w @ d == pytest.approx(cand.axial)
         P = cand.T_frame_pregrasp.to_matrix()
         assert np.allclose(P[:3, 3], o - CONFIG.standoff * R[:, 2], atol=1e-9)
         assert np.allclose(P[:3, :3], R, atol=1e-9)
         assert cand.width == pytest.approx(2 * res.pipe.radius + CONFIG.jaw_clearance)
-        s = cand.scores
-        for v in (s.support, s.fit, s.com, s.normal, s.total):
+        for v in cand.scores().values():
             assert 0.0 <= v <= 1.0
-        assert s.support >= CONFIG.min_support
+        assert cand.support >= CONFIG.min_support
 
 
 def test_stations_are_on_the_axial_lattice_and_clear_of_the_ends(pipe_plan) -> None:
     _, res = pipe_plan
-    axial = np.unique(np.round([c.axial for c in res.candidates], 9))
+    axial = np.unique(np.round(res.arrays().axial, 9))
     assert np.allclose(np.diff(axial), CONFIG.axial_spacing)
     assert axial.min() >= CONFIG.end_margin - 1e-9 and axial.max() <= res.pipe.length - CONFIG.end_margin + 1e-9
     d = res.pipe.axis_direction.to_numpy()
     k = (axial + res.pipe.ends[0].to_numpy() @ d) / CONFIG.axial_spacing  # lattice index of each station
     assert np.allclose(k, np.round(k), atol=1e-6)
     n_bins = round(360 / CONFIG.angle_step_deg)
-    for c in res.candidates:  # the id names the lattice station and the angle bin
+    for c in views(res):  # the id names the lattice station and the angle bin
         k_c = (c.axial + res.pipe.ends[0].to_numpy() @ d) / CONFIG.axial_spacing
         assert c.id // n_bins - ID_OFFSET == round(k_c)
         assert np.allclose(c.T_frame_grasp.position.to_numpy() @ d, round(k_c) * CONFIG.axial_spacing, atol=1e-6)
-    angles = np.unique(np.round([np.degrees(c.angle) for c in res.candidates], 6))
+    angles = np.unique(np.round(np.degrees(res.arrays().angle), 6))
     assert np.allclose(np.diff(angles) % CONFIG.angle_step_deg, 0, atol=1e-6)
 
 
@@ -78,7 +83,7 @@ def test_approaches_come_from_the_viewpoint_half_space(pipe_plan) -> None:
     v = truth.camera - res.pipe.axis_point.to_numpy()
     v -= (v @ d) * d
     v /= np.linalg.norm(v)
-    sides = np.array([-c.approach.to_numpy() for c in res.candidates])
+    sides = -res.arrays().approach()
     assert (sides @ v >= -1e-9).all()  # gripper never on the far side
     assert (sides @ v).max() > 0.99  # and the window is centred on the camera side
 
@@ -89,11 +94,11 @@ def test_narrow_reach_window_and_up_default() -> None:
     pipe = fit_pipe(truth.points, cfg)
     cands = generate_candidates(truth.points, pipe, cfg)  # no viewpoint: the window faces 'up'
     up = np.array(cfg.up)
-    sides = np.array([-c.approach.to_numpy() for c in cands])
+    sides = -cands.approach()
     d = pipe.axis_direction.to_numpy()
     up_perp = (up - (up @ d) * d) / np.linalg.norm(up - (up @ d) * d)
     assert (sides @ up_perp >= np.cos(np.radians(30)) - 1e-9).all()
-    assert len({round(c.angle, 9) for c in cands}) == 5  # -30, -15, 0, 15, 30 deg
+    assert len({round(c, 9) for c in cands.angle.tolist()}) == 5  # -30, -15, 0, 15, 30 deg
 
 
 @pytest.mark.parametrize("radius", [0.03, 0.04, 0.05, 0.06])
@@ -105,13 +110,13 @@ def test_every_candidate_touches_the_true_surface(radius: float, length: float) 
     truth = half_visible_pipe(radius, length, n_points=20000, noise_sigma=0.003, outlier_share=0.05, seed=9)
     pipe, detail = fit_detailed(truth.points, WIDE_JAW)
     cands, note = candidate_set(truth.points, pipe, WIDE_JAW, truth.camera, detail)
-    assert cands, note
+    assert len(cands), note
     cp = contact_points(cands, pipe.radius)
     assert truth.surface_distance(cp.reshape(-1, 3)).max() <= 0.005
-    origins = np.array([c.T_frame_grasp.position.to_numpy() for c in cands])
+    origins = np.array(cands.grasp_xyz)
     s = (origins - truth.ends[0]) @ truth.axis_direction
     assert (s > 0).all() and (s < length).all()
-    sides = np.array([-c.approach.to_numpy() for c in cands])
+    sides = -cands.approach()
     assert detail is not None
     projected, *_ = surface_projection(detail.tree, detail.pool, pipe, origins, sides, 30, 0.01)
     assert truth.surface_distance(projected).max() <= 0.005
@@ -121,7 +126,7 @@ def test_pipe_wider_than_the_jaw_gets_no_candidates_and_a_note() -> None:
     truth = half_visible_pipe(0.05, 1.5, n_points=8000, seed=3)
     res = plan(truth.points, CONFIG)
     assert res.pipe.shape == ShapeKind.CYLINDER
-    assert res.candidates == ()
+    assert res.candidates == PackedCandidates.empty()
     assert "exceeds the jaw's maximum opening 90.0 mm" in res.note
     m = re.search(r"pipe diameter ([0-9.]+) mm", res.note)
     assert m is not None and float(m.group(1)) == pytest.approx(100.0, abs=2.0)
@@ -137,23 +142,23 @@ def test_ids_are_stable_across_scans_of_the_same_pipe() -> None:
     )  # fmt: skip
     cfg = PlannerConfig(up=(0.0, 0.0, 1.0))
     ra, rb = plan(a.points, cfg, viewpoint=a.camera), plan(b.points, cfg, viewpoint=a.camera)
-    ids_a = {c.id: c for c in ra.candidates}
-    common = [c for c in rb.candidates if c.id in ids_a]
+    ids_a = {c.id: c for c in views(ra)}
+    common = [c for c in views(rb) if c.id in ids_a]
     assert len(common) >= 0.8 * min(len(ra.candidates), len(rb.candidates))
     for cb in common:
         ca = ids_a[cb.id]
         pa, pb = ca.T_frame_grasp.position.to_numpy(), cb.T_frame_grasp.position.to_numpy()
         assert np.linalg.norm(pa - pb) < 0.005 and ca.angle == pytest.approx(cb.angle)  # the axis noise only
-    assert len({c.id for c in ra.candidates}) == len(ra.candidates)
+    assert len(set(ra.arrays().ids.tolist())) == len(ra.candidates)
 
 
 def test_scores_prefer_the_centre_and_the_camera_side(pipe_plan) -> None:
     _, res = pipe_plan
-    by_axial = sorted(res.candidates, key=lambda c: abs(c.axial - res.pipe.length / 2))
-    assert by_axial[0].scores.com > 0.95 and by_axial[-1].scores.com < 0.15
-    facing = max(res.candidates, key=lambda c: c.scores.normal)
-    grazing = min(res.candidates, key=lambda c: c.scores.normal)
-    assert facing.scores.normal > grazing.scores.normal + 0.2
+    by_axial = sorted(views(res), key=lambda c: abs(c.axial - res.pipe.length / 2))
+    assert by_axial[0].com > 0.95 and by_axial[-1].com < 0.15
+    facing = max(views(res), key=lambda c: c.normal)
+    grazing = min(views(res), key=lambda c: c.normal)
+    assert facing.normal > grazing.normal + 0.2
 
 
 def test_reference_frame_is_right_handed_even_for_a_vertical_axis() -> None:
@@ -179,7 +184,7 @@ def test_reference_frame_is_right_handed_even_for_a_vertical_axis() -> None:
 )
 def test_plan_answers_bad_clouds_with_a_note(points: np.ndarray, words: str) -> None:
     res = plan(points, CONFIG, frame_id="alpha/camera", stamp=5, seq=2, pipe_stamp=4)
-    assert isinstance(res, GraspCandidates) and res.candidates == ()
+    assert isinstance(res, GraspCandidates) and res.candidates == PackedCandidates.empty()
     assert res.note.startswith("not a pipe") and words in res.note
     assert (res.frame_id, res.stamp, res.seq, res.pipe_stamp) == ("alpha/camera", 5, 2, 4)
     assert decode(encode(res), GraspCandidates) == res  # it travels like any other message
@@ -201,7 +206,7 @@ def test_plan_answers_bad_clouds_with_a_note(points: np.ndarray, words: str) -> 
 def test_plan_never_raises_on_any_finite_shaped_cloud(points: np.ndarray) -> None:
     res = plan(points, CONFIG)
     assert isinstance(res, GraspCandidates)
-    assert res.candidates == () or res.pipe.shape == ShapeKind.CYLINDER
+    assert res.candidates == PackedCandidates.empty() or res.pipe.shape == ShapeKind.CYLINDER
     if not res.candidates:
         assert res.note
 

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers_candidates import moved_candidates, pipe_candidates
+from helpers_candidates import candidate, moved_candidates, pipe_candidates, views, with_rows
 from scipy.spatial.transform import Rotation
 
 from agents.body import capsule_clearance, hull_capsules, segment_distances
@@ -156,11 +156,11 @@ def test_reach_map_cache_and_key(tmp_path: Path) -> None:
 @pytest.mark.slow
 def test_default_scene_each_arm_reaches_its_load_sharing_point(rmap: ReachMap, scene_candidates) -> None:
     alpha, beta = default_vehicles()
-    by_id = {c.id: c for c in scene_candidates.candidates}
+    by_id = {c.id: c for c in views(scene_candidates)}
     reports = {v.name: reach_report(v, scene_candidates, {"bravo": rmap}) for v in (alpha, beta)}
     for name, report in reports.items():
         (arm,) = report.arms
-        assert len(arm.results) == len(scene_candidates.candidates)
+        assert len(arm.results) == len(scene_candidates.candidates) > 0
         reached = {r.candidate_id for r in arm.results if r.reachable}
         axial = {round(by_id[i].axial, 4) for i in reached}
         assert (0.5175 in axial) == (name == "alpha") and (1.9825 in axial) == (name == "beta")
@@ -168,7 +168,7 @@ def test_default_scene_each_arm_reaches_its_load_sharing_point(rmap: ReachMap, s
     # clearance between the vehicles at their top-down load-sharing grasps
     pick = {}
     for name, s in (("alpha", 0.5175), ("beta", 1.9825)):
-        cid = next(c.id for c in scene_candidates.candidates if abs(c.axial - s) < 1e-6 and c.angle == 0.0)
+        cid = next(c.id for c in views(scene_candidates) if abs(c.axial - s) < 1e-6 and c.angle == 0.0)
         res = next(r for r in reports[name].arms[0].results if r.candidate_id == cid)
         assert res.reachable, res.reason
         at_grasp, at_pregrasp = reports[name].arms[0].capsules(cid)
@@ -185,7 +185,7 @@ def test_reported_joints_put_the_tool_on_the_grasp(rmap: ReachMap) -> None:
     report = reach_report(alpha, cands, {"bravo": rmap})
     arm_cfg = alpha.arms[0]
     T_world_base = alpha.T_world_vehicle @ arm_cfg.mount.matrix()
-    by_id = {c.id: c for c in cands.candidates}
+    by_id = {c.id: c for c in views(cands)}
     n = 0
     for r in report.arms[0].results:
         if not r.reachable:
@@ -219,7 +219,7 @@ def test_frame_and_empty_candidates(rmap: ReachMap, scene_candidates) -> None:
     camera = scene_candidates.model_copy(update={"frame_id": "alpha/camera"})
     with pytest.raises(UnsupportedFrameError, match="alpha/camera"):
         reach_report(alpha, camera, {"bravo": rmap})
-    empty = scene_candidates.model_copy(update={"candidates": ()})
+    empty = with_rows(scene_candidates, [])
     report = reach_report(alpha, empty, {"bravo": rmap})
     assert report.arms[0].results == () and report.arms[0].reach > 0.8
 
@@ -251,7 +251,7 @@ def _assignment(report_result, cand) -> ArmAssignment:
 def test_execute_plan_steps(rmap: ReachMap, scene_candidates) -> None:
     alpha = default_vehicles()[0]
     res = next(r for r in reach_report(alpha, scene_candidates, {"bravo": rmap}).arms[0].results if r.reachable)
-    cand = next(c for c in scene_candidates.candidates if c.id == res.candidate_id)
+    cand = candidate(scene_candidates, res.candidate_id)
     steps = list(execute_plan_steps(alpha, _assignment(res, cand), alpha.arms[0].home, steps=10))
     assert [s.phase for s in steps[:-1]] == [TaskPhase.APPROACHING] * 10 + [TaskPhase.GRASPING] * 10
     assert steps[-1].done and steps[-1].success and steps[-1].phase == TaskPhase.GRASPED
@@ -314,7 +314,7 @@ def test_warm_started_answers_agree_with_cold_ones(scene_candidates, rmap, shift
     assert memory.verified > 0 if shift < 0.0005 else memory.seeded > 0  # (a stalled IK answer may still pass)
     kin = alpha.arms[0].kinematics()
     T_base = np.linalg.inv(alpha.T_world_vehicle @ alpha.arms[0].mount.matrix())
-    by_id = {c.id: c for c in moved.candidates}
+    by_id = {c.id: c for c in views(moved)}
     for k, r in warm.items():
         if r.reachable:  # every warm joint solution solves the pose asked, not the remembered one
             q = from_reported(np.asarray(r.grasp_joints), alpha.arms[0].zero_offsets, kin)
@@ -331,8 +331,8 @@ def test_the_memory_keeps_earlier_sets_so_alternating_halves_come_back_warm(scen
 
     alpha = default_vehicles()[0]
     cands = scene_candidates.candidates
-    first = scene_candidates.model_copy(update={"candidates": cands[: len(cands) // 2]})
-    second = scene_candidates.model_copy(update={"candidates": cands[len(cands) // 2 :]})
+    first = with_rows(scene_candidates, slice(None, len(cands) // 2))
+    second = with_rows(scene_candidates, slice(len(cands) // 2, None))
     memory = ReachMemory()
     a = reach_report(alpha, first, {"bravo": rmap}, memory=memory).arms[0].results
     reach_report(alpha, second, {"bravo": rmap}, memory=memory)
@@ -344,4 +344,4 @@ def test_the_memory_keeps_earlier_sets_so_alternating_halves_come_back_warm(scen
     small = ReachMemory(capacity=len(second.candidates))
     reach_report(alpha, first, {"bravo": rmap}, memory=small)
     reach_report(alpha, second, {"bravo": rmap}, memory=small)
-    assert set(small.arms["bravo"]) == {c.id for c in second.candidates}  # the oldest answers go first
+    assert set(small.arms["bravo"]) == set(second.arrays().ids.tolist())  # the oldest answers go first

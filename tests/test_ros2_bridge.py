@@ -202,8 +202,10 @@ def test_every_exported_topic_is_discovered_with_its_type_and_hash_and_decodes_t
     cands = samples[GraspCandidates][1]
     assert isinstance(cands, GraspCandidates)
     a, b = decoded["/twingrasp/planner/candidates"]
-    assert len(a.poses) == len(b.poses) == len(cands.candidates)
-    assert b.poses[0].position.x == pytest.approx(cands.candidates[0].T_frame_grasp.position.x)
+    assert len(a.poses) == len(b.poses) == len(cands.candidates) > 0
+    got = np.array([[p.position.x, p.position.y, p.position.z, p.orientation.x, p.orientation.y, p.orientation.z,
+                     p.orientation.w] for p in b.poses])  # fmt: skip
+    np.testing.assert_allclose(got, cands.arrays().poses("grasp"), atol=1e-12)
     plan = samples[GraspAssignment][1]
     assert isinstance(plan, GraspAssignment)
     arm = plan.arms[0]

@@ -11,12 +11,13 @@ import jsonschema
 import numpy as np
 import pytest
 from factories import camera_cloud, service_status
-from helpers_candidates import pipe_candidates
+from helpers_candidates import pipe_candidates, views, with_rows
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from schemas import topics
 from schemas.arrays import PackedPoints
+from schemas.candidates import PackedCandidates
 from schemas.geometry import Capsule, Pose, Quaternion, Vector3, xyzw_to_matrix
 from schemas.messages import (
     AgentState,
@@ -164,19 +165,19 @@ def test_candidates_draw_the_pipe_and_one_arrow_per_candidate() -> None:
     scene = out["candidates"]
     assert scene["deletions"][0]["type"] == viz.DELETE_ALL  # candidates of the previous plan go
     ents = {e["id"]: e for e in scene["entities"]}
-    assert set(ents) == {f"candidate/{c.id}" for c in cands.candidates}
-    for c in cands.candidates:
+    assert set(ents) == {f"candidate/{c.id}" for c in views(cands)} and len(ents) == 7 * 5
+    for c in views(cands):
         (arrow,) = ents[f"candidate/{c.id}"]["arrows"]
-        np.testing.assert_allclose(vec(arrow["pose"]["position"]), c.T_frame_pregrasp.position.to_numpy())
-        np.testing.assert_allclose(rot(arrow["pose"]["orientation"])[:, 0], c.approach.to_numpy(), atol=1e-9)
-        tip = arrow["shaft_length"] + arrow["head_length"]
-        standoff = np.linalg.norm(c.T_frame_grasp.position.to_numpy() - c.T_frame_pregrasp.position.to_numpy())
-        assert tip == pytest.approx(standoff)
+        tail, tip = c.T_frame_pregrasp.position.to_numpy(), c.T_frame_grasp.position.to_numpy()
+        np.testing.assert_allclose(vec(arrow["pose"]["position"]), tail)
+        standoff = np.linalg.norm(tip - tail)
+        np.testing.assert_allclose(rot(arrow["pose"]["orientation"])[:, 0], (tip - tail) / standoff, atol=1e-9)
+        assert arrow["shaft_length"] + arrow["head_length"] == pytest.approx(standoff)
 
 
 def test_candidate_ids_are_stable() -> None:
     full = pipe_candidates(n_axial=5)
-    part = full.model_copy(update={"candidates": full.candidates[3:9], "seq": 7})
+    part = with_rows(full, slice(3, 9)).model_copy(update={"seq": 7})
     ids_full = [
         e["id"] for e in check(viz.to_foxglove(topics.CANDIDATES.key(PREFIX), full, PREFIX))["candidates"]["entities"]
     ]
@@ -194,7 +195,7 @@ def test_candidate_ids_are_stable() -> None:
 def test_no_candidates_and_no_cylinder_say_why() -> None:
     cands = pipe_candidates()
     pipe = cands.pipe.model_copy(update={"shape": ShapeKind.PLANE, "note": "flat: 2 of 3 extents > 0.5 m"})
-    empty = GraspCandidates(pipe=pipe, candidates=(), note="no cylinder to grasp", stamp=STAMP)
+    empty = GraspCandidates(pipe=pipe, candidates=PackedCandidates.empty(), note="no cylinder to grasp", stamp=STAMP)
     out = check(viz.to_foxglove(topics.CANDIDATES.key(PREFIX), empty, PREFIX))
     (model,) = out["pipe_model"]["entities"]
     assert model["cylinders"] == []

@@ -199,7 +199,10 @@ def build_problem(candidates: GraspCandidates, reports: Sequence[ReachReport], c
         raise InputError(
             f"candidates are in frame {candidates.frame_id!r}; the assignment needs 'world' (reach reports are)"
         )
-    cand = candidates.arrays()  # validated on decoding: finite, distinct ids
+    try:
+        cand = candidates.arrays()  # validated when decoded; a model made without validation fails here
+    except ValueError as exc:
+        raise InputError(f"candidates: {exc}") from None
     names = [r.vehicle for r in reports]
     if len(set(names)) != len(names):
         raise InputError(f"more than one reach report for a vehicle: {sorted(names)}")
