@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import pytest
 from benchrun import quick
 
@@ -67,6 +69,16 @@ def test_viz():
         "viz", ("to_foxglove PipeCloud 20k points", "to_foxglove GraspCandidates 400", "to_foxglove AgentState")
     )
     assert all(float(line.split()[-4]) > 0 for line in lines[1:])
+
+
+def test_codec():
+    """Both versions timed in one run on the same candidates; the packed message is smaller and decodes faster."""
+    lines = _table("codec", ("v1 decode 480, collector on", "v1 decode 480, heap frozen + collector paused"))
+    cells = [re.split(r"\s{2,}", line.strip()) for line in lines[1:]]
+    medians = {c[0]: float(c[1]) for c in cells}
+    assert medians["v2 decode 480, collector on"] < medians["v1 decode 480, collector on"]
+    assert medians["v2 message size 480"] < medians["v1 message size 480"]
+    assert all(m > 0 for m in medians.values())
 
 
 def test_recorder():
