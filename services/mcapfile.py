@@ -19,6 +19,7 @@ from mcap.records import Channel, Header, Metadata, Schema, Statistics
 from mcap.records import Message as McapMessage
 from mcap.writer import CompressionType, Writer
 
+from schemas import codec
 from services.mcapscan import RecordingError, Scan, scan_records
 from services.recorder import PROFILE, RECORDER_METADATA, REJECTED, SHED
 
@@ -153,6 +154,7 @@ def info(path: Path) -> dict[str, Any]:
                 "messages": counts.get(cid, 0),
                 "rejected": ch.metadata.get(REJECTED) == "true",
                 "shed": ch.metadata.get(SHED) == "true",
+                "unsupported": _unsupported(ch.metadata.get("zenoh_encoding", "")),
             }
         )
     return {
@@ -175,6 +177,19 @@ def info(path: Path) -> dict[str, Any]:
     }
 
 
+def _unsupported(encoding: str) -> str:
+    """Why this build cannot decode a channel's messages (a schema version it does not speak), or ''."""
+    if not encoding.startswith(codec.ENCODING_PREFIX + ";"):
+        return ""
+    try:
+        codec.model_for(encoding)
+    except codec.VersionMismatch as exc:
+        return str(exc)
+    except codec.DecodeError:  # an unknown schema is listed as it is
+        pass
+    return ""
+
+
 def format_info(d: dict[str, Any]) -> str:
     ratio = d["compressed_bytes"] / d["uncompressed_bytes"] if d["uncompressed_bytes"] else 1.0
     lines = [
@@ -193,6 +208,7 @@ def format_info(d: dict[str, Any]) -> str:
     for c in d["channels"]:
         flag = "  REJECTED (did not decode)" if c["rejected"] else ""
         flag = "  SHED (frames the recorder could not keep)" if c.get("shed") else flag
+        flag = f"  NOT DECODABLE: {c['unsupported']}" if c.get("unsupported") else flag
         lines.append(f"  {c['topic']:<{width}}  {c['messages']:>7} msgs  {c['schema'] or '-'}{flag}")
     mission = d["metadata"].get("twingrasp.mission")
     if mission:

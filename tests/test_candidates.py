@@ -171,3 +171,38 @@ def test_an_empty_set_keeps_its_layout():
     assert [f.name for f in empty.fields] == list(CANDIDATE_DTYPE.names or ())
     back = PackedCandidates.model_validate_json(empty.model_dump_json())
     assert back == empty and len(back.arrays()) == 0 and back.arrays().grasp_xyz.shape == (0, 3)
+
+
+def test_info_names_a_recorded_channel_this_build_cannot_decode(tmp_path):
+    """A recording made before the candidates were packed: ``twingrasp info`` says why its candidates will not
+    decode; the decoder refuses them as a VersionMismatch."""
+    from mcap.writer import Writer
+
+    from services import mcapfile
+
+    cands = pipe_candidates(n_axial=2, angles=(0.0,))
+    doc = {**json.loads(codec.encode(cands)), "schema_version": 1, "candidates": []}
+    path = tmp_path / "old.mcap"
+    with path.open("wb") as f:
+        writer = Writer(f)
+        writer.start()
+        schema = writer.register_schema("GraspCandidates", "jsonschema", b"{}")
+        old = writer.register_channel(
+            "twingrasp/planner/candidates", "json", schema, {"zenoh_encoding": "application/json;GraspCandidates/1"}
+        )
+        new = writer.register_channel(
+            "twingrasp/planner/candidates2", "json", schema, {"zenoh_encoding": codec.encoding_of(cands)}
+        )
+        writer.add_message(old, 1, json.dumps(doc).encode(), 1)
+        writer.add_message(new, 2, codec.encode(cands), 2)
+        writer.finish()
+    info = mcapfile.info(path)
+    by_topic = {c["topic"]: c for c in info["channels"]}
+    assert by_topic["twingrasp/planner/candidates"]["unsupported"] == (
+        "GraspCandidates version 1 is not supported (this build speaks 2)"
+    )
+    assert by_topic["twingrasp/planner/candidates2"]["unsupported"] == ""
+    assert "NOT DECODABLE: GraspCandidates version 1" in mcapfile.format_info(info)
+    first = next(mcapfile.read_messages(path))
+    with pytest.raises(codec.VersionMismatch):
+        codec.decode(first.data, first.zenoh_encoding)
