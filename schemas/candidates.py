@@ -255,6 +255,11 @@ class CandidateArrays:
             values[:, first : first + width] = np.asarray(a, dtype=np.float64).reshape(len(self), width)
         return CandidateArrays(self.ids, values)
 
+    def poses(self, part: Literal["grasp", "pregrasp"]) -> np.ndarray:
+        """(N, 7) rows x y z qx qy qz qw of the grasp or pre-grasp poses."""
+        first = COLUMNS[f"{part}_xyz"][0]
+        return self.values[:, first : first + 7]
+
     def matrices(self, part: Literal["grasp", "pregrasp"]) -> np.ndarray:
         """(N, 4, 4) T_frame_grasp or T_frame_pregrasp of every candidate."""
         T = np.zeros((len(self), 4, 4))

@@ -50,6 +50,7 @@ def test_columns_views_and_matrices_agree():
     T = a.matrices("grasp")
     assert np.allclose(T[:, :3, :3], xyzw_to_matrix(a.grasp_q_xyzw)) and np.allclose(T[:, :3, 3], a.grasp_xyz)
     assert np.allclose(a.approach(), T[:, :3, 2]) and np.allclose(a.closing(), T[:, :3, 1])
+    assert np.array_equal(a.poses("pregrasp"), np.column_stack([a.pregrasp_xyz, a.pregrasp_q_xyzw]))
     c = a.at(5)
     assert c.id == int(a.ids[5]) and c.axial == a.axial[5] and c.total == a.total[5]
     assert np.allclose(c.T_frame_pregrasp.to_matrix(), a.matrices("pregrasp")[5])
