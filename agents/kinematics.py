@@ -13,7 +13,7 @@ Tool frame: origin 0.10 m from the jaw base link along its x (the jaw's pointing
 wrist-roll axis), z_tool = x_jaw (approach), y_tool = y_jaw (closing, an assumption: the facts do not say which
 jaw-base axis the fingers close along; since the wrist roll is continuous and spins about the approach, that
 choice only shifts the wrist-roll angle by a constant), x_tool = y_tool x z_tool. This matches the grasp frame of
-``schemas.messages.GraspCandidate``. The tool point lies on the wrist-roll axis (to 0.02 mm, the 1.5707).
+the candidates (``schemas.candidates``). The tool point lies on the wrist-roll axis (to 0.02 mm, the 1.5707).
 
 Derived lengths (tests/test_kinematics.py): shoulder 0.046 m off the yaw axis and 0.144 m above the mounting
 face, upper arm 0.290 m, elbow to wrist pitch 0.158 m (forearm roll at 0), wrist pitch to jaw base 0.224 m.
