@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cache
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import numpy.lib.recfunctions as rfn
@@ -91,7 +91,7 @@ _HIGH = np.array([1.0 if n in SCORE_NAMES else _BIG for n in _NAME_OF_COLUMN])
 def _float_offset(dtype: np.dtype) -> int | None:
     """Byte offset of the float columns when a record layout holds them as consecutive float64 in column order
     (the layout ``CandidateArrays.records`` writes), else None."""
-    fields = dtype.fields or {}
+    fields: dict[str, Any] = dict(dtype.fields or {})
     first = fields[_FLOAT_NAMES[0]][1]
     f8 = np.dtype("<f8")
     for k, name in enumerate(_FLOAT_NAMES):

@@ -98,13 +98,13 @@ def _summary(result: GraspCandidates, segment_line: str) -> str:
     if p.note:
         lines.append(f"note: {p.note}")
     if result.candidates:
-        a = result.arrays()
-        lines.append(f"{len(a)} candidates in {1000 * result.seconds:.1f} ms; best:")
-        for i in np.argsort(-a.total, kind="stable")[:5]:
-            x = a.grasp_xyz[i]
+        c = result.arrays()
+        lines.append(f"{len(c)} candidates in {1000 * result.seconds:.1f} ms; best:")
+        for i in np.argsort(-c.total, kind="stable")[:5]:
+            x = c.grasp_xyz[i]
             lines.append(
-                f"  id {int(a.ids[i]):6d}  axial {a.axial[i]:6.3f} m  angle {np.degrees(a.angle[i]):6.1f} deg  "
-                f"at ({x[0]:.3f}, {x[1]:.3f}, {x[2]:.3f})  score {a.total[i]:.2f}"
+                f"  id {int(c.ids[i]):6d}  axial {c.axial[i]:6.3f} m  angle {np.degrees(c.angle[i]):6.1f} deg  "
+                f"at ({x[0]:.3f}, {x[1]:.3f}, {x[2]:.3f})  score {c.total[i]:.2f}"
             )
     else:
         lines.append(result.note or "no candidates")
