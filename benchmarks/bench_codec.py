@@ -13,7 +13,8 @@ zenoh, ...), so the cyclic collector has a service's heap to walk. Rows:
 - ``v2 decode, collector on`` and ``v2 decode, heap frozen``: the packed message, with neither workaround and
   with the frozen heap (it should not matter any more).
 
-Prints a median / p95 table and the JSON sizes; writes nothing.
+Each timing gives two rows, the wall time and the thread's CPU time (a shared machine adds waits for a core to
+the first). Prints a median / p95 table and the JSON sizes; writes nothing.
 """
 
 from __future__ import annotations
@@ -21,6 +22,8 @@ from __future__ import annotations
 import argparse
 import gc
 import sys
+import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import ClassVar
 
@@ -100,6 +103,20 @@ def as_v1(msg: GraspCandidates) -> V1GraspCandidates:
     return V1GraspCandidates(stamp=msg.stamp, seq=msg.seq, pipe=msg.pipe, candidates=tuple(cands))
 
 
+def timed(name: str, fn: Callable[[], object], reps: int) -> None:
+    """Rows of the wall time and of this thread's CPU time of ``fn`` [ms] (the CPU time leaves out the waits
+    for a core that a shared machine adds to the wall time)."""
+    fn()
+    wall, cpu = [], []
+    for _ in range(reps):
+        w, c = time.perf_counter(), time.thread_time()
+        fn()
+        cpu.append(time.thread_time() - c)
+        wall.append(time.perf_counter() - w)
+    TABLE.times(name, np.array(wall) * 1e3, "ms")
+    TABLE.times(f"{name}, CPU", np.array(cpu) * 1e3, "ms")
+
+
 def _service_heap() -> int:
     """Import what the assignment service imports; the number of objects the collector tracks."""
     import services.assignment.service
@@ -128,9 +145,9 @@ def main() -> None:
     assert np.array_equal(back.total, [c.scores.total for c in old.candidates])
 
     n = args.count
-    TABLE.timed(f"v1 encode {n}", lambda: codec.encode(old), reps, 1e3, "ms")
-    TABLE.timed(f"v2 encode {n}", lambda: codec.encode(new), reps, 1e3, "ms")
-    TABLE.timed(f"v1 decode {n}, collector on", lambda: V1GraspCandidates.model_validate_json(b_old), reps, 1e3, "ms")
+    timed(f"v1 encode {n}", lambda: codec.encode(old), reps)
+    timed(f"v2 encode {n}", lambda: codec.encode(new), reps)
+    timed(f"v1 decode {n}, collector on", lambda: V1GraspCandidates.model_validate_json(b_old), reps)
     gc.collect()
     gc.freeze()
 
@@ -138,10 +155,10 @@ def main() -> None:
         with _Paused():
             V1GraspCandidates.model_validate_json(b_old)
 
-    TABLE.timed(f"v1 decode {n}, heap frozen + collector paused", old_paused, reps, 1e3, "ms")
-    TABLE.timed(f"v2 decode {n}, heap frozen", lambda: codec.decode(b_new, GraspCandidates), reps, 1e3, "ms")
+    timed(f"v1 decode {n}, heap frozen + collector paused", old_paused, reps)
+    timed(f"v2 decode {n}, heap frozen", lambda: codec.decode(b_new, GraspCandidates), reps)
     gc.unfreeze()
-    TABLE.timed(f"v2 decode {n}, collector on", lambda: codec.decode(b_new, GraspCandidates), reps, 1e3, "ms")
+    timed(f"v2 decode {n}, collector on", lambda: codec.decode(b_new, GraspCandidates), reps)
     msg = codec.decode(b_new, GraspCandidates)
     TABLE.timed(f"v2 columns of a decoded message {n}", lambda: msg.arrays().grasp_xyz, reps, 1e6, "us")
     TABLE.value(f"v1 message size {n}", len(b_old) / 1e3, "kB")

@@ -129,7 +129,7 @@ class CandidateArrays:
     ids distinct and within uint32. An error names the field and the row (and the row's id).
     """
 
-    __slots__ = ("ids", "values")
+    __slots__ = ("_uint32_ids", "ids", "values")
 
     def __init__(self, ids: np.ndarray, values: np.ndarray) -> None:
         ids = np.asarray(ids)
@@ -140,6 +140,7 @@ class CandidateArrays:
         values = np.array(values, dtype=np.float64)  # a copy: the caller's array may change afterwards
         if values.shape != (ids.shape[0], _N_FLOATS):
             raise ValueError(f"values has shape {values.shape}; {ids.shape[0]} ids need ({ids.shape[0]}, {_N_FLOATS})")
+        self._uint32_ids = ids.dtype.kind == "u" and ids.dtype.itemsize <= 4  # in range by their type
         self.ids = _ro(ids.astype(np.int64))
         self.values = _ro(values)
         self._check()
@@ -173,7 +174,7 @@ class CandidateArrays:
 
     def _check(self) -> None:
         ids, v = self.ids, self.values
-        if ids.size and (ids.min() < 0 or ids.max() > MAX_ID):
+        if not self._uint32_ids and ids.size and (ids.min() < 0 or ids.max() > MAX_ID):
             i = int(np.flatnonzero((ids < 0) | (ids > MAX_ID))[0])
             raise ValueError(f"ids: {self._row(i)} is outside 0..{MAX_ID} (ids travel as uint32)")
         if v.size and not (np.isfinite(v.sum()) and v[:, _SCORES].min() >= 0 and v[:, _SCORES].max() <= 1
@@ -188,12 +189,12 @@ class CandidateArrays:
                 rule = "must be >= 0" if name == "width" else "outside [0, 1]"
                 raise ValueError(f"{name}: {self._row(i)} is {v[i, j]:.6g}, {rule}")
         q = v[:, _QUATERNIONS].reshape(-1, 2, 4)
-        norm = np.sqrt(np.einsum("nki,nki->nk", q, q))
-        off = np.abs(norm - 1.0) > UNIT_TOLERANCE
+        sq = np.einsum("nki,nki->nk", q, q)  # |norm - 1| <= tol  <=>  (1 - tol)^2 <= norm^2 <= (1 + tol)^2
+        off = (sq < (1 - UNIT_TOLERANCE) ** 2) | (sq > (1 + UNIT_TOLERANCE) ** 2)
         if off.any():
             i, k = (int(x) for x in np.argwhere(off)[0])
             name = ("grasp_q_xyzw", "pregrasp_q_xyzw")[k]
-            raise ValueError(f"{name}: {self._row(i)} must have unit norm, got norm {norm[i, k]:.6f}")
+            raise ValueError(f"{name}: {self._row(i)} must have unit norm, got norm {np.sqrt(sq[i, k]):.6f}")
         if ids.size > 1 and not (ids[1:] > ids[:-1]).all():  # the planner's ids come sorted
             s = np.sort(ids)
             same = np.flatnonzero(s[1:] == s[:-1])
