@@ -11,7 +11,9 @@ zenoh, ...), so the cyclic collector has a service's heap to walk. Rows:
 - ``v1 decode, heap frozen + collector paused``: what the services did for version 1 (``gc.freeze`` of the
   start-up heap, the collector paused while a large message decodes);
 - ``v2 decode, collector on`` and ``v2 decode, heap frozen``: the packed message, with neither workaround and
-  with the frozen heap (it should not matter any more).
+  with the frozen heap (it should not matter any more);
+- ``ReachReport ... answers``: a vehicle's answer for the same candidates (one model per candidate still), with
+  and without the frozen heap: what the freeze would still buy.
 
 Each timing gives two rows, the wall time and the thread's CPU time (a shared machine adds waits for a core to
 the first). Prints a median / p95 table and the JSON sizes; writes nothing.
@@ -37,7 +39,7 @@ from timing import Table
 from schemas import codec
 from schemas.geometry import Pose, Vector3
 from schemas.ints import I64, U63
-from schemas.messages import GraspCandidates, Message, PipeModel
+from schemas.messages import GraspCandidates, Message, PipeModel, ReachReport
 
 TABLE = Table()
 
@@ -133,7 +135,7 @@ def main() -> None:
     args = parser.parse_args()
     reps = 30 if args.quick else 300
 
-    from services.testing.assignment_instances import make_candidates
+    from services.testing.assignment_instances import make_candidates, make_report
 
     heap = _service_heap()
     new = make_candidates(np.random.default_rng(0), args.count, 2.5)
@@ -144,6 +146,7 @@ def main() -> None:
     assert np.array_equal(back.grasp_xyz, [c.T_frame_grasp.position.to_numpy() for c in old.candidates])
     assert np.array_equal(back.total, [c.scores.total for c in old.candidates])
 
+    b_report = codec.encode(make_report("alpha", (1.25, -0.6, 1.6), new))
     n = args.count
     timed(f"v1 encode {n}", lambda: codec.encode(old), reps)
     timed(f"v2 encode {n}", lambda: codec.encode(new), reps)
@@ -157,12 +160,15 @@ def main() -> None:
 
     timed(f"v1 decode {n}, heap frozen + collector paused", old_paused, reps)
     timed(f"v2 decode {n}, heap frozen", lambda: codec.decode(b_new, GraspCandidates), reps)
+    timed(f"ReachReport {n} answers decode, heap frozen", lambda: codec.decode(b_report, ReachReport), reps)
     gc.unfreeze()
     timed(f"v2 decode {n}, collector on", lambda: codec.decode(b_new, GraspCandidates), reps)
+    timed(f"ReachReport {n} answers decode, collector on", lambda: codec.decode(b_report, ReachReport), reps)
     msg = codec.decode(b_new, GraspCandidates)
     TABLE.timed(f"v2 columns of a decoded message {n}", lambda: msg.arrays().grasp_xyz, reps, 1e6, "us")
     TABLE.value(f"v1 message size {n}", len(b_old) / 1e3, "kB")
     TABLE.value(f"v2 message size {n}", len(b_new) / 1e3, "kB")
+    TABLE.value(f"ReachReport size {n} answers", len(b_report) / 1e3, "kB")
     TABLE.value("objects tracked by the collector at start", heap, "objects")
     TABLE.print()
 
