@@ -70,14 +70,19 @@ class _DecodeCache:
     __hash__ = None  # type: ignore[assignment]
 
 
-@lru_cache(maxsize=64)
 def _record_dtype(fields: tuple[PackedField, ...], stride: int) -> np.dtype:
-    """The numpy dtype of a record layout (a message stream repeats its layout: built once)."""
+    """The numpy dtype of a record layout (a message stream repeats its layout: built once per layout)."""
+    return _layout_dtype(tuple((f.name, f.offset, int(f.type)) for f in fields), stride)
+
+
+@lru_cache(maxsize=64)
+def _layout_dtype(layout: tuple[tuple[str, int, int], ...], stride: int) -> np.dtype:
+    # Keyed on plain tuples: hashing and comparing the field models themselves costs more than the dtype.
     return np.dtype(
         {
-            "names": [f.name for f in fields],
-            "formats": [_DTYPES[f.type] for f in fields],
-            "offsets": [f.offset for f in fields],
+            "names": [name for name, _, _ in layout],
+            "formats": [_DTYPES[NumericType(kind)] for _, _, kind in layout],
+            "offsets": [offset for _, offset, _ in layout],
             "itemsize": stride,
         }
     )
