@@ -35,7 +35,6 @@ from schemas.messages import CameraCloud, GraspAssignment, GraspCandidates, Pipe
 from services import bus, mcapfile  # noqa: E402
 from services.app.mission_procs import MissionLayout, MissionProcesses  # noqa: E402
 from services.app.process import Process, free_port, wait_port  # noqa: E402
-from services.runtime import freeze_startup_heap  # noqa: E402
 from services.settings import BusSettings  # noqa: E402
 
 PREFIX = "bench"
@@ -125,7 +124,6 @@ class Rig:
         }
         self.sent: Counter[str] = Counter()
         self.recorder_drain_s = float("nan")
-        freeze_startup_heap()  # the observer's heap, like every service's (services/runtime.py)
 
     def _on(self, key: str, m: GraspAssignment) -> None:
         t = time.time_ns()
