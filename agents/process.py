@@ -12,7 +12,8 @@ executor drives the arms: a withdrawal stops the running motion and waits for it
 An infeasible plan (no plan for the newest candidates) leaves a running or finished grasp as it is.
 
 The station of a vehicle in the vehicle file is given for the reference pipe centre ``REFERENCE_PIPE_CENTRE``;
-in a simulated tank the vehicle hovers at the same place relative to the tank's pipe.
+in a simulated tank the vehicle hovers at the same place relative to the tank's pipe, unless the mission gives
+its station (``MissionBase.stations``). The camera model is the mission's (fast or stereo).
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ import numpy as np
 from agents.body import hull_capsules, link_capsules
 from agents.executor import Executor
 from agents.kinematics import from_reported
-from agents.missions import load_tank
+from agents.missions import MissionBase, load_mission_base
 from agents.plan_check import AnsweredSets, PlanLimits, PlanRefused, check_plan
 from agents.reach import (
     ReachError,
@@ -85,7 +86,7 @@ class AgentOptions:
 class SimCamera:
     """The vehicle's camera in a simulated tank."""
 
-    def __init__(self, scenario: Scenario, resolution: str, seed: int) -> None:
+    def __init__(self, scenario: Scenario, resolution: str, seed: int, model: str = "fast") -> None:
         from agents.camera import intrinsics_for
         from agents.scene import build_tank
 
@@ -93,6 +94,7 @@ class SimCamera:
         self.tank = build_tank(self.scenario)
         self.intrinsics = intrinsics_for(resolution)
         self.seed = seed
+        self.model = model  # "fast" or "stereo" (agents.camera.CameraModel)
 
     @property
     def pipe_centre(self) -> np.ndarray | None:
@@ -105,7 +107,7 @@ class SimCamera:
         p = T_world_vehicle[:3, :3] @ np.asarray(CAMERA_IN_BODY) + T_world_vehicle[:3, 3]
         yaw = float(np.arctan2(T_world_vehicle[1, 0], T_world_vehicle[0, 0]))
         T_world_camera = camera_pose(tuple(p), yaw, CAMERA_PITCH)
-        f = render(self.tank, T_world_camera, self.intrinsics, self.scenario.water, self.seed + seq)
+        f = render(self.tank, T_world_camera, self.intrinsics, self.scenario.water, self.seed + seq, self.model)  # type: ignore[arg-type]
         return camera_cloud_message(f, vehicle, T_world_camera, self.intrinsics, stamp, seq)
 
 
@@ -116,6 +118,14 @@ def station_in_tank(vehicle: VehicleConfig, pipe_centre: np.ndarray | None) -> V
     T = vehicle.T_world_vehicle.copy()
     T[:3, 3] += pipe_centre - REFERENCE_PIPE_CENTRE
     return vehicle.with_pose(T)
+
+
+def placed(vehicle: VehicleConfig, mission: MissionBase | None, pipe_centre: np.ndarray | None) -> VehicleConfig:
+    """Where the vehicle hovers: the mission's station for it if it gives one, else the vehicle file's moved
+    with the tank's pipe (:func:`station_in_tank`)."""
+    if mission is not None and vehicle.name in mission.stations:
+        return vehicle.with_pose(mission.stations[vehicle.name].pose_rpy().matrix())
+    return station_in_tank(vehicle, pipe_centre)
 
 
 class Agent:
@@ -327,9 +337,10 @@ class Agent:
 def main(settings: BusSettings, options: AgentOptions) -> None:
     vehicle = vehicle_by_name(load_vehicles(options.vehicles_file), options.name)
     camera = None
-    if options.scenario:
-        camera = SimCamera(load_tank(options.scenario), options.resolution, options.seed)
-    vehicle = station_in_tank(vehicle, camera.pipe_centre if camera else None)
+    mission = load_mission_base(options.scenario) if options.scenario else None
+    if mission is not None:
+        camera = SimCamera(mission.tank_scenario(), options.resolution, options.seed, mission.camera)
+    vehicle = placed(vehicle, mission, camera.pipe_centre if camera else None)
     with Service(vehicle.name, settings) as svc:
         agent = Agent(svc, vehicle, options, camera)
         svc.serve(topics.REACH.key(svc.prefix, vehicle=vehicle.name), ReachQuery, agent.on_reach)

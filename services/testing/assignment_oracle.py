@@ -25,7 +25,12 @@ class OracleResult:
     plans_checked: int
 
 
-def exhaustive(p: Problem) -> OracleResult:
+class _Found(Exception):
+    """Raised to stop the search at the first feasible assignment (``exhaustive(first=True)``)."""
+
+
+def exhaustive(p: Problem, first: bool = False) -> OracleResult:
+    """The best assignment by enumeration; with ``first``, the first feasible one found (feasibility only)."""
     cfg = p.config
     d = cfg.min_grasp_separation
     c_min = cfg.min_clearance - TOL
@@ -60,6 +65,8 @@ def exhaustive(p: Problem) -> OracleResult:
             total = p.terms(choice).total
             if total > best.objective:
                 best = OracleResult(True, total, choice, 0)
+            if first:
+                raise _Found
             return
         for c in options[i]:
             if c in chosen or any(abs(p.axial[c] - p.axial[b]) < d - TOL for b in chosen):
@@ -76,5 +83,8 @@ def exhaustive(p: Problem) -> OracleResult:
             dfs(i + 1)
             chosen.pop()
 
-    dfs(0)
+    try:
+        dfs(0)
+    except _Found:
+        pass
     return OracleResult(best.feasible, best.objective, best.choice, count)
