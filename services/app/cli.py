@@ -36,6 +36,9 @@ _FOUNDATION = "services.app.commands"
 
 COMMANDS: dict[str, Command] = {
     "demo": Command("services.app.demo_cli", "run a whole simulated TWINBOT mission and summarise it"),
+    "campaign": Command(
+        "services.app.campaign.cli", "grasp success rate over seeded random missions, judged against the truth"
+    ),
     "router": Command(_FOUNDATION, "run an embedded Zenoh router", "add_router_arguments", "run_router"),
     "record": Command(
         _FOUNDATION, "record every message under the prefix to MCAP", "add_record_arguments", "run_record"

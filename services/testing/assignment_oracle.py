@@ -9,6 +9,7 @@ Cost grows as N^k: for small instances only.
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -83,8 +84,6 @@ def exhaustive(p: Problem, first: bool = False) -> OracleResult:
             dfs(i + 1)
             chosen.pop()
 
-    try:
+    with contextlib.suppress(_Found):
         dfs(0)
-    except _Found:
-        pass
     return OracleResult(best.feasible, best.objective, best.choice, count)

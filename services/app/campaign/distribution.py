@@ -135,9 +135,7 @@ def draw(seed: int, name: str | None = None) -> tuple[Mission, dict[str, Any]]:
         xyz = over - BACK_FROM_AXIS * f - np.array([0.0, 0.0, ABOVE_PIPE])
         d_xyz, d_yaw = errors[v]
         stations[v] = PoseTable(xyz=_t(xyz + d_xyz), rpy=(0.0, 0.0, float(psi + np.radians(d_yaw))))
-    mount_errors = {
-        f"{v}/{ARM}": PoseTable(xyz=_t(mounts[v][0]), rpy=_t(np.radians(mounts[v][1]))) for v in VEHICLES
-    }
+    mount_errors = {f"{v}/{ARM}": PoseTable(xyz=_t(mounts[v][0]), rpy=_t(np.radians(mounts[v][1]))) for v in VEHICLES}
     mission = Mission(
         name=name or f"campaign-{seed}",
         description="a random campaign mission",
@@ -161,9 +159,7 @@ def draw(seed: int, name: str | None = None) -> tuple[Mission, dict[str, Any]]:
         "snow_density": snow,
         "clutter": clutter,
         "camera": camera,
-        "station_errors": {
-            v: {"xyz": [float(x) for x in e[0]], "yaw_deg": e[1]} for v, e in errors.items()
-        },
+        "station_errors": {v: {"xyz": [float(x) for x in e[0]], "yaw_deg": e[1]} for v, e in errors.items()},
         "mount_errors": {
             f"{v}/{ARM}": {"xyz": [float(x) for x in m[0]], "rpy_deg": [float(x) for x in m[1]]}
             for v, m in mounts.items()

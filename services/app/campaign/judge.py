@@ -22,6 +22,7 @@ and the two grasps' feet on the true axis are at least ``min_grasp_separation`` 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from itertools import pairwise
 
 import numpy as np
 
@@ -142,13 +143,15 @@ def judge(plan: GraspAssignment, truth: Truth, jaw_max_opening: float, jaw_clear
         def fail(kind: str, why: str, v: ArmVerdict = v) -> None:
             v.ok = False
             v.kinds.append(kind)
-            v.reasons.append(f"{a.vehicle}/{a.arm}: {why}")
+            v.reasons.append(f"{v.vehicle}/{v.arm}: {why}")
 
         half = jaw_max_opening / 2
         if 2 * pipe.radius + jaw_clearance > jaw_max_opening:
-            fail("pipe_too_wide", f"pipe {2e3 * pipe.radius:.1f} mm across does not fit the {jaw_max_opening * 1e3:.0f} mm jaw")
+            fail("pipe_too_wide", f"pipe {2e3 * pipe.radius:.1f} mm across does not fit the "
+                 f"{jaw_max_opening * 1e3:.0f} mm jaw")  # fmt: skip
         if abs(local[1]) >= half:
-            fail("axis_outside_jaw", f"true axis {abs(local[1]) * 1e3:.1f} mm across the jaw (fingers at {half * 1e3:.0f} mm)")
+            fail("axis_outside_jaw", f"true axis {abs(local[1]) * 1e3:.1f} mm across the jaw "
+                 f"(fingers at {half * 1e3:.0f} mm)")  # fmt: skip
         if abs(local[2]) > FINGER_SPAN / 2:
             fail("axis_outside_jaw", f"true axis {local[2] * 1e3:+.1f} mm along the approach from the tool point "
                  f"(limit {FINGER_SPAN / 2 * 1e3:.0f} mm)")  # fmt: skip
@@ -175,7 +178,7 @@ def judge(plan: GraspAssignment, truth: Truth, jaw_max_opening: float, jaw_clear
                 fail(kind, f"a link touches {name} on the way in ({d * 1e3:.1f} mm)")
             if dh <= 0:
                 fail(kind, f"the hull touches {name} ({dh * 1e3:.1f} mm)")
-        for (ov, oarm), other in swept.items():
+        for (ov, _), other in swept.items():
             if ov == a.vehicle:
                 continue
             d = min(_pair_dist(s.segs, s.radius, other.segs, other.radius),
@@ -195,7 +198,7 @@ def judge(plan: GraspAssignment, truth: Truth, jaw_max_opening: float, jaw_clear
     sep = float("nan")
     if len(out) >= 2:
         feet = sorted(v.foot for v in out)
-        sep = float(min(b - a for a, b in zip(feet, feet[1:], strict=False)))
+        sep = float(min(b - a for a, b in pairwise(feet)))
         if sep < min_separation:
             reasons.append(f"grasps {sep:.3f} m apart on the true pipe (need {min_separation:g} m)")
             kinds.append("separation")

@@ -184,14 +184,31 @@ def _why_no_plan(steps: Steps) -> tuple[str, str, str]:
     if last.status == AssignmentStatus.OPTIMAL:
         refused = "; ".join(f"{v}: {w}" for v, w in steps.refused.items())
         return "execution", "plan_refused", f"the vehicles refused the plan: {refused}"
-    text = "; ".join(last.reasons)
+    text = f"plan {last.status.value}: {'; '.join(last.reasons)}"
+    cands = next(c for c in reversed(steps.candidates) if c.seq == last.candidates_seq) if any(
+        c.seq == last.candidates_seq for c in steps.candidates) else steps.candidates[-1]  # fmt: skip
+    pipe = next((p for p in reversed(steps.pipes) if p.found and p.stamp == cands.pipe_stamp), None)
+    if pipe is not None and cands.pipe.shape.value == "cylinder":
+        t = (pipe.points.xyz().astype(float) - cands.pipe.axis_point.to_numpy()) @ cands.pipe.axis_direction.to_numpy()
+        seen = float(t.max() - t.min()) if t.size else 0.0
+        if cands.pipe.length < 0.9 * seen:
+            return (
+                "fit",
+                "fit_kept_a_piece",
+                (
+                    f"the fit kept {cands.pipe.length:.2f} m of the {seen:.2f} m of pipe perception found "
+                    f"(planner extent_gap splits what perception merged); {text}"
+                ),
+            )
     cause = "reach" if "reach" in text.lower() else "assignment"
-    return cause, f"no_plan_{cause}", f"plan {last.status.value}: {text}"
+    return cause, f"no_plan_{cause}", text
 
 
 def _fit_cause(acc: dict[str, float]) -> bool:
-    return acc.get("axis_offset_mm", 0.0) > 10.0 or abs(acc.get("radius_error_mm", 0.0)) > 5.0 or (
-        acc.get("axis_angle_deg", 0.0) > 3.0
+    return (
+        acc.get("axis_offset_mm", 0.0) > 10.0
+        or abs(acc.get("radius_error_mm", 0.0)) > 5.0
+        or (acc.get("axis_angle_deg", 0.0) > 3.0)
     )
 
 
