@@ -4,7 +4,8 @@ The vehicles' two camera clouds go in one at a time, as the bus harness publishe
 perception fuses each new cloud with the other vehicle's that is fresh (within its 1 s window), the planner fits
 and proposes candidates, every vehicle answers reach from its own body (keeping its warm-start memory), the
 assignment solves, and each vehicle carries out the first optimal plan for it that passes its own checks
-(``agents.plan_check``), as an agent ignores later plans while it is busy. The plan carried out is then judged
+(``agents.plan_check``, all but the plan's age on arrival, which is the bus's timing), as an agent ignores later
+plans while it is busy. The plan carried out is then judged
 at the true geometry (``judge.py``) and the truth's own feasibility decided by the exhaustive oracle
 (``truth.py``).
 """
@@ -134,8 +135,8 @@ def run_product(mission: Mission, truth: Truth, clouds: list[CameraCloud], cfg: 
         for v in vehicles:
             if v.name in steps.executed or not any(a.vehicle == v.name for a in result.arms):
                 continue
-            try:
-                mine = check_plan(v, result, answered[v.name], time.time_ns())
+            try:  # checked as of the plan's stamp: its age on arrival is the bus's timing, not the plan's
+                mine = check_plan(v, result, answered[v.name], result.stamp)
             except PlanRefused as exc:
                 steps.refused[v.name] = str(exc)
                 continue
