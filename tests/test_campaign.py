@@ -123,7 +123,7 @@ def test_judge_fails_a_jaw_that_misses_the_true_axis() -> None:
     plan = _truth_plan(truth, cfg)
     assert truth.pipe is not None
     # the pipe really lies 6 cm further north than the plan's (the fingers are 45 mm from the jaw's centre)
-    moved = Truth(replace(truth.pipe, centre=truth.pipe.centre + [0.06, 0.0, 0.0]), truth.obstacles,
+    moved = Truth(replace(truth.pipe, centre=truth.pipe.centre + np.array([0.06, 0.0, 0.0])), truth.obstacles,
                   truth.believed, truth.true)  # fmt: skip
     v = _judge(plan, moved, cfg)
     assert not v.ok
@@ -156,7 +156,7 @@ def campaign_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     from services.app.campaign.campaign import run
 
     out = tmp_path_factory.mktemp("campaign")
-    args = argparse.Namespace(missions=5, seed=7, jobs=1, through_bus=5, out=out, json=True)
+    args = argparse.Namespace(missions=5, seed=7, jobs=2, through_bus=5, out=out, json=True)
     assert run(args) == 0  # 1: an in-process and a bus run differ (named on stderr)
     return out
 

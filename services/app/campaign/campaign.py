@@ -47,19 +47,29 @@ class Progress:
             print(line, file=self.out, flush=True)
 
 
-def run_in_process(seed: int, n: int, jobs: int, keep: set[int]) -> list[MissionRun]:
+def run_in_process(seed: int, n: int, jobs: int, keep: set[int], log: Path | None = None) -> list[MissionRun]:
+    """The missions, over ``jobs`` processes; each finished mission's record is appended to ``log`` (JSON
+    lines) as it comes, so an interrupted campaign keeps what it ran."""
     progress = Progress(n, "missions")
     runs: list[MissionRun] = []
+
+    def done(r: MissionRun) -> None:
+        runs.append(r)
+        if log is not None:
+            with log.open("a") as f:
+                f.write(json.dumps(report.mission_record(r)) + "\n")
+        progress.step(r.outcome)
+
+    if log is not None:
+        log.write_text("")
     if jobs <= 1:
         for i in range(n):
-            runs.append(one_mission(seed, i, i in keep))
-            progress.step(runs[-1].outcome)
+            done(one_mission(seed, i, i in keep))
         return runs
     with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool:
         futures = [pool.submit(one_mission, seed, i, i in keep) for i in range(n)]
         for fut in as_completed(futures):
-            runs.append(fut.result())
-            progress.step(runs[-1].outcome)
+            done(fut.result())
     return sorted(runs, key=lambda r: r.index)
 
 
@@ -141,7 +151,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"twingrasp campaign: cannot make --out {out}: {exc}", file=sys.stderr)
         return 2
     t0 = time.monotonic()
-    runs = run_in_process(args.seed, args.missions, args.jobs, set(range(args.through_bus)))
+    runs = run_in_process(args.seed, args.missions, args.jobs, set(range(args.through_bus)), out / "missions.jsonl")
     in_process_s = time.monotonic() - t0
     bus, _ = run_through_bus(runs, args.through_bus, out / "bus") if args.through_bus else ([], [])
     header = {
