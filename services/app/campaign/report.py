@@ -109,11 +109,11 @@ def write_md(path: Path, header: dict[str, Any], records: list[dict[str, Any]], 
             a, b = wilson(k, n)
             lines.append(f"- {cam} camera: {k} of {n} feasible missions grasped (95 % {100 * a:.1f}-{100 * b:.1f} %)")
     if bus:
-        same = sum(1 for b in bus if not b["differences"])
+        same = sum(1 for entry in bus if not entry["differences"])
         lines.append(f"- through the bus: {len(bus)} missions, {same} with the same outcome and plan as in-process")
-        for b in bus:
-            for d in b["differences"]:
-                lines.append(f"  - ERROR mission {b['index']}: {d}")
+        for entry in bus:
+            for d in entry["differences"]:
+                lines.append(f"  - ERROR mission {entry['index']}: {d}")
     lines += ["", "## Failures", "", "| cause | failure | missions | example |", "|---|---|---|---|"]
     groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
     for r in records:
@@ -137,13 +137,14 @@ def write_md(path: Path, header: dict[str, Any], records: list[dict[str, Any]], 
 
     lines += ["", "## Accuracy against the truth", ""]
     lines += ["| quantity | n | p50 | p90 | p95 | max |", "|---|---|---|---|---|---|"]
-    for label, key, ab in (
+    quantities: tuple[tuple[str, str, bool], ...] = (
         ("fitted radius error, abs [mm]", "radius_error_mm", True),
         ("fitted axis angle [deg]", "axis_angle_deg", False),
         ("fitted axis offset at its centre [mm]", "axis_offset_mm", False),
         ("tool point to the true axis, worst arm [mm]", "grasp_axis_offset_mm_max", False),
         ("approach to the true normal, worst arm [deg]", "grasp_approach_deg_max", False),
-    ):
+    )
+    for label, key, ab in quantities:
         v = col(key, ab)
         lines.append(f"| {label} | {len(v)} | {_pct(v)} |")
     stages = sorted({k for r in records for k in r["seconds"]})

@@ -150,7 +150,8 @@ def executed_arms(steps: Steps) -> list[ArmAssignment]:
 
 
 def _angle_deg(u: np.ndarray, v: np.ndarray) -> float:
-    return float(np.degrees(np.arccos(min(1.0, abs(float(u @ v)) / (np.linalg.norm(u) * np.linalg.norm(v))))))
+    c = abs(float(u @ v)) / float(np.linalg.norm(u) * np.linalg.norm(v))
+    return float(np.degrees(np.arccos(min(1.0, c))))
 
 
 def accuracy(truth: Truth, steps: Steps, judged: Any) -> dict[str, float]:
@@ -179,8 +180,10 @@ def _why_no_plan(steps: Steps) -> tuple[str, str, str]:
         why = steps.pipes[-1].reason if steps.pipes else "no clouds"
         return "perception", "no_pipe_found", f"perception found no pipe: {why}"
     if not steps.candidates or not any(c.candidates for c in steps.candidates):
-        last = steps.candidates[-1] if steps.candidates else None
-        return "fit", "no_candidates", f"no grasp candidates: {last.note if last else 'no plan request'}"
+        note = steps.candidates[-1].note if steps.candidates else "no plan request"
+        return "fit", "no_candidates", f"no grasp candidates: {note}"
+    if not steps.plans:
+        return "assignment", "no_plan", "candidates but no plan"
     last = steps.plans[-1]
     if last.status == AssignmentStatus.OPTIMAL:
         refused = "; ".join(f"{v}: {w}" for v, w in steps.refused.items())
