@@ -35,10 +35,15 @@ from agents.missions import BarTable, Mission, PipeTable, PoseTable, TankTable, 
 
 VEHICLES = ("alpha", "beta")
 ARM = "bravo"
-CLEAR: dict[str, Any] = {"attenuation": (0.22, 0.06, 0.04), "backscatter_rgb": (20, 95, 115), "backscatter_coeff": 0.12,
-         "depth_noise_k": 0.002, "colour_noise": 3.0, "min_contrast": 0.05}  # fmt: skip
-TURBID: dict[str, Any] = {"attenuation": (0.45, 0.18, 0.16), "backscatter_rgb": (30, 105, 105), "backscatter_coeff": 0.35,
-          "depth_noise_k": 0.003, "colour_noise": 5.0, "min_contrast": 0.08}  # fmt: skip
+# the water of agents.scene's clean and turbid presets
+CLEAR: dict[str, Any] = {
+    "attenuation": (0.22, 0.06, 0.04), "backscatter_rgb": (20, 95, 115), "backscatter_coeff": 0.12,
+    "depth_noise_k": 0.002, "colour_noise": 3.0, "min_contrast": 0.05,
+}  # fmt: skip
+TURBID: dict[str, Any] = {
+    "attenuation": (0.45, 0.18, 0.16), "backscatter_rgb": (30, 105, 105), "backscatter_coeff": 0.35,
+    "depth_noise_k": 0.003, "colour_noise": 5.0, "min_contrast": 0.08,
+}  # fmt: skip
 STATION_ERROR_M = 0.15
 STATION_ERROR_YAW_DEG = 10.0
 MOUNT_ERROR_M = 0.002
