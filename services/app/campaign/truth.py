@@ -2,7 +2,7 @@
 
 The true vehicles are the believed ones (where the mission stations them; the vehicles know it) with each arm's
 mount moved by the mission's ``mount_errors``, which the vehicles do not know. Feasibility of the truth is
-decided by the exhaustive oracle (``services/testing/assignment_oracle.py``) on the candidates the planner's
+decided by the exhaustive oracle (``services/assignment/oracle.py``) on the candidates the planner's
 generator makes on the *true* cylinder (its whole surface sampled), the true vehicles' reach answers, and the
 assignment's own tables; the solver's reasons on the same problem explain an infeasible truth in numbers.
 """
@@ -22,11 +22,11 @@ from agents.vehicle import PoseRPY, VehicleConfig, default_vehicles
 from schemas.geometry import Vector3
 from schemas.messages import AssignmentStatus, GraspCandidates, PipeModel, ShapeKind
 from services.assignment.config import AssignmentConfig
+from services.assignment.oracle import exhaustive
 from services.assignment.problem import build_problem
 from services.assignment.solver import solve
 from services.planner.candidates import candidate_set
 from services.planner.config import PlannerConfig
-from services.testing.assignment_oracle import exhaustive
 
 ROPE_RADIUS = 0.006  # agents/scene.py's ropes [m]
 
