@@ -163,6 +163,7 @@ def campaign_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.mark.service
 @pytest.mark.slow
+@pytest.mark.timeout(1800)  # the fixture runs 5 missions in-process and 5 through the bus
 def test_five_missions_in_process_and_through_the_bus_have_the_same_outcomes(campaign_dir: Path) -> None:
     doc = json.loads((campaign_dir / "campaign.json").read_text())
     bus = doc["through_bus"]
@@ -177,6 +178,7 @@ def test_five_missions_in_process_and_through_the_bus_have_the_same_outcomes(cam
 
 @pytest.mark.service
 @pytest.mark.slow
+@pytest.mark.timeout(1800)
 def test_campaign_json_has_the_documented_shape(campaign_dir: Path) -> None:
     doc = json.loads((campaign_dir / "campaign.json").read_text())
     assert len(doc["missions"]) == 5
