@@ -10,8 +10,8 @@ grasp joints,
   ``FINGER_SPAN / 2`` of the tool point along the approach; the pipe fits the jaw (diameter + clearance <= the
   opening); the closing direction is within ``MAX_APPROACH_DEG`` of perpendicular to the true axis; the tool
   point's foot on the axis is at least half a finger width inside the pipe's ends;
-- the approach is within ``MAX_APPROACH_DEG`` (15 deg) of the true surface normal where the approach line meets
-  the true cylinder (90 deg when it misses);
+- the approach is within ``MAX_APPROACH_DEG`` (15 deg) of a true surface normal (every normal of a cylinder is
+  perpendicular to its axis: the approach's tilt out of the plane perpendicular to the true axis);
 - along the whole path no link capsule (the jaw's own capsule, which encloses the pipe at a grasp, excepted for
   the pipe) and no hull of either vehicle touches the true pipe, a bar, a rope or a post, and no link or hull
   touches the other vehicle's hull or its arm's links anywhere on that arm's path (swept: every pair of steps);
@@ -103,19 +103,11 @@ def _pair_dist(s1: np.ndarray, r1: float, s2: np.ndarray, r2: float) -> float:
 
 
 def approach_angle(T_world_tool: np.ndarray, pipe: TruePipe) -> float:
-    """Angle between the approach and the true surface normal where the approach line meets the cylinder [deg]."""
+    """Angle between the approach and the nearest surface normal of the true cylinder [deg]: every normal is
+    perpendicular to the axis, so this is the approach's tilt out of the plane perpendicular to the true axis
+    (an offset of the jaw across the axis is the fingers' check, not this one)."""
     z = T_world_tool[:3, 2]
-    o = T_world_tool[:3, 3] - 0.5 * z
-    u = pipe.axis
-    w = o - pipe.centre
-    zp, wp = z - (z @ u) * u, w - (w @ u) * u  # components across the axis
-    A, B, C = zp @ zp, 2 * zp @ wp, wp @ wp - pipe.radius**2
-    disc = B * B - 4 * A * C
-    if A < 1e-12 or disc < 0:
-        return 90.0
-    t = (-B - np.sqrt(disc)) / (2 * A)
-    n = (wp + t * zp) / pipe.radius  # outward normal at the hit
-    return float(np.degrees(np.arccos(np.clip(-z @ n, -1.0, 1.0))))
+    return float(np.degrees(np.arcsin(min(1.0, abs(float(z @ pipe.axis)) / float(np.linalg.norm(z))))))
 
 
 def judge(plan: GraspAssignment, truth: Truth, jaw_max_opening: float, jaw_clearance: float,

@@ -174,7 +174,7 @@ def accuracy(truth: Truth, steps: Steps, judged: Any) -> dict[str, float]:
     return out
 
 
-def _why_no_plan(steps: Steps) -> tuple[str, str, str]:
+def _why_no_plan(steps: Steps, true_length: float | None = None) -> tuple[str, str, str]:
     """(cause, kind, reason) when no plan was carried out."""
     if not steps.pipes or not any(p.found for p in steps.pipes):
         why = steps.pipes[-1].reason if steps.pipes else "no clouds"
@@ -204,6 +204,12 @@ def _why_no_plan(steps: Steps) -> tuple[str, str, str]:
                     f"(planner extent_gap splits what perception merged); {text}"
                 ),
             )
+        if true_length is not None and seen < 0.6 * true_length and "reaches no candidate" in text:
+            return (
+                "perception",
+                "saw_part_of_the_pipe",
+                f"perception found {seen:.2f} m of the {true_length:.2f} m pipe, out of one arm's reach; {text}",
+            )
     cause = "reach" if "reach" in text.lower() else "assignment"
     return cause, f"no_plan_{cause}", text
 
@@ -224,11 +230,11 @@ def decide(truth: Truth, verdict: TruthVerdict, steps: Steps, cfg: Configs) -> t
         if attempted:
             return "failed", f"a grasp was attempted although the truth is infeasible: {verdict.reason}", \
                 ["attempted_on_infeasible"], "assignment", None  # fmt: skip
-        product = _why_no_plan(steps)[2]
+        product = _why_no_plan(steps, truth.pipe.length if truth.pipe else None)[2]
         return "infeasible", f"{verdict.reason} (product: {product})", [], "", None
     expected = {v.name for v in truth.believed}
     if not attempted:
-        cause, kind, why = _why_no_plan(steps)
+        cause, kind, why = _why_no_plan(steps, truth.pipe.length if truth.pipe else None)
         return "failed", why, [kind], cause, None
     plan = steps.executed[sorted(steps.executed)[0]][0]
     combined = plan.model_copy(update={"arms": tuple(arms)})
