@@ -59,6 +59,20 @@ def test_distribution_is_seeded_and_within_its_ranges() -> None:
     assert mission_seed(0, 1) != mission_seed(1, 0)
 
 
+def test_drawn_stations_leave_the_hulls_clear_of_the_bars_ropes_and_posts() -> None:
+    from agents.body import hull_segments, transform_points
+    from schemas.geometry import segment_distances
+
+    for i in range(60):
+        truth = truth_of(draw(mission_seed(5, i))[0])
+        for v in truth.true:
+            seg, r = hull_segments(v.hull)
+            w = transform_points(v.T_world_vehicle, seg)
+            for name, a, b, rb in truth.obstacles:
+                d = float(segment_distances(w[:, 0], w[:, 1], a, b).min()) - r - rb
+                assert d > 0.0, (i, v.name, name, d)
+
+
 def test_mission_json_file_is_loaded(tmp_path: Path) -> None:
     m, _ = draw(mission_seed(0, 0))
     path = tmp_path / "m.json"

@@ -7,11 +7,12 @@ seed (``mission_seed(campaign_seed, index)``), so any mission can be drawn again
 - pipe: length 1-4 m, outer diameter 50-85 mm, heading -30..30 deg about the vertical (0: along east, as the
   shipped tank's), tilt -10..10 deg out of the horizontal, centre depth 1.8-3.0 m, centre moved +-0.3 m
   horizontally from (2, 0);
-- the bar it rests on: a 1.6 m cross-bar under the pipe, perpendicular to it, at -1/6..1/6 of the length
-  from the middle, its top 2.5 mm under the pipe, hung from the surface on two ropes;
-- an occluder (probability 0.3): a vertical post of radius 40-80 mm from the surface to the floor, 0.10-0.30 m
-  in front of the pipe on the vehicles' side, within 0.1 of the length from the middle: between the two
-  vehicles, where it hides part of the pipe from both cameras;
+- the bar it rests on: a 1.6 m cross-bar under the pipe, perpendicular to it, within 0.15 m of the middle, its
+  top 2.5 mm under the pipe, hung from the surface on two ropes (between the two vehicles, as in the shipped
+  tank: further out its near rope would pass through a hull);
+- an occluder (probability 0.3): a vertical post of radius 40-80 mm from the surface to the floor, 0.10-0.25 m
+  in front of the pipe on the vehicles' side, within 0.15 m of the middle: between the two vehicles, where it
+  hides part of the pipe from both cameras;
 - water: a mix t in 0..1 of the clear and the turbid tank (attenuation, haze, depth and colour noise);
   marine snow (probability 0.3) of 50-300 particles per cubic metre;
 - clutter (probability 0.4): the simulator's second pipe, float and box together, moved with the pipe and a
@@ -55,6 +56,7 @@ P_STEREO = 0.5
 BACK_FROM_AXIS = 1.1  # vehicle origin behind the pipe axis, horizontally [m]
 ABOVE_PIPE = 1.2  # vehicle origin above the pipe point it hovers over [m]
 LATERAL = 0.85  # that point's distance from the pipe's middle [m]
+BAR_SPAN = 0.15  # the bar and the post stand within this of the pipe's middle, along it [m]
 
 
 def mission_seed(campaign_seed: int, index: int) -> int:
@@ -95,9 +97,9 @@ def draw(seed: int, name: str | None = None) -> tuple[Mission, dict[str, Any]]:
     tilt = float(u(-10.0, 10.0))
     depth = float(u(1.8, 3.0))
     shift = u(-0.3, 0.3, 2)
-    bar_at = float(u(-1.0, 1.0) / 6.0)
+    bar_at = float(u(-BAR_SPAN, BAR_SPAN))
     occluder = bool(u() < P_OCCLUDER)
-    occ = {"radius": float(u(0.04, 0.08)), "front": float(u(0.10, 0.30)), "at": float(u(-0.1, 0.1))}
+    occ = {"radius": float(u(0.04, 0.08)), "front": float(u(0.10, 0.25)), "at": float(u(-BAR_SPAN, BAR_SPAN))}
     turbidity = float(u(0.0, 1.0))
     snow = float(u(50.0, 300.0)) if u() < P_SNOW else 0.0
     clutter = bool(u() < P_CLUTTER)
@@ -118,10 +120,10 @@ def draw(seed: int, name: str | None = None) -> tuple[Mission, dict[str, Any]]:
         return centre + s * axis
 
     bar_r = 0.02
-    bar_c = on_axis(bar_at * L) + np.array([0.0, 0.0, r + bar_r + 0.0025])
+    bar_c = on_axis(bar_at) + np.array([0.0, 0.0, r + bar_r + 0.0025])
     bars = [BarTable(a=_t(bar_c - 0.8 * f), b=_t(bar_c + 0.8 * f), radius=bar_r, ropes=True)]
     if occluder:
-        foot = on_axis(occ["at"] * L) - occ["front"] * f
+        foot = on_axis(occ["at"]) - occ["front"] * f
         bars.append(BarTable(a=(float(foot[0]), float(foot[1]), 0.0), b=(float(foot[0]), float(foot[1]), 4.0),
                              radius=occ["radius"], ropes=False))  # fmt: skip
     water = WaterTable(**_mix(turbidity), snow_density=snow)
