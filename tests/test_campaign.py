@@ -185,9 +185,12 @@ def test_five_missions_in_process_and_through_the_bus_have_the_same_outcomes(cam
     for b, m in zip(bus, doc["missions"], strict=False):
         assert b["differences"] == [], b
         assert b["outcome_bus"] == b["outcome_in_process"] == m["outcome"]
-        assert [(a["vehicle"], a["grasp_joints"]) for a in b["arms_bus"]] == pytest.approx(
-            [(a["vehicle"], a["grasp_joints"]) for a in m["arms"]]
-        ) or not m["arms"]
+        # the arms carried out: the same vehicles, the same joints (plancompare's 1e-3 rad)
+        assert [a["vehicle"] for a in b["arms_bus"]] == [a["vehicle"] for a in m["arms"]]
+        for x, y in zip(b["arms_bus"], m["arms"], strict=True):
+            assert np.allclose(x["grasp_joints"], y["grasp_joints"], atol=1e-3)
+            assert np.allclose(x["pregrasp_joints"], y["pregrasp_joints"], atol=1e-3)
+    assert {m["outcome"] for m in doc["missions"]} >= {"grasped"}  # seed 7 holds grasped missions, as measured
 
 
 @pytest.mark.service
