@@ -174,13 +174,30 @@ def accuracy(truth: Truth, steps: Steps, judged: Any) -> dict[str, float]:
     return out
 
 
-def _why_no_plan(steps: Steps, true_length: float | None = None) -> tuple[str, str, str]:
+def _off_truth(model: Any, truth: Truth) -> str:
+    """Why a fitted pipe is another object than the true pipe ("" when it is the pipe)."""
+    if truth.pipe is None:
+        return ""
+    d = model.axis_direction.to_numpy()
+    p = model.axis_point.to_numpy() - truth.pipe.centre
+    off = float(np.linalg.norm(p - (p @ truth.pipe.axis) * truth.pipe.axis))
+    ang = _angle_deg(d, truth.pipe.axis)
+    if off > 0.1 or ang > 10.0:
+        return f"the fitted object is {off * 1e3:.0f} mm and {ang:.1f} deg off the true pipe's axis"
+    return ""
+
+
+def _why_no_plan(steps: Steps, truth: Truth) -> tuple[str, str, str]:
     """(cause, kind, reason) when no plan was carried out."""
+    true_length = truth.pipe.length if truth.pipe is not None else None
     if not steps.pipes or not any(p.found for p in steps.pipes):
         why = steps.pipes[-1].reason if steps.pipes else "no clouds"
         return "perception", "no_pipe_found", f"perception found no pipe: {why}"
     if not steps.candidates or not any(c.candidates for c in steps.candidates):
         note = steps.candidates[-1].note if steps.candidates else "no plan request"
+        other = _off_truth(steps.candidates[-1].pipe, truth) if steps.candidates else ""
+        if other:
+            return "perception", "wrong_object", f"perception took another object: {other}; no grasp candidates: {note}"
         return "fit", "no_candidates", f"no grasp candidates: {note}"
     if not steps.plans:
         return "assignment", "no_plan", "candidates but no plan"
@@ -230,11 +247,11 @@ def decide(truth: Truth, verdict: TruthVerdict, steps: Steps, cfg: Configs) -> t
         if attempted:
             return "failed", f"a grasp was attempted although the truth is infeasible: {verdict.reason}", \
                 ["attempted_on_infeasible"], "assignment", None  # fmt: skip
-        product = _why_no_plan(steps, truth.pipe.length if truth.pipe else None)[2]
+        product = _why_no_plan(steps, truth)[2]
         return "infeasible", f"{verdict.reason} (product: {product})", [], "", None
     expected = {v.name for v in truth.believed}
     if not attempted:
-        cause, kind, why = _why_no_plan(steps, truth.pipe.length if truth.pipe else None)
+        cause, kind, why = _why_no_plan(steps, truth)
         return "failed", why, [kind], cause, None
     plan = steps.executed[sorted(steps.executed)[0]][0]
     combined = plan.model_copy(update={"arms": tuple(arms)})
