@@ -157,7 +157,9 @@ def write_md(path: Path, header: dict[str, Any], records: list[dict[str, Any]], 
 
 
 def draw_failures(path: Path, runs: list[Any], max_panels: int = 30) -> int:
-    """A grid of top views (north up, east right) of the failed missions; returns the panels drawn."""
+    """A grid of top views (north up, east right) of the failed missions: the true pipe (yellow), the fit (dashed),
+    bars and posts (grey), the vehicles (green) and each arm's true tool point at the grasp (x, red when that arm
+    failed); returns the panels drawn."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -195,6 +197,8 @@ def draw_failures(path: Path, runs: list[Any], max_panels: int = 30) -> int:
                 o = a.T_world_tool[:3, 3]
                 ax.plot(o[1], o[0], "x", color="red" if not a.ok else "black", ms=8)
         ax.set_title(f"#{r.index} {r.params['camera']} {r.cause}: {(r.kinds or ['?'])[0]}", fontsize=8)
+        ax.set_xlabel("east [m]", fontsize=6)
+        ax.set_ylabel("north [m]", fontsize=6)
         ax.tick_params(labelsize=6)
     fig.tight_layout()
     fig.savefig(path, dpi=80)
