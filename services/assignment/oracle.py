@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from services.assignment import AssignmentError
 from services.assignment.clearance import CapsuleArray, min_distance
 from services.assignment.problem import TOL, Problem
 
@@ -27,7 +28,7 @@ class OracleResult:
     plans_checked: int
 
 
-class _Found(Exception):
+class _Found(AssignmentError):
     """Raised to stop the search at the first feasible assignment (``exhaustive(first=True)``)."""
 
 
