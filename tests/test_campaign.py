@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agents.missions import BarTable, Mission, PipeTable, TankTable, load_mission
+from agents.missions import BarTable, MissionBase, PipeTable, TankTable, load_mission_base
 from schemas.messages import AssignmentStatus, GraspCandidates
 from services.app.campaign import report
 from services.app.campaign.distribution import draw, mission_seed
@@ -54,7 +54,7 @@ def test_distribution_is_seeded_and_within_its_ranges() -> None:
         assert np.degrees(np.arcsin(abs(u[2]) / np.linalg.norm(u))) == pytest.approx(abs(p1["tilt_deg"]), abs=1e-6)
         seen_cameras.add(m1.camera)
         # the mission survives its own file format, as the agents read it
-        assert Mission.model_validate_json(m1.model_dump_json()) == m1
+        assert MissionBase.model_validate_json(m1.model_dump_json()) == m1
     assert seen_cameras == {"fast", "stereo"}
     assert mission_seed(0, 1) != mission_seed(1, 0)
 
@@ -77,13 +77,13 @@ def test_mission_json_file_is_loaded(tmp_path: Path) -> None:
     m, _ = draw(mission_seed(0, 0))
     path = tmp_path / "m.json"
     path.write_text(m.model_dump_json())
-    assert load_mission(path) == m
+    assert load_mission_base(path) == m
     path.write_text("{not json")
     with pytest.raises(ValueError, match="not valid JSON"):
-        load_mission(path)
+        load_mission_base(path)
 
 
-def _tank_mission(length: float, bars: tuple[BarTable, ...] = ()) -> Mission:
+def _tank_mission(length: float, bars: tuple[BarTable, ...] = ()) -> MissionBase:
     """A level pipe along east, the vehicles at the vehicle file's stations, the arms on their exact mounts."""
     m, _ = draw(mission_seed(0, 0))
     tank = TankTable(pipe=PipeTable(length=length, outer_diameter=0.075, center=(2.0, 0.0, 2.0)), bars=bars)

@@ -28,12 +28,11 @@ from schemas.messages import (
     TaskPhase,
 )
 from services.app.campaign.runner import Steps
-from services.app.children import Children, free_port
+from services.app.mission_procs import LaunchError, MissionLayout, MissionProcesses
 from services.errors import TwingraspError
 from services.runtime import Service
 from services.settings import BusSettings
 
-SERVICES = ("perception", "planner", "assignment")
 DONE = (TaskPhase.GRASPED, TaskPhase.FAILED, TaskPhase.REFUSED, TaskPhase.ABORTED)
 
 
@@ -76,10 +75,12 @@ def run_on_bus(mission_json: str, clouds: list[CameraCloud], vehicles: tuple[str
     workdir.mkdir(parents=True, exist_ok=True)
     mission_file = workdir / "mission.json"
     mission_file.write_text(mission_json)
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    children = Children(endpoint, prefix, workdir)
+    layout = MissionLayout(
+        prefix=prefix, vehicles=vehicles, agent_args=("--scenario", str(mission_file), "--camera-rate", "0")
+    )
+    children = MissionProcesses(layout, workdir)
     seen = _Seen()
-    settings = BusSettings(mode="router", listen=(endpoint,), prefix=prefix)
+    settings = BusSettings(mode="router", listen=(children.endpoint,), prefix=prefix)
     with Service("campaign", settings) as svc:
         svc.subscribe(topics.PIPE.key(prefix), PipeCloud, lambda k, m: seen.add(seen.pipes, m))
         svc.subscribe(topics.CANDIDATES.key(prefix), GraspCandidates, lambda k, m: seen.add(seen.candidates, m))
@@ -90,14 +91,11 @@ def run_on_bus(mission_json: str, clouds: list[CameraCloud], vehicles: tuple[str
         pubs = {v: svc.publisher(topics.CAMERA.key(prefix, vehicle=v), CameraCloud) for v in vehicles}
         svc.announce()
         try:
-            for name in SERVICES:
-                extra = ["--vehicles", *vehicles] if name in ("assignment", "perception") else []
-                children.start(name, [name, *extra])
-            for v in vehicles:
-                children.start(v, ["agent", "--name", v, "--scenario", str(mission_file), "--camera-rate", "0"])
-            names = set(SERVICES) | set(vehicles)
-            if not alive.wait_for(names, 90):
-                raise BusRunError(f"{sorted(names - alive.alive)} did not start within 90 s; logs in {workdir}")
+            children.start_services_and_agents()
+            try:
+                children.wait_ready(alive, timeout=90)
+            except LaunchError as exc:
+                raise BusRunError(str(exc)) from None
             if not seen.wait(lambda: set(vehicles) <= set(seen.states), 30):
                 raise BusRunError(f"no state from {sorted(set(vehicles) - set(seen.states))}; logs in {workdir}")
             # the assignment counts a vehicle present once it heard its state: wait for its next status after that
@@ -127,9 +125,7 @@ def run_on_bus(mission_json: str, clouds: list[CameraCloud], vehicles: tuple[str
                 raise BusRunError(f"the vehicles did not finish within 60 s: {phases}; logs in {workdir}")
             final = dict(seen.states)
         finally:
-            for name in (*reversed(SERVICES), *vehicles):  # services first: no plan is withdrawn at the end
-                children.stop(name)
-            children.stop_all()
+            children.stop_all()  # services first: no plan is withdrawn at the end
     steps = Steps(pipes=list(seen.pipes), candidates=list(seen.candidates), plans=list(seen.plans))
     by_seq = {p.seq: p for p in seen.plans}
     for v, state in final.items():

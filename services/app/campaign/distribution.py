@@ -1,4 +1,4 @@
-"""The campaign's seeded mission distribution: one random :class:`agents.missions.Mission` per seed.
+"""The campaign's seeded mission distribution: one random :class:`agents.missions.MissionBase` per seed.
 
 Everything a mission is made of is drawn from one ``numpy.random.Generator`` seeded with the mission's own
 seed (``mission_seed(campaign_seed, index)``), so any mission can be drawn again alone. What is drawn
@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from agents.missions import BarTable, Mission, PipeTable, PoseTable, TankTable, WaterTable
+from agents.missions import BarTable, MissionBase, PipeTable, PoseTable, TankTable, WaterTable
 
 VEHICLES = ("alpha", "beta")
 ARM = "bravo"
@@ -87,7 +87,7 @@ def _t(v: np.ndarray) -> tuple[float, float, float]:
     return (float(v[0]), float(v[1]), float(v[2]))
 
 
-def draw(seed: int, name: str | None = None) -> tuple[Mission, dict[str, Any]]:
+def draw(seed: int, name: str | None = None) -> tuple[MissionBase, dict[str, Any]]:
     """The mission of ``seed`` and the parameters drawn for it (JSON-ready, degrees where named ``_deg``)."""
     rng = np.random.default_rng(seed)
     u = rng.uniform
@@ -143,7 +143,7 @@ def draw(seed: int, name: str | None = None) -> tuple[Mission, dict[str, Any]]:
         d_xyz, d_yaw = errors[v]
         stations[v] = PoseTable(xyz=_t(xyz + d_xyz), rpy=(0.0, 0.0, float(psi + np.radians(d_yaw))))
     mount_errors = {f"{v}/{ARM}": PoseTable(xyz=_t(mounts[v][0]), rpy=_t(np.radians(mounts[v][1]))) for v in VEHICLES}
-    mission = Mission(
+    mission = MissionBase(
         name=name or f"campaign-{seed}",
         description="a random campaign mission",
         scene=tank,

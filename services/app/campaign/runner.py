@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from agents.missions import Mission
+from agents.missions import MissionBase
 from agents.plan_check import AnsweredSets, PlanRefused, check_plan
 from agents.process import SimCamera
 from agents.reach import ReachMemory, reach_maps_for, reach_report
@@ -66,7 +66,7 @@ class Steps:
 class MissionRun:
     index: int
     seed: int
-    mission: Mission
+    mission: MissionBase
     params: dict[str, Any]
     truth: Truth
     verdict: TruthVerdict
@@ -82,7 +82,7 @@ class MissionRun:
     clouds: list[CameraCloud] = field(default_factory=list)
 
 
-def render_clouds(mission: Mission, truth: Truth, base_stamp: int) -> list[CameraCloud]:
+def render_clouds(mission: MissionBase, truth: Truth, base_stamp: int) -> list[CameraCloud]:
     """Each vehicle's camera cloud, from where it hovers, in vehicle-name order."""
     camera = SimCamera(mission.tank_scenario(), mission.resolution, mission.seed, mission.camera)
     return [
@@ -91,7 +91,7 @@ def render_clouds(mission: Mission, truth: Truth, base_stamp: int) -> list[Camer
     ]
 
 
-def run_product(mission: Mission, truth: Truth, clouds: list[CameraCloud], cfg: Configs,
+def run_product(mission: MissionBase, truth: Truth, clouds: list[CameraCloud], cfg: Configs,
                 seconds: dict[str, float]) -> Steps:  # fmt: skip
     """The services' pure cores on the clouds, one cloud at a time (see the module doc)."""
     steps = Steps()
@@ -294,7 +294,7 @@ def arm_records(truth: Truth, arms: list[ArmAssignment]) -> list[dict[str, Any]]
     return out
 
 
-def run_mission(index: int, seed: int, mission: Mission, params: dict[str, Any], cfg: Configs | None = None,
+def run_mission(index: int, seed: int, mission: MissionBase, params: dict[str, Any], cfg: Configs | None = None,
                 keep_clouds: bool = False) -> MissionRun:  # fmt: skip
     """Run one mission in-process and judge it."""
     cfg = cfg or Configs()
@@ -312,7 +312,7 @@ def run_mission(index: int, seed: int, mission: Mission, params: dict[str, Any],
                   clouds if keep_clouds else [])  # fmt: skip
 
 
-def finish(index: int, seed: int, mission: Mission, params: dict[str, Any], truth: Truth, verdict: TruthVerdict,
+def finish(index: int, seed: int, mission: MissionBase, params: dict[str, Any], truth: Truth, verdict: TruthVerdict,
            steps: Steps, cfg: Configs, seconds: dict[str, float], t_all: float,
            clouds: list[CameraCloud]) -> MissionRun:  # fmt: skip
     t0 = time.perf_counter()

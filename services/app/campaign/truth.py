@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from agents.missions import Mission
+from agents.missions import MissionBase
 from agents.process import placed
 from agents.reach import ReachMemory, reach_maps_for, reach_report
 from agents.vehicle import PoseRPY, VehicleConfig, default_vehicles
@@ -65,7 +65,7 @@ def _pose_rpy(T: np.ndarray) -> PoseRPY:
     return PoseRPY(xyz=tuple(float(x) for x in T[:3, 3]), rpy=(float(roll), float(pitch), float(yaw)))  # type: ignore[arg-type]
 
 
-def believed_vehicles(mission: Mission) -> tuple[VehicleConfig, ...]:
+def believed_vehicles(mission: MissionBase) -> tuple[VehicleConfig, ...]:
     """The mission's vehicles where they hover, as the agents place themselves (agents.process.placed)."""
     sc = mission.tank_scenario()
     centre = None if sc.pipe is None else np.asarray(sc.pipe.center, dtype=float)
@@ -73,7 +73,7 @@ def believed_vehicles(mission: Mission) -> tuple[VehicleConfig, ...]:
     return tuple(placed(by_name[n], mission, centre) for n in mission.vehicles)
 
 
-def true_vehicle(vehicle: VehicleConfig, mission: Mission) -> VehicleConfig:
+def true_vehicle(vehicle: VehicleConfig, mission: MissionBase) -> VehicleConfig:
     arms = []
     for arm in vehicle.arms:
         err = mission.mount_errors.get(f"{vehicle.name}/{arm.name}")
@@ -84,7 +84,7 @@ def true_vehicle(vehicle: VehicleConfig, mission: Mission) -> VehicleConfig:
     return vehicle.model_copy(update={"arms": tuple(arms)})
 
 
-def truth_of(mission: Mission) -> Truth:
+def truth_of(mission: MissionBase) -> Truth:
     sc = mission.tank_scenario()
     pipe = None
     if sc.pipe is not None:
