@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from agents.missions import BarTable, MissionBase, PipeTable, TankTable, load_mission_base
+from schemas.candidates import PackedCandidates
 from schemas.messages import AssignmentStatus, GraspCandidates
 from services.app.campaign import report
 from services.app.campaign.distribution import draw, mission_seed
@@ -99,7 +100,7 @@ def _truth_plan(truth: Truth, cfg: Configs):  # -> GraspAssignment
     assert truth.pipe is not None
     model = true_pipe_model(truth.pipe)
     cands, note = candidate_set(surface_points(truth.pipe), model, cfg.planner)
-    gc = GraspCandidates(frame_id="world", pipe=model, candidates=tuple(cands), note=note)
+    gc = GraspCandidates(frame_id="world", pipe=model, candidates=PackedCandidates.of(cands), note=note)
     plan = solve(gc, [reach_report(v, gc, reach_maps_for(v)) for v in truth.true], cfg.assignment)
     assert plan.status == AssignmentStatus.OPTIMAL, plan.reasons
     return plan

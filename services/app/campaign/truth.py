@@ -19,6 +19,7 @@ from agents.missions import MissionBase
 from agents.process import placed
 from agents.reach import ReachMemory, reach_maps_for, reach_report
 from agents.vehicle import PoseRPY, VehicleConfig, default_vehicles
+from schemas.candidates import PackedCandidates
 from schemas.geometry import Vector3
 from schemas.messages import AssignmentStatus, GraspCandidates, PipeModel, ShapeKind
 from services.assignment.config import AssignmentConfig
@@ -140,7 +141,7 @@ def truth_feasible(truth: Truth, planner: PlannerConfig, assignment: AssignmentC
         return TruthVerdict(False, "the tank holds no pipe", 0, 0, time.perf_counter() - t0)
     model = true_pipe_model(truth.pipe)
     cands, note = candidate_set(surface_points(truth.pipe), model, planner)
-    gc = GraspCandidates(frame_id="world", pipe=model, candidates=tuple(cands), note=note)
+    gc = GraspCandidates(frame_id="world", pipe=model, candidates=PackedCandidates.of(cands), note=note)
     if not cands:
         return TruthVerdict(False, f"the true pipe has no grasp candidates: {note}", 0, 0, time.perf_counter() - t0)
     reports = [reach_report(v, gc, reach_maps_for(v), memory=ReachMemory()) for v in truth.true]
