@@ -181,15 +181,9 @@ def throughput(tmp: Path, clouds: dict[str, list[CameraCloud]], seconds: float, 
 
 def latency(tmp: Path, clouds: dict[str, list[CameraCloud]], n: int) -> None:
     rig = Rig(tmp)
-    ros_port = free_port()
-    ros_endpoint = f"tcp/127.0.0.1:{ros_port}"
-    rmw = Process(["router", "--listen", ros_endpoint, "--prefix", "rmw"], tmp, "rmw")
-    wait_port(ros_port)
-    ros = RosPeer(ros_endpoint)
-    a, b = clouds["alpha"][0], clouds["beta"][0]
-    bridge = Process(["ros2-bridge", "--connect", rig.endpoint, "--prefix", PREFIX, "--ros-connect", ros_endpoint,
-                   "--camera", "alpha=/alpha/points", "--camera-pose", f"alpha={_pose(a)}",
-                   "--camera", "beta=/beta/points", "--camera-pose", f"beta={_pose(b)}"], tmp, "bridge")  # fmt: skip
+    rmw = bridge = None
+    ros: RosPeer | None = None
+    cam_sub: bus.Subscription | None = None
     arrived: dict[int, int] = {}  # camera stamp -> when its CameraCloud reached this process [ns]
 
     def on_camera(_key: str, s: bus.RawSample) -> None:
@@ -198,8 +192,18 @@ def latency(tmp: Path, clouds: dict[str, list[CameraCloud]], n: int) -> None:
             with rig.lock:
                 arrived[int(m.group(1))] = s.recv_ns
 
-    cam_sub = bus.Subscription(rig.session, topics.CAMERA.wildcard(PREFIX), on_camera, raw=True)
-    try:
+    try:  # everything started is stopped again, whatever fails on the way
+        ros_port = free_port()
+        ros_endpoint = f"tcp/127.0.0.1:{ros_port}"
+        rmw = Process(["router", "--listen", ros_endpoint, "--prefix", "rmw"], tmp, "rmw")
+        wait_port(ros_port)
+        ros = RosPeer(ros_endpoint)
+        a, b = clouds["alpha"][0], clouds["beta"][0]
+        bridge_args = ["ros2-bridge", "--connect", rig.procs.endpoint, "--prefix", PREFIX, "--ros-connect",
+                       ros_endpoint, "--camera", "alpha=/alpha/points", "--camera-pose", f"alpha={_pose(a)}",
+                       "--camera", "beta=/beta/points", "--camera-pose", f"beta={_pose(b)}"]  # fmt: skip
+        bridge = Process(bridge_args, tmp, "bridge")
+        cam_sub = bus.Subscription(rig.session, topics.CAMERA.wildcard(PREFIX), on_camera, raw=True)
         wait_alive(rig.session, PREFIX, "ros2-bridge", timeout=60)
         assert ros.wait_token("%alpha%points", 20) and ros.wait_token("%beta%points", 20)
         cdr = {v: [ros_cloud_cdr(c) for c in clouds[v]] for v in ("alpha", "beta")}
@@ -240,11 +244,15 @@ def latency(tmp: Path, clouds: dict[str, list[CameraCloud]], n: int) -> None:
         if hd and hr:
             print(f"    added by the bridge: median {(statistics.median(hr) - statistics.median(hd)) * 1e3:+.1f} ms")
     finally:
-        cam_sub.close()
-        ros.close()
-        bridge.stop()
+        if cam_sub is not None:
+            cam_sub.close()
+        if ros is not None:
+            ros.close()
+        if bridge is not None:
+            bridge.stop()
         rig.close()
-        rmw.stop()
+        if rmw is not None:
+            rmw.stop()
 
 
 def main() -> None:
