@@ -16,10 +16,10 @@ HEAVY = ("numpy", "scipy")
 
 # Commands whose flags cannot be declared without numpy today, and why.
 LOADS_NUMPY = {
-    "perception": "services/perception/__init__.py imports the pipeline",
-    "perceive": "services/perception/__init__.py imports the pipeline",
+    "perception": "services/perception/service.py (where its flags live) imports the pipeline at load",
     "planner": "services/planner/__init__.py imports the fit and the candidates",
-    "plan": "services/planner/__init__.py imports the fit and the candidates; planner/cli.py imports numpy",
+    "plan": "services/planner/__init__.py imports the fit and the candidates (its function plan() shares its "
+    "name with the module services.planner.plan, so the package cannot load it lazily)",
     "simulate": "its scenario choices are the simulated scenes, which are built with numpy (agents/scene.py)",
 }
 

@@ -4,15 +4,40 @@ Public API: :class:`PerceptionConfig`, :func:`load_config`, :func:`segment` -> :
 :func:`perceive_clouds` -> ``PipeCloud``, :func:`load_cloud_file`; errors derive from :class:`PerceptionError`.
 """
 
-from services.perception.cloud_io import load_cloud_file
-from services.perception.config import PerceptionConfig, load_config
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
 from services.perception.errors import (
     CloudFileError,
     MalformedCloudError,
     PerceptionConfigError,
     PerceptionError,
 )
-from services.perception.pipeline import SegmentResult, perceive_clouds, precision_recall, segment
+
+if TYPE_CHECKING:
+    from services.perception.cloud_io import load_cloud_file
+    from services.perception.config import PerceptionConfig, load_config
+    from services.perception.pipeline import SegmentResult, perceive_clouds, precision_recall, segment
+
+# loaded on first use, so that a command's --help does not pull numpy in with the package
+_LAZY = {
+    "load_cloud_file": "services.perception.cloud_io",
+    "PerceptionConfig": "services.perception.config",
+    "load_config": "services.perception.config",
+    "SegmentResult": "services.perception.pipeline",
+    "perceive_clouds": "services.perception.pipeline",
+    "precision_recall": "services.perception.pipeline",
+    "segment": "services.perception.pipeline",
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = [
     "CloudFileError",

@@ -16,13 +16,11 @@ import argparse
 import json
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import numpy as np
-
-from schemas.candidates import SCORE_NAMES
-from schemas.geometry import Vector3
-from schemas.messages import GraspCandidates
+if TYPE_CHECKING:  # the module is loaded for --help too: numpy and the schemas only when it runs
+    from schemas.geometry import Vector3
+    from schemas.messages import GraspCandidates
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -54,6 +52,8 @@ def _vec(v: Vector3) -> list[float]:
 
 def result_document(result: GraspCandidates) -> dict[str, Any]:
     """The JSON document of a plan: the pipe, the candidates (positions in metres, cloud frame), the note."""
+    from schemas.candidates import SCORE_NAMES
+
     pipe = result.pipe.model_dump(mode="json")
     for key in ("axis_point", "axis_direction", "center_of_mass"):
         pipe[key] = _vec(getattr(result.pipe, key))
@@ -86,6 +86,8 @@ def result_document(result: GraspCandidates) -> dict[str, Any]:
 
 
 def _summary(result: GraspCandidates, segment_line: str) -> str:
+    import numpy as np
+
     p = result.pipe
     lines = [segment_line] if segment_line else []
     lines.append(
@@ -112,6 +114,8 @@ def _summary(result: GraspCandidates, segment_line: str) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    import numpy as np
+
     from services.planner.config import PlannerConfig
     from services.planner.errors import PlannerError
     from services.planner.plan import plan
