@@ -286,14 +286,23 @@ def _along_rays(
     current, model = cyl, noise
     for _ in range(2):
         new, res = refine_along_rays(p, o, current, model)
-        if not _valid(new, config) or abs(float(new.d @ cyl.d)) < np.cos(np.radians(10.0)):
+        if _strays(new, cyl, config):
             return None
-        sigma = model.sigma(ranges, p.shape[0])
-        inl = np.abs(res) < config.inlier_sigmas * sigma
+        inl = _ray_inliers(res, ranges, model, config)
         if inl.sum() < 20:
             return None
         current, model = new, noise_from_ray_residuals(res[inl], ranges[inl], config.noise_floor)
     return current, model
+
+
+def _strays(new: Cylinder, start: Cylinder, config: PlannerConfig) -> bool:
+    """A refit not to use: not finite, radius out of the configured range, or axis turned > 10 deg from start's."""
+    return not _valid(new, config) or abs(float(new.d @ start.d)) < np.cos(np.radians(10.0))
+
+
+def _ray_inliers(res: np.ndarray, ranges: np.ndarray, noise: NoiseModel, config: PlannerConfig) -> np.ndarray:
+    """(N,) bool: range residuals ``res`` within ``inlier_sigmas`` of the noise at their ``ranges``."""
+    return np.abs(res) < config.inlier_sigmas * noise.sigma(ranges, res.size)
 
 
 _SILHOUETTE_SLACK = 0.002  # [m] added to the silhouette tolerance
@@ -325,10 +334,10 @@ def _silhouette_check(
     toward = -view / max(float(np.linalg.norm(view)), 1e-12)
     start = Cylinder(cyl.c + (cyl.r - r_sil) * toward, cyl.d, r_sil)
     new, res = refine_along_rays(p, o, start, noise, fixed_radius=True)
-    if not _valid(new, config) or abs(float(new.d @ cyl.d)) < np.cos(np.radians(10.0)) or res.size < 30:
+    if _strays(new, cyl, config) or res.size < 30:
         return cyl, noise, ""
     ranges = np.linalg.norm(p - o, axis=1)[: res.size]
-    inl = np.abs(res) < config.inlier_sigmas * noise.sigma(ranges, res.size)
+    inl = _ray_inliers(res, ranges, noise, config)
     if inl.sum() >= 20:
         noise = noise_from_ray_residuals(res[inl], ranges[inl], config.noise_floor)
     note = (

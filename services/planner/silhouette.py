@@ -28,7 +28,6 @@ _OUTSIDE = 3.0  # a camera counts when its distance from the axis is at least th
 class Silhouette:
     radius: float  # [m] sqrt(3) x the lateral standard deviation, pooled over the cameras
     offset: float  # [m] mean lateral coordinate from the given axis, pooled: ~0 for a whole silhouette
-    points: int  # points that counted
 
 
 def silhouette(c: np.ndarray, d: np.ndarray, r: float, p: np.ndarray, o: np.ndarray) -> Silhouette | None:
@@ -55,4 +54,4 @@ def silhouette(c: np.ndarray, d: np.ndarray, r: float, p: np.ndarray, o: np.ndar
         count += s.size
     if count == 0:
         return None
-    return Silhouette(float(np.sqrt(3.0 * spread / count)), abs(shift) / count, count)
+    return Silhouette(float(np.sqrt(3.0 * spread / count)), abs(shift) / count)
