@@ -32,14 +32,8 @@ def _plan_with(vehicle: str, seq: int) -> GraspAssignment:
     )  # fmt: skip
 
 
-def _wait(pred, timeout: float, what: str) -> None:  # type: ignore[no-untyped-def]
-    deadline = time.monotonic() + timeout
-    while not pred():
-        assert time.monotonic() < deadline, f"{what} not seen within {timeout} s"
-        time.sleep(0.01)
-
-
-def test_the_liveliness_callback_does_not_wait_for_a_plan_being_published(router, prefix, session) -> None:
+def _plan_listener(session, prefix: str):  # type: ignore[no-untyped-def]
+    """(condition, the plans received, the subscription, the 'listener' liveliness token the node waits for)."""
     cond = threading.Condition()
     plans: list[GraspAssignment] = []
 
@@ -50,6 +44,18 @@ def test_the_liveliness_callback_does_not_wait_for_a_plan_being_published(router
 
     sub = bus.Subscription(session, topics.PLAN.key(prefix), on_plan, model=GraspAssignment)
     token = session.liveliness().declare_token(topics.alive_key(prefix, "listener"))
+    return cond, plans, sub, token
+
+
+def _wait(pred, timeout: float, what: str) -> None:  # type: ignore[no-untyped-def]
+    deadline = time.monotonic() + timeout
+    while not pred():
+        assert time.monotonic() < deadline, f"{what} not seen within {timeout} s"
+        time.sleep(0.01)
+
+
+def test_the_liveliness_callback_does_not_wait_for_a_plan_being_published(router, prefix, session) -> None:
+    cond, plans, sub, token = _plan_listener(session, prefix)
     config = AssignmentConfig(expected_vehicles=("alpha", "beta"))
     with Service("assignment", BusSettings(connect=(router,), prefix=prefix)) as svc:
         node = AssignmentNode(svc, config, reach_timeout=1.0, heartbeat=30.0)
@@ -87,16 +93,7 @@ def test_the_liveliness_callback_does_not_wait_for_a_plan_being_published(router
 def test_a_plan_is_withdrawn_when_its_vehicle_is_gone_even_if_no_tick_saw_it_come(router, prefix, session) -> None:
     """Withdrawal follows who is present now, not the arrivals and departures the presence worker happened to
     see: here beta comes and goes before the worker's first look."""
-    cond = threading.Condition()
-    plans: list[GraspAssignment] = []
-
-    def on_plan(_key: str, plan: GraspAssignment) -> None:
-        with cond:
-            plans.append(plan)
-            cond.notify_all()
-
-    sub = bus.Subscription(session, topics.PLAN.key(prefix), on_plan, model=GraspAssignment)
-    token = session.liveliness().declare_token(topics.alive_key(prefix, "listener"))
+    cond, plans, sub, token = _plan_listener(session, prefix)
     with Service("assignment", BusSettings(connect=(router,), prefix=prefix)) as svc:
         node = AssignmentNode(svc, AssignmentConfig(expected_vehicles=("alpha", "beta")), 1.0, heartbeat=30.0)
         svc.own(node)
