@@ -94,22 +94,15 @@ def screen(payload: bytes, encoding: str, model: type[Message] | None) -> Decode
     if head != b"{":
         what = model.SCHEMA if model is not None else encoding
         return NotJson(f"{what}: payload of {len(payload)} bytes is not a JSON object (starts {bytes(payload[:8])!r})")
-    if model is None:
-        try:
-            model_for(encoding)
-        except DecodeError as exc:
-            return exc
-        return None
-    if not encoding.startswith(ENCODING_PREFIX + ";"):
+    if model is not None and not encoding.startswith(ENCODING_PREFIX + ";"):
         return None
     try:
-        name, version = parse_encoding(encoding)
+        name, _ = parse_encoding(encoding)
+        if model is not None and name != model.SCHEMA:
+            return UnknownSchema(f"encoding {encoding!r} names {name}, but this key carries {model.SCHEMA}")
+        model_for(encoding)  # a schema this build does not know, or another version of it
     except DecodeError as exc:
         return exc
-    if name != model.SCHEMA:
-        return UnknownSchema(f"encoding {encoding!r} names {name}, but this key carries {model.SCHEMA}")
-    if version != model.VERSION:
-        return VersionMismatch(f"{name} version {version} is not supported (this build speaks {model.VERSION})")
     return None
 
 
