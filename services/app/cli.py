@@ -15,6 +15,8 @@ import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from services.app.process import pass_on_sigint
+
 
 @dataclass(frozen=True)
 class Command:
@@ -85,6 +87,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    pass_on_sigint()
     top = build_parser()
     chosen, _ = top.parse_known_args(argv)  # which subcommand, as argparse itself reads the line
     if chosen.command is None:

@@ -13,6 +13,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -39,6 +40,18 @@ def wait_port(port: int, timeout: float = 20.0) -> None:
     raise TimeoutError(f"nothing listens on 127.0.0.1:{port} after {timeout} s")
 
 
+def pass_on_sigint() -> None:
+    """Make SIGINT interrupt this process and the children it starts, even if it was started ignoring SIGINT.
+
+    A non-interactive shell starts background commands (``cmd &``, CI runners, nohup'd scripts) with SIGINT
+    ignored, and children inherit an ignored signal across exec. A twingrasp service installs its own handler
+    only once it is up, so a SIGINT sent while it starts would be lost and the process would run on until killed.
+    Python's own KeyboardInterrupt handler instead reaches every child as the default action.
+    """
+    if threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
 def _child_env() -> dict[str, str]:
     path = os.environ.get("PYTHONPATH", "")
     return {
@@ -61,6 +74,7 @@ class Process:
         self.out_path = logdir / f"{name}.out"
         self.err_path = logdir / f"{name}.err"
         self.killed = False  # stopped by SIGKILL because it did not stop in time
+        pass_on_sigint()  # else a child started from a background shell ignores SIGINT until it is up
         cmd = [sys.executable, "-m", "services", *args] if module else [sys.executable, *args]
         with open(self.out_path, "wb") as out, open(self.err_path, "wb") as err:  # the child keeps its copies
             self.popen = subprocess.Popen(cmd, env=_child_env(), stdout=out, stderr=err)
