@@ -36,7 +36,7 @@ def check_plan(cands: GraspCandidates, reports: list[ReachReport], cfg: Assignme
     for x, a in enumerate(plan.arms):
         for b in plan.arms[x + 1 :]:
             gap = abs(by_id[a.candidate_id].axial - by_id[b.candidate_id].axial)
-            assert gap >= cfg.min_grasp_separation - 1e-9
+            assert gap >= cfg.planned_separation - 1e-9
     reach = {(r.vehicle, a.arm): {c.candidate_id: c for c in a.results} for r in reports for a in r.arms}
     arm_reach = {(r.vehicle, a.arm): a for r in reports for a in r.arms}
     body: dict[str, CapsuleArray] = {r.vehicle: CapsuleArray.of(r.hull) for r in reports}
@@ -231,7 +231,10 @@ def test_no_pair_far_enough_apart():
     best = float(np.abs(s0[:, None] - s1[None, :]).max())
     assert best < 2.5
     why = _only(solve(cands, reports, cfg))
-    assert f"no pair of reachable grasps of alpha/bravo and beta/bravo is >= 2.50 m apart: best {best:.2f} m" in why
+    assert (
+        "no pair of reachable grasps of alpha/bravo and beta/bravo is >= 2.53 m apart "
+        f"(min_grasp_separation 2.50 m + margin 0.03 m): best {best:.2f} m"
+    ) in why
 
 
 def test_clearance_best_achievable_is_reported():
@@ -384,3 +387,17 @@ def test_cli_assigns_from_files(default_scene, tmp_path, capsys):
     args = parser.parse_args([str(tmp_path / "bad.json"), str(DEFAULT_VEHICLES_FILE)])
     assert cli.run(args) == 2
     assert "not UTF-8 JSON" in capsys.readouterr().err
+
+
+def test_the_plan_keeps_its_separation_margin_beyond_the_minimum() -> None:
+    # A campaign plan chose two grasps exactly min_grasp_separation apart; the fit's error and the arms' IK
+    # residual then left them 0.994 m apart on the true pipe. The plan keeps separation_margin beyond it.
+    cands, reports = make_instance(7, 120, length=2.4, spacing=1.5)
+    cfg = AssignmentConfig(min_grasp_separation=1.6)  # binds: the ideal supports of 2.4 m are 1.33 m apart
+    assert cfg.separation_margin > 0
+    plan = solve(cands, reports, cfg)
+    check_plan(cands, reports, cfg, plan)
+    table = cands.arrays()
+    axial = {int(c): table.at(i).axial for i, c in enumerate(table.ids)}
+    a, b = plan.arms
+    assert abs(axial[a.candidate_id] - axial[b.candidate_id]) >= 1.6 + cfg.separation_margin - 1e-9

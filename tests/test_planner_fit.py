@@ -312,3 +312,20 @@ def test_the_refusal_says_whether_the_cylinder_lowered_or_raised_the_cost():
     kind, note = classify(p, slightly, rng, band, sigma, 0.6, None, 1.0, 0.9)
     assert kind == ShapeKind.PLANE
     assert "lowers the cost by" in note and "not worth" in note, note
+
+
+def test_the_planner_keeps_both_halves_that_perception_joins_across_a_gap() -> None:
+    # Two vehicles see the two ends of a 3.4 m pipe; a 0.9 m stretch in the middle is unseen. Perception joins
+    # pieces across up to merge_gap; the planner must not split them again (a campaign mission failed so).
+    from services.perception.config import PerceptionConfig
+
+    merge_gap = PerceptionConfig().shape.merge_gap
+    assert CONFIG.extent_gap >= merge_gap
+    gap = 0.9 * merge_gap
+    truth = half_visible_pipe(0.04, 3.4, n_points=20000, noise_sigma=0.002, outlier_share=0.0, seed=4,
+                              axis_direction=np.array([1.0, 0.0, 0.0]), axis_point=np.zeros(3),
+                              camera=np.array([0.0, 0.0, -1.5]))  # fmt: skip
+    seen = truth.points[np.abs(truth.points[:, 0]) > gap / 2]
+    pipe = fit_pipe(seen, CONFIG)
+    assert pipe.shape == ShapeKind.CYLINDER, pipe.note
+    assert pipe.length > 3.3, f"kept {pipe.length:.2f} m of 3.4 m"

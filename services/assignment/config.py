@@ -45,7 +45,13 @@ class AssignmentConfig(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
     min_grasp_separation: float = Field(
-        default=1.0, ge=0, description="least axial distance between any two chosen grasps [m]"
+        default=1.0, ge=0, description="least axial distance between any two grasps on the real pipe [m]"
+    )
+    separation_margin: float = Field(
+        default=0.03,
+        ge=0,
+        description="planned grasps lie min_grasp_separation plus this apart [m]: room for the fit's axial "
+        "error and each arm's IK residual (max_position_error), so the grasps made are still far enough apart",
     )
     min_clearance: float = Field(
         default=0.3, ge=0, description="least distance between hulls/links of different vehicles [m]"
@@ -78,6 +84,15 @@ class AssignmentConfig(BaseModel):
         default=30, ge=1, description="lazy clearance rounds before all conflict rows are added at once"
     )
 
+    @property
+    def planned_separation(self) -> float:
+        """The least axial distance between two chosen grasps that the plan keeps [m]."""
+        return self.min_grasp_separation + self.separation_margin
+
+    def separation_text(self) -> str:
+        """``min_grasp_separation 1.00 m + margin 0.03 m``, for reasons."""
+        text = f"min_grasp_separation {self.min_grasp_separation:.2f} m"
+        return text + (f" + margin {self.separation_margin:.2f} m" if self.separation_margin else "")
 
 def load_config(path: str | Path) -> AssignmentConfig:
     """Read a TOML or JSON file; settings may sit under ``[assignment]`` (see services/configfile.py)."""

@@ -21,7 +21,7 @@ if TYPE_CHECKING:
 
 def precheck(p: Problem) -> list[str]:
     cfg = p.config
-    d = cfg.min_grasp_separation
+    d = cfg.planned_separation
     if p.k == 0:
         return ["no vehicle reported an arm: nothing to assign"]
     if p.k < cfg.min_arms:
@@ -36,16 +36,16 @@ def precheck(p: Problem) -> list[str]:
     need = (p.k - 1) * d
     if p.k > 1 and p.length < need - TOL:
         if p.k == 2:
-            out.append(f"pipe visible length {p.length:.2f} m is shorter than min_grasp_separation {d:.2f} m")
+            out.append(f"pipe visible length {p.length:.2f} m is shorter than {cfg.separation_text()}")
         else:
             out.append(
-                f"pipe visible length {p.length:.2f} m is shorter than ({p.k} - 1) x min_grasp_separation "
-                f"{d:.2f} m = {need:.2f} m needed for {p.k} arms"
+                f"pipe visible length {p.length:.2f} m is shorter than ({p.k} - 1) x ({cfg.separation_text()}) "
+                f"= {need:.2f} m needed for {p.k} arms"
             )
     elif p.k > 1 and float(np.ptp(p.axial)) < need - TOL:
         out.append(
             f"candidates span only {float(np.ptp(p.axial)):.2f} m along the pipe; {p.k} arms need "
-            f"{need:.2f} m at min_grasp_separation {d:.2f} m"
+            f"{need:.2f} m at {cfg.separation_text()}"
         )
     if p.candidates.pipe.shape != ShapeKind.CYLINDER:
         out.append(f"pipe shape is {p.candidates.pipe.shape.value!r}, not a cylinder: {p.candidates.pipe.note}")
@@ -98,7 +98,7 @@ def why_infeasible(p: Problem, data: MilpData) -> list[str]:
     from services.assignment.milp import solve_milp
 
     cfg = p.config
-    d = cfg.min_grasp_separation
+    d = cfg.planned_separation
     feas = p.feasible
     out = []
     for i in range(p.k):
@@ -107,7 +107,8 @@ def why_infeasible(p: Problem, data: MilpData) -> list[str]:
             best = max(float(sj.max() - si.min()), float(si.max() - sj.min()))
             if best < d - TOL:
                 out.append(
-                    f"no pair of reachable grasps of {p.arms[i].label} and {p.arms[j].label} is >= {d:.2f} m apart: "
+                    f"no pair of reachable grasps of {p.arms[i].label} and {p.arms[j].label} is >= {d:.2f} m apart "
+                    f"({cfg.separation_text()}): "
                     f"best {best:.2f} m"
                 )
     if out:
@@ -116,6 +117,7 @@ def why_infeasible(p: Problem, data: MilpData) -> list[str]:
     if not free.feasible:
         return [
             f"no {p.k} reachable grasps are pairwise >= {d:.2f} m apart along the pipe "
+            f"({cfg.separation_text()}) "
             f"(each pair of arms alone can be; arms {', '.join(a.label for a in p.arms)})"
         ]
     if data.com_between:
@@ -133,7 +135,7 @@ def why_infeasible(p: Problem, data: MilpData) -> list[str]:
 def _clearance_reasons(p: Problem) -> list[str]:
     """Best clearance achievable per vehicle pair over separated feasible grasp pairs of their arms."""
     cfg = p.config
-    d = cfg.min_grasp_separation
+    d = cfg.planned_separation
     feas = p.feasible
     out = []
     nv = len(p.vehicles)

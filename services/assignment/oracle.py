@@ -35,7 +35,7 @@ class _Found(AssignmentError):
 def exhaustive(p: Problem, first: bool = False) -> OracleResult:
     """The best assignment by enumeration; with ``first``, the first feasible one found (feasibility only)."""
     cfg = p.config
-    d = cfg.min_grasp_separation
+    d = cfg.planned_separation
     c_min = cfg.min_clearance - TOL
     nv = len(p.vehicles)
     if p.k == 0 or any(p.hull_hull[v, w] < c_min for v in range(nv) for w in range(v + 1, nv)):

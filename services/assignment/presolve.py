@@ -22,7 +22,7 @@ from services.assignment.problem import TOL, Problem
 
 def upper_bounds(p: Problem, data: MilpData) -> tuple[np.ndarray, np.ndarray | None]:
     """(n,) UB per variable, and for k = 2 the (n0, n1) pair-value table (-inf where a pair is not allowed)."""
-    d = p.config.min_grasp_separation
+    d = p.config.planned_separation
     s = p.axial
     n = data.var_arm.shape[0]
     ub = np.full(n, -np.inf)
@@ -105,7 +105,7 @@ def restricted_lower_bound(p: Problem, data: MilpData, ub: np.ndarray, budget: i
     var = np.stack([tops[i][pick[:, i]] for i in range(k)], axis=1)  # (P, k) variables
     cand = data.var_cand[var]
     ok = np.ones(var.shape[0], dtype=bool)
-    d = p.config.min_grasp_separation
+    d = p.config.planned_separation
     limit = p.config.min_clearance - TOL
     for i in range(k):
         for j in range(i + 1, k):

@@ -119,7 +119,7 @@ def milp_data(problem: Problem, com_between: bool | None = None) -> MilpData:
         axial=problem.axial,
         k=problem.k,
         length=problem.length,
-        separation=cfg.min_grasp_separation,
+        separation=cfg.planned_separation,
         load_weight=cfg.weights.load_sharing,
         com_between=cfg.require_com_between_supports if com_between is None else com_between,
     )
@@ -189,7 +189,7 @@ def margins(problem: Problem, choice: dict[int, int]) -> tuple[Margin, ...]:
         for j in arms[x + 1 :]:
             gap = abs(float(problem.axial[choice[i]] - problem.axial[choice[j]]))
             name = f"separation {problem.arms[i].label}-{problem.arms[j].label}"
-            out.append(Margin(constraint=name, value=gap, limit=cfg.min_grasp_separation))
+            out.append(Margin(constraint=name, value=gap, limit=cfg.planned_separation))
     nv = len(problem.vehicles)
     for v in range(nv):
         for w in range(v + 1, nv):

@@ -137,6 +137,7 @@ class TruthVerdict:
 def truth_feasible(truth: Truth, planner: PlannerConfig, assignment: AssignmentConfig) -> TruthVerdict:
     """Whether the true pipe and the true vehicles admit a plan (exhaustive oracle), and why not."""
     t0 = time.perf_counter()
+    assignment = assignment.model_copy(update={"separation_margin": 0.0})  # the truth has no fit or IK error
     if truth.pipe is None:
         return TruthVerdict(False, "the tank holds no pipe", 0, 0, time.perf_counter() - t0)
     model = true_pipe_model(truth.pipe)
