@@ -19,7 +19,6 @@ from functools import lru_cache
 
 import numpy as np
 from scipy.optimize import minimize
-from scipy.spatial.transform import Rotation
 
 from agents.kinematics import Bravo7Kinematics, wrap_2pi
 
@@ -65,6 +64,46 @@ def pose_errors(T_target: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, np.nda
     return dp, ang
 
 
+def rotvec_batch(R: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) rotation matrices -> (N, 3) rotation vectors (axis x angle, angle in [0, pi]).
+
+    Below 150 deg the vector is the skew part scaled by angle / sin(angle) (well conditioned there); above, the
+    axis comes from the symmetric part, through the unit quaternion with the largest component divided by
+    (Shepperd's choice). The matrices must be orthonormal (products of the chain's rotations are):
+    none of scipy's re-orthonormalisation is needed, which made it the IK loop's costliest call.
+    """
+    R = np.asarray(R, dtype=float)
+    tr = R[:, 0, 0] + R[:, 1, 1] + R[:, 2, 2]
+    skew = np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], axis=1)
+    cos = np.clip(0.5 * (tr - 1.0), -1.0, 1.0)
+    angle = np.arccos(cos)
+    sin = np.sqrt(np.maximum(0.0, 1.0 - cos * cos))
+    scale = np.where(angle < 1e-6, 0.5 + angle * angle / 12.0, 0.5 * angle / np.maximum(sin, 1e-300))
+    out = skew * scale[:, None]
+    wide = np.flatnonzero(cos < np.cos(np.radians(150.0)))
+    if wide.size:
+        out[wide] = _rotvec_wide(R[wide], tr[wide])
+    return out
+
+
+def _rotvec_wide(R: np.ndarray, tr: np.ndarray) -> np.ndarray:
+    """Rotation vectors of large rotations via the quaternion (Shepperd's choice of the largest component)."""
+    diag = np.stack([R[:, 0, 0], R[:, 1, 1], R[:, 2, 2]], axis=1)
+    k = np.argmax(diag, axis=1)
+    rows = np.arange(R.shape[0])
+    i, j, m = k, (k + 1) % 3, (k + 2) % 3
+    t = 1.0 + 2.0 * diag[rows, i] - tr  # 4 q_i^2
+    q = np.empty((R.shape[0], 4))  # x, y, z, w
+    q[rows, i] = t
+    q[rows, j] = R[rows, j, i] + R[rows, i, j]
+    q[rows, m] = R[rows, m, i] + R[rows, i, m]
+    q[:, 3] = R[rows, m, j] - R[rows, j, m]
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    q[q[:, 3] < 0] *= -1.0  # w >= 0: the angle in [0, pi]
+    v = np.linalg.norm(q[:, :3], axis=1)
+    return q[:, :3] * (2.0 * np.arctan2(v, q[:, 3]) / v)[:, None]
+
+
 def align_roll(kin: Bravo7Kinematics, q: np.ndarray, T_target: np.ndarray) -> np.ndarray:
     """(N, 6) seeds -> seeds with the continuous wrist roll turned to match the target's tool x axis (N, 4, 4)."""
     q = np.array(q, dtype=float)
@@ -95,7 +134,7 @@ def dls_batch(
         T, Tt = F[:, 7], T_target[idx]
         e = np.empty((idx.size, 6))
         e[:, :3] = Tt[:, :3, 3] - T[:, :3, 3]
-        e[:, 3:] = Rotation.from_matrix(Tt[:, :3, :3] @ T[:, :3, :3].transpose(0, 2, 1)).as_rotvec()
+        e[:, 3:] = rotvec_batch(Tt[:, :3, :3] @ T[:, :3, :3].transpose(0, 2, 1))
         pos_err[idx] = np.linalg.norm(e[:, :3], axis=1)
         ori_err[idx] = np.linalg.norm(e[:, 3:], axis=1)
         E = 0.5 * np.sum(e * e * w2, axis=1)

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agents.ik import R_FLIP, IKOptions, pose_errors, solve_ik, solve_ik_batch
+from agents.ik import R_FLIP, IKOptions, pose_errors, rotvec_batch, solve_ik, solve_ik_batch
 from agents.kinematics import Bravo7Kinematics
 
 KIN = Bravo7Kinematics()
@@ -112,3 +112,22 @@ def test_continuous_roll_flip_follows_the_seed() -> None:
     assert r.success and r.flipped
     _check([r], T[None])
     assert abs(((r.joints[5] - seed[5]) + np.pi) % (2 * np.pi) - np.pi) < 0.5
+
+
+def test_rotation_vectors_match_scipy_from_zero_to_pi() -> None:
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(3)
+    axes = rng.normal(size=(3000, 3))
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    angles = np.concatenate([
+        rng.uniform(0, np.pi, 1000), rng.uniform(0, 1e-7, 500), np.pi - rng.uniform(0, 1e-7, 500),
+        np.full(500, np.radians(150.0)), np.full(500, np.pi),
+    ])  # fmt: skip
+    want = axes * angles[:, None]
+    got = rotvec_batch(Rotation.from_rotvec(want).as_matrix())
+    # the same rotation (at exactly pi, v and -v are); the same vector wherever it is unique
+    assert np.all((Rotation.from_rotvec(got).inv() * Rotation.from_rotvec(want)).magnitude() < 1e-12)
+    unique = angles < np.pi - 1e-6
+    assert np.allclose(got[unique], want[unique], atol=1e-9)
+    assert np.allclose(rotvec_batch(np.eye(3)[None]), 0.0)
