@@ -25,11 +25,11 @@ vehicles' frames while running the services, and the recordings' replay regressi
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal, get_args
 
 import numpy as np
 
 from agents.scene import SCENARIOS, Label, Scenario, Tank, Water, build_tank
+from agents.sim_names import CAMERA_MODELS, RESOLUTIONS, CameraModel
 from schemas.arrays import PackedPoints
 from schemas.geometry import Pose
 from schemas.messages import CameraCloud, CameraIntrinsics
@@ -40,8 +40,8 @@ INTRINSICS: dict[str, CameraIntrinsics] = {
     "1280x720": CameraIntrinsics(width=1280, height=720, fx=920.0, fy=920.0, cx=639.5, cy=359.5),
 }
 
-CameraModel = Literal["fast", "stereo"]
-CAMERA_MODELS: tuple[str, ...] = get_args(CameraModel)  # "fast": raycast + noise model; "stereo": SGBM
+if tuple(INTRINSICS) != RESOLUTIONS:
+    raise ImportError(f"agents.sim_names.RESOLUTIONS {RESOLUTIONS} does not name the camera's {tuple(INTRINSICS)}")
 
 _AMBIENT, _LAMP, _DAYLIGHT = 0.30, 0.55, 0.25  # shading: ambient + headlamp + downwelling daylight
 

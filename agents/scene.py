@@ -31,6 +31,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from agents.sim_names import SCENARIO_NAMES
 from agents.texture import Texture
 
 if TYPE_CHECKING:
@@ -305,6 +306,8 @@ def _scenarios() -> dict[str, Scenario]:
 
 SCENARIOS: dict[str, Scenario] = _scenarios()
 """Named scenario presets: clean, turbid, marine_snow, occluded, clutter, far, no_pipe."""
+if tuple(SCENARIOS) != SCENARIO_NAMES:
+    raise ImportError(f"agents.sim_names.SCENARIO_NAMES {SCENARIO_NAMES} does not name the scenes {tuple(SCENARIOS)}")
 
 
 def pipe_range(scenario: Scenario) -> float:

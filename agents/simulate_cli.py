@@ -17,19 +17,20 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import numpy as np
+from agents.sim_names import CAMERA_MODELS, RESOLUTIONS, SCENARIO_NAMES
+
+if TYPE_CHECKING:  # the module is loaded for --help too: numpy only when it runs
+    import numpy as np
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from agents.camera import CAMERA_MODELS, INTRINSICS
-    from agents.scene import SCENARIOS
-
     parser.description = "Render one frame of a simulated tank scenario as an organised PCD."
-    parser.add_argument("scenario", choices=sorted(SCENARIOS), help="scenario preset")
+    parser.add_argument("scenario", choices=sorted(SCENARIO_NAMES), help="scenario preset")
     parser.add_argument("--out", type=Path, required=True, metavar="FRAME.pcd", help="output point cloud")
     parser.add_argument("--labels", type=Path, default=None, metavar="LABELS.npy", help="ground-truth labels")
-    parser.add_argument("--resolution", choices=sorted(INTRINSICS), default="640x480")
+    parser.add_argument("--resolution", choices=sorted(RESOLUTIONS), default="640x480")
     parser.add_argument("--seed", type=int, default=0, help="noise seed [0]")
     parser.add_argument(
         "--camera", choices=list(CAMERA_MODELS), default="fast", help="camera model: noise model or stereo [fast]"
@@ -45,6 +46,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def write_pcd(path: Path, xyz: np.ndarray, rgb: np.ndarray, width: int, height: int) -> None:
     """Binary PCD v0.7 with x y z float32 and rgb packed into a float field (the PCL convention)."""
+    import numpy as np
+
     n = xyz.shape[0]
     rec = np.zeros(n, dtype=[("xyz", "<f4", 3), ("rgb", "<u4")])
     rec["xyz"] = xyz
@@ -61,6 +64,8 @@ def write_pcd(path: Path, xyz: np.ndarray, rgb: np.ndarray, width: int, height: 
 
 
 def run(args: argparse.Namespace) -> int:
+    import numpy as np
+
     from agents.camera import render_scenario
     from agents.scene import SCENARIOS, scenario_at_range
 

@@ -40,7 +40,7 @@ from agents import camera as cam
 from agents.scene import SCENARIOS, Scenario, build_tank, camera_pose
 from services.perception.pipeline import perceive_clouds
 from services.planner.config import PlannerConfig
-from services.planner.plan import plan
+from services.planner.planning import plan
 
 PIPE_SCENARIOS = ("clean", "turbid", "marine_snow", "occluded", "clutter")
 

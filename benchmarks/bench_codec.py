@@ -122,7 +122,7 @@ def timed(name: str, fn: Callable[[], object], reps: int) -> None:
 def _service_heap() -> int:
     """Import what the assignment service imports; the number of objects the collector tracks."""
     import services.assignment.service
-    import services.planner.plan  # noqa: F401
+    import services.planner.planning  # noqa: F401
 
     gc.collect()
     return len(gc.get_objects())

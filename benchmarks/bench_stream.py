@@ -54,7 +54,7 @@ def worker(frames_file: Path, steps: int) -> dict[str, object]:
     from services.perception.config import PerceptionConfig
     from services.perception.pipeline import SelectionMemo, perceive_clouds
     from services.planner.config import PlannerConfig
-    from services.planner.plan import plan
+    from services.planner.planning import plan
 
     frames: dict[str, list[bytes]] = pickle.loads(frames_file.read_bytes())
     names = sorted(frames)

@@ -66,7 +66,7 @@ def test_a_stereo_frame_at_one_metre_gives_the_radius_its_silhouette_shows():
     from agents import camera as cam
     from agents.scene import SCENARIOS, build_tank, camera_pose
     from services.perception.pipeline import perceive_clouds
-    from services.planner.plan import plan
+    from services.planner.planning import plan
 
     sc = SCENARIOS["clean"]
     forward = sc.T_world_camera()[:3, 2]

@@ -51,8 +51,8 @@ COMMANDS: dict[str, Command] = {
         _FOUNDATION, "salvage the complete records of a truncated recording", "add_recover_arguments", "run_recover"
     ),
     "schemas": Command(_FOUNDATION, "write the JSON Schema of every message", "add_schemas_arguments", "run_schemas"),
-    "perception": Command("services.perception.service", "run the perception service"),
-    "planner": Command("services.planner.service", "run the planner service"),
+    "perception": Command("services.perception.service_cli", "run the perception service"),
+    "planner": Command("services.planner.service_cli", "run the planner service"),
     "assignment": Command("services.assignment.service_cli", "run the assignment service"),
     "agent": Command("agents.agent_cli", "run a simulated vehicle agent"),
     "viz": Command("services.viz_cli", "live Foxglove WebSocket view of a mission (127.0.0.1)"),

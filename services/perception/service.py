@@ -9,21 +9,19 @@ frame is reported as an error and the next one is processed. Only clouds of the 
 
 from __future__ import annotations
 
-import argparse
 import threading
 import time
-from pathlib import Path
 
 from schemas import topics
 from schemas.messages import CameraCloud, PipeCloud
-from services.perception.config import PerceptionConfig, load_config
+from services.perception.config import PerceptionConfig
 from services.perception.errors import PerceptionError
 from services.perception.pipeline import SelectionMemo, perceive_clouds
+from services.perception.service_cli import DEFAULT_VEHICLES
 from services.runtime import NewestWorker, Service
-from services.settings import BusSettings, add_bus_arguments, settings_from_args
+from services.settings import BusSettings
 
 NAME = "perception"
-DEFAULT_VEHICLES = ("alpha", "beta")  # the default mission's vehicles (agents/default_vehicles.toml)
 
 
 class CloudRefused(PerceptionError):
@@ -118,28 +116,6 @@ def main(settings: BusSettings, config: PerceptionConfig | None = None, fresh_s:
         svc.own(node)  # closed before its publisher: owned later, closed earlier
         node.start()
         svc.run_until_stopped()
-
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--perception-config", type=Path, help="perception config (TOML or JSON)")
-    p.add_argument("--fresh", type=float, default=1.0, help="fuse clouds whose stamps are this close [s]")
-    p.add_argument(
-        "--max-rate", type=float, default=10.0, help="fuse at most this often [Hz]; 0: every cloud (default 10)"
-    )
-    p.add_argument(
-        "--vehicles",
-        nargs="+",
-        metavar="NAME",
-        default=list(DEFAULT_VEHICLES),
-        help="fuse clouds from these vehicles only (default: %(default)s)",
-    )
-    add_bus_arguments(p)
-
-
-def run(args: argparse.Namespace) -> int:
-    config = load_config(args.perception_config) if args.perception_config else PerceptionConfig()
-    main(settings_from_args(args), config, args.fresh, args.max_rate, tuple(args.vehicles))
-    return 0
 
 
 if __name__ == "__main__":

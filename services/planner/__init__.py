@@ -1,14 +1,37 @@
 """The planner: fit a pipe to segmented points and generate 6-DoF grasp candidates on it.
 
 Public core (pure functions, no bus): :func:`fit_pipe`, :func:`generate_candidates`, :func:`plan`, with
-:class:`PlannerConfig`; errors derive from :class:`PlannerError`.
+:class:`PlannerConfig`; errors derive from :class:`PlannerError`. The names load on first use, so that a
+command's ``--help`` does not pull numpy in with the package.
 """
 
-from services.planner.candidates import candidate_set, generate_candidates
-from services.planner.config import PlannerConfig
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
 from services.planner.errors import ConfigError, PlannerError, PointArrayError
-from services.planner.fit import fit_pipe
-from services.planner.plan import plan
+
+if TYPE_CHECKING:
+    from services.planner.candidates import candidate_set, generate_candidates
+    from services.planner.config import PlannerConfig
+    from services.planner.fit import fit_pipe
+    from services.planner.planning import plan
+
+_LAZY = {
+    "candidate_set": "services.planner.candidates",
+    "generate_candidates": "services.planner.candidates",
+    "PlannerConfig": "services.planner.config",
+    "fit_pipe": "services.planner.fit",
+    "plan": "services.planner.planning",
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = [
     "ConfigError",

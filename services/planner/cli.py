@@ -118,7 +118,7 @@ def run(args: argparse.Namespace) -> int:
 
     from services.planner.config import PlannerConfig
     from services.planner.errors import PlannerError
-    from services.planner.plan import plan
+    from services.planner.planning import plan
 
     try:
         config = PlannerConfig.load(args.planner_config) if args.planner_config else PlannerConfig()

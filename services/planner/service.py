@@ -6,15 +6,13 @@ names one candidate set whichever way it left (the vehicles' reach answers and t
 
 from __future__ import annotations
 
-import argparse
 import time
-from pathlib import Path
 
 from schemas import topics
 from schemas.messages import GraspCandidates, PipeCloud, PlanRequest
 from services.planner import PlannerConfig, PlannerError, plan
 from services.runtime import Service
-from services.settings import BusSettings, add_bus_arguments, settings_from_args
+from services.settings import BusSettings
 
 NAME = "planner"
 
@@ -61,27 +59,9 @@ class PlannerNode:
         return self.pub.number(self._plan(request, request.method))
 
 
-def load_planner_config(path: Path | None) -> PlannerConfig:
-    if path is None:
-        return PlannerConfig()
-    from services.planner.config import load_config
-
-    return load_config(path)
-
-
 def main(settings: BusSettings, config: PlannerConfig | None = None) -> None:
     with Service(NAME, settings) as svc:
         node = PlannerNode(svc, config or PlannerConfig())
         svc.subscribe(topics.PIPE.key(svc.prefix), PipeCloud, node.on_pipe, maxlen=1)
         svc.serve(topics.PLAN_QUERY.key(svc.prefix), PlanRequest, node.on_request)
         svc.run_until_stopped()
-
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--planner-config", type=Path, help="planner config (TOML or JSON)")
-    add_bus_arguments(p)
-
-
-def run(args: argparse.Namespace) -> int:
-    main(settings_from_args(args), load_planner_config(args.planner_config))
-    return 0

@@ -38,7 +38,7 @@ from services.assignment.solver import solve
 from services.perception.config import PerceptionConfig
 from services.perception.pipeline import SelectionMemo, perceive_clouds
 from services.planner.config import PlannerConfig
-from services.planner.plan import plan as plan_pipe
+from services.planner.planning import plan as plan_pipe
 
 FRESH_NS = 1_000_000_000  # perception's --fresh default
 CLOUD_GAP_NS = 50_000_000  # the second vehicle's cloud is stamped this much after the first

@@ -1,0 +1,38 @@
+"""``twingrasp perception``: the perception service's flags and its run (the service is ``service.py``).
+
+Kept apart from the service so that ``twingrasp perception --help`` loads neither numpy nor the pipeline.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from services.settings import add_bus_arguments, settings_from_args
+
+DEFAULT_VEHICLES = ("alpha", "beta")  # the default mission's vehicles (agents/default_vehicles.toml)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--perception-config", type=Path, help="perception config (TOML or JSON)")
+    p.add_argument("--fresh", type=float, default=1.0, help="fuse clouds whose stamps are this close [s]")
+    p.add_argument(
+        "--max-rate", type=float, default=10.0, help="fuse at most this often [Hz]; 0: every cloud (default 10)"
+    )
+    p.add_argument(
+        "--vehicles",
+        nargs="+",
+        metavar="NAME",
+        default=list(DEFAULT_VEHICLES),
+        help="fuse clouds from these vehicles only (default: %(default)s)",
+    )
+    add_bus_arguments(p)
+
+
+def run(args: argparse.Namespace) -> int:
+    from services.perception.config import PerceptionConfig, load_config
+    from services.perception.service import main
+
+    config = load_config(args.perception_config) if args.perception_config else PerceptionConfig()
+    main(settings_from_args(args), config, args.fresh, args.max_rate, tuple(args.vehicles))
+    return 0
