@@ -25,6 +25,14 @@ def _ignore_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
+def _ignores_sigint(pid: int) -> bool:
+    """Whether SIGINT is in the process's ignored set (/proc/PID/status SigIgn)."""
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("SigIgn:"):
+            return bool(int(line.split()[1], 16) & (1 << (signal.SIGINT - 1)))
+    raise AssertionError(f"/proc/{pid}/status has no SigIgn line")
+
+
 def test_a_router_started_with_sigint_ignored_stops_on_an_early_sigint() -> None:
     port = free_port()
     popen = subprocess.Popen(
@@ -35,13 +43,15 @@ def test_a_router_started_with_sigint_ignored_stops_on_an_early_sigint() -> None
         stderr=subprocess.PIPE,
     )
     try:
-        time.sleep(0.3)  # the command has started, its service is not up yet
+        deadline = time.monotonic() + 30.0
+        while _ignores_sigint(popen.pid) and popen.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.002)  # until the command's main() has taken SIGINT back; its service is not up yet
         popen.send_signal(signal.SIGINT)
         try:
             code = popen.wait(10.0)
         except subprocess.TimeoutExpired:
             pytest.fail("the router ignored a SIGINT sent while it was starting")
-        assert code in (0, 130), code
+        assert code in (0, 130, -signal.SIGINT), code  # stopped, cleanly or by the signal itself
     finally:
         if popen.poll() is None:
             popen.kill()
