@@ -9,6 +9,7 @@ until it was killed.
 from __future__ import annotations
 
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -45,7 +46,9 @@ def test_a_router_started_with_sigint_ignored_stops_on_an_early_sigint() -> None
     try:
         deadline = time.monotonic() + 30.0
         while _ignores_sigint(popen.pid) and popen.poll() is None and time.monotonic() < deadline:
-            time.sleep(0.002)  # until the command's main() has taken SIGINT back; its service is not up yet
+            time.sleep(0.002)  # until the command has taken SIGINT back
+        with socket.socket() as probe:  # ... before its service is up (a service takes it back once up)
+            assert probe.connect_ex(("127.0.0.1", port)) != 0, "SIGINT was ignored until the router was up"
         popen.send_signal(signal.SIGINT)
         try:
             code = popen.wait(10.0)
