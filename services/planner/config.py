@@ -58,6 +58,18 @@ class PlannerConfig(BaseModel):
         "plus 2 mm, the depth profile is not trusted and the axis is fitted again with the silhouette's radius; "
         "None: no check",
     )
+    expect_radius: tuple[float, float] = Field(
+        default=(0.022, 0.05),
+        description="radius the object is expected to have, min and max [m] (perception's prior; the configured "
+        "pipe): a strip whose depth cannot show its curvature is a cylinder only when its silhouette is this "
+        "wide, within radius_tolerance",
+    )
+    expect_length: tuple[float, float] = Field(
+        default=(0.3, 6.0), description="visible length the object is expected to have, min and max [m]"
+    )
+    radius_tolerance: float = Field(
+        default=0.15, ge=0, description="a silhouette radius may miss expect_radius by this share of it"
+    )
     normal_threshold_deg: float = Field(
         default=35.0,
         gt=0,

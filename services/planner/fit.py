@@ -43,6 +43,7 @@ from services.planner.noise import (
     refine_along_rays,
 )
 from services.planner.silhouette import silhouette
+from services.planner.strip import strip_evidence
 
 Method = Literal["fit", "pca"]
 _DEGENERATE = 1e-4  # [m] spread below which a direction of the cloud counts as absent
@@ -347,6 +348,44 @@ def _silhouette_check(
     return new, noise, note
 
 
+_ELONGATION = 4.0  # a strip promoted to a pipe is at least this many of its silhouette's diameters long
+
+
+def _pipe_by_outline(
+    p: np.ndarray, o: np.ndarray, noise: NoiseModel, config: PlannerConfig, axis: np.ndarray | None
+) -> tuple[Cylinder | None, str]:
+    """A strip of (M, 3) points seen from ``o`` (M, 3) that the depth calls a plane, judged by what depth noise
+    does not enter (:mod:`.strip`): when its ranges curve away from the cameras across the lines of sight, or
+    their noise at the object's scale cannot show whether they do, and its silhouette is as wide as the
+    expected radius and it is elongated, it is the pipe: the cylinder of the silhouette's radius fitted along
+    the rays; ``axis``: the depth fit's axis direction (None: the strip's own). Returns (that cylinder or
+    None, what was found)."""
+    ev = strip_evidence(p, o, axis)
+    if ev is None:
+        return None, ""
+    r0, r1 = config.expect_radius
+    tol = config.radius_tolerance
+    why = []
+    if ev.profile == "flat":
+        why.append("its depth shows a flat strip")
+    if not r0 * (1 - tol) <= ev.radius <= r1 * (1 + tol):
+        why.append(f"its silhouette radius is outside the expected {1000 * r0:.0f}-{1000 * r1:.0f} mm")
+    shortest = max(config.expect_length[0], 2 * _ELONGATION * ev.radius)
+    if ev.length < shortest:
+        why.append(f"{ev.length:.2f} m long < {shortest:.2f} m")
+    text = ev.text()
+    if why or not config.min_radius <= ev.radius <= config.max_radius:
+        return None, f"{text}: not a pipe by its outline ({', '.join(why) or 'radius out of range'})"
+    view = np.mean(p - o, axis=0)
+    view -= (view @ ev.direction) * ev.direction
+    away = view / max(float(np.linalg.norm(view)), 1e-12)
+    start = Cylinder(ev.centre + ev.radius * away, ev.direction, ev.radius)  # the strip is its near side
+    new, res = refine_along_rays(p, o, start, noise, fixed_radius=True)
+    if _strays(new, start, config) or res.size < 30:
+        return None, f"{text}: the cylinder of its silhouette does not fit along the rays"
+    return new, text
+
+
 def fit_detailed(
     points: np.ndarray, config: PlannerConfig, method: Method = "fit", origins: np.ndarray | None = None
 ) -> tuple[PipeModel, FitDetail | None]:
@@ -414,6 +453,15 @@ def fit_detailed(
             config.box_plane_share, rays,
         )  # fmt: skip
         note = radius_note if kind == ShapeKind.CYLINDER else note
+        if kind == ShapeKind.PLANE and o_pool is not None:
+            sub = slice(0, config.refine_points)
+            axis = None if shape_cyl is None else shape_cyl.d
+            outline, why = _pipe_by_outline(pool[sub], o_pool[sub], shape_noise, config, axis)
+            if outline is not None:
+                cyl, kind, rayed = outline, ShapeKind.CYLINDER, True
+                note = f"a pipe by its outline, where depth alone says plane: {why}; the depth's verdict: {note}"
+            elif why:
+                note = f"{note}; {why}"
     if cyl is None:
         cyl = Cylinder(centroid, vecs[:, 0], float(radial_distance(sample, centroid, vecs[:, 0]).mean()))
     along, e = cyl.coordinates(p)

@@ -1,0 +1,161 @@
+"""A strip that the depth calls a plane: is it a pipe whose curvature the depth cannot show?
+
+A pipe seen from outside curves away from its camera across the line of sight: along each ray the range to a
+cylinder of radius r grows towards its silhouette's edges, and a quadratic in the lateral coordinate s fitted to
+the ranges of points spread evenly over [-r, r] has the coefficient ``0.736 / r`` (45 pi / 192 / r). A plane
+strip has none. Whether the data can show it is a matter of the noise at the scale of the object, not per
+point: a stereo matcher's errors are correlated over its matching window and its smoothing paths (a pipe's
+whole relief is half a pixel of disparity at 2 m with a 12 cm baseline, and the matcher pulls it towards the
+whole pixel), so the pipe's relief may come out flattened or erased while every point is "within the noise".
+
+So the range residuals about the strip's best plane are fitted, in cells along the strip's main axis (each
+``cell_radii`` x the silhouette radius long, longer than any matching window), with a + b s + c s^2 per cell,
+and the cells' spread of c measures the noise of the curvature on the data's own scale. Three answers:
+
+- ``curved``: the mean c is positive beyond 3 standard errors: the strip curves away from its cameras like a
+  convex surface does (perhaps less than its silhouette says, as a matcher's flattened relief does);
+- ``flat``: a cylinder of the silhouette's radius would have shown c beyond 3 standard errors above what the
+  data show: the strip is flat, whatever its outline;
+- ``unresolved``: the curvature's noise is as large as a cylinder of that width would show: the depth cannot
+  tell a pipe from a plane strip, and only the outline against the priors can.
+
+The outline (:mod:`.silhouette`: the width across the lines of sight, which depth noise does not enter) and the
+length along the axis are then weighed against the priors by the caller (:func:`services.planner.fit`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from services.planner.silhouette import silhouette
+
+Profile = Literal["curved", "flat", "unresolved"]
+_QUADRATIC = 45.0 * np.pi / 192.0  # c x r of -sqrt(r^2 - s^2) fitted with a + c s^2 over uniform s in [-r, r]
+_CELL_POINTS = 8  # points a cell needs for its quadratic
+_MIN_CELLS = 4
+_SIGNIFICANT = 3.0  # standard errors
+
+
+@dataclass(frozen=True)
+class StripEvidence:
+    """What a plane-like strip's points show across and along their lines of sight."""
+
+    radius: float  # [m] the silhouette's radius (half the width across the lines of sight)
+    length: float  # [m] extent along the main axis (1st-99th percentile)
+    curvature: float  # [1/m] mean quadratic coefficient of the range residuals across the lines of sight
+    error: float  # [1/m] its standard error over the cells
+    expected: float  # [1/m] what a cylinder of ``radius`` shows
+    cells: int
+    direction: np.ndarray  # (3,) the main axis
+    centre: np.ndarray  # (3,) the points' centroid
+
+    @property
+    def profile(self) -> Profile:
+        if _SIGNIFICANT * self.error >= self.expected:
+            return "unresolved"
+        if self.curvature > _SIGNIFICANT * self.error:
+            return "curved"
+        return "flat"
+
+    def text(self) -> str:
+        return (
+            f"across the lines of sight its ranges curve by {self.curvature:+.1f} +- {self.error:.1f} /m over "
+            f"{self.cells} cells where a cylinder of its silhouette's radius {1000 * self.radius:.1f} mm shows "
+            f"{self.expected:.1f} /m ({self.profile}); {self.length:.2f} m long"
+        )
+
+
+def _main_axis(p: np.ndarray, o: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(centre, main axis) of (M, 3) points seen from ``o`` (M, 3): the axis across the mean line of sight
+    by PCA of the points projected along it (range noise does not enter), its slope in range by a trimmed
+    line fit (wrong matches metres off would turn a plain PCA towards the rays)."""
+    view = np.mean(p - o, axis=0)
+    view /= max(float(np.linalg.norm(view)), 1e-12)
+    centre = np.median(p, axis=0)
+    q = p - centre
+    depth = q @ view
+    flat = q - np.outer(depth, view)
+    _, vecs = np.linalg.eigh(flat.T @ flat)
+    a = vecs[:, 2]
+    t = flat @ a
+    use = np.ones(p.shape[0], bool)
+    slope = 0.0
+    for _ in range(3):
+        A = np.column_stack([np.ones(int(use.sum())), t[use]])
+        sol, *_ = np.linalg.lstsq(A, depth[use], rcond=None)
+        slope = float(sol[1])
+        res = np.abs(depth - sol[0] - slope * t)
+        keep = res < 3.0 * 1.4826 * max(float(np.median(res)), 1e-6)
+        if keep.sum() < 10:
+            break
+        use = keep
+    d = a + slope * view
+    return centre, d / np.linalg.norm(d)
+
+
+def _quadratic(s: np.ndarray, e: np.ndarray) -> float:
+    """c of e = a + b s + c s^2, fitted again without the residuals beyond 3 robust sigmas."""
+    A = np.column_stack([np.ones(s.size), s, s * s])
+    use = np.ones(s.size, bool)
+    sol = np.zeros(3)
+    for _ in range(2):
+        sol, *_ = np.linalg.lstsq(A[use], e[use], rcond=None)
+        res = np.abs(e - A @ sol)
+        keep = res < 3.0 * 1.4826 * max(float(np.median(res)), 1e-6)
+        if keep.sum() < _CELL_POINTS:
+            break
+        use = keep
+    return float(sol[2])
+
+
+def strip_evidence(
+    p: np.ndarray, o: np.ndarray, d: np.ndarray | None = None, cell_radii: float = 4.0
+) -> StripEvidence | None:
+    """The curvature evidence of (M, 3) points seen from ray origins ``o`` (M, 3) about the main axis ``d``
+    (None: the points' own); None when they show no silhouette (a camera in a bore, too few points) or fill
+    fewer than four cells."""
+    centre, main = _main_axis(p, o)
+    d = main if d is None else d / np.linalg.norm(d)
+    q = p - centre
+    sil = silhouette(centre, d, 0.0, p, o)
+    if sil is None or sil.radius <= 0:
+        return None
+    r = sil.radius
+    v = p - o
+    t_ray = np.linalg.norm(v, axis=1)
+    u = v / np.maximum(t_ray, 1e-12)[:, None]
+    w = np.cross(d, v)
+    lateral = np.einsum("ij,ij->i", q, w) / np.maximum(np.linalg.norm(w, axis=1), 1e-12)
+    along = q @ d
+    lo, hi = np.percentile(along, [1, 99])
+    views, which = np.unique(np.round(o, 3), axis=0, return_inverse=True)
+    which = which.reshape(-1)
+    cell = np.floor((along - lo) / (cell_radii * r)).astype(np.int64)
+    coefficients = []
+    for k in range(views.shape[0]):
+        mine = which == k
+        # the reference: the plane through the axis that faces this camera; each ray's range beyond it
+        normal = u[mine].mean(axis=0)
+        normal -= (normal @ d) * d
+        normal /= max(float(np.linalg.norm(normal)), 1e-12)
+        cos = u @ normal
+        ok = mine & (np.abs(cos) > 0.25)
+        e = np.where(ok, (q @ normal) / np.where(ok, cos, 1.0), np.nan)
+        for j in np.unique(cell[mine]):
+            m = ok & (cell == j)
+            if m.sum() < _CELL_POINTS:
+                continue
+            s = lateral[m] - lateral[m].mean()
+            if np.ptp(s) < r:  # the cell does not span most of the strip's width
+                continue
+            coefficients.append(_quadratic(s, e[m]))
+    if len(coefficients) < _MIN_CELLS:
+        return None
+    c = np.asarray(coefficients)
+    return StripEvidence(
+        radius=r, length=float(hi - lo), curvature=float(c.mean()), error=float(c.std(ddof=1) / np.sqrt(c.size)),
+        expected=_QUADRATIC / r, cells=int(c.size), direction=d, centre=centre,
+    )  # fmt: skip
