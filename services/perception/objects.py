@@ -70,6 +70,9 @@ def fit_config(cfg: PerceptionConfig) -> PlannerConfig:
         max_radius=r1 * (1 + tol) * 1.1,
         min_inlier_ratio=cfg.shape.min_inlier_ratio,
         silhouette_tolerance=None,
+        expect_radius=cfg.prior.radius,
+        expect_length=cfg.prior.length,
+        radius_tolerance=tol,
     )
 
 

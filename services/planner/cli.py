@@ -137,7 +137,8 @@ def run(args: argparse.Namespace) -> int:
         pcfg = load_config(args.perception_config) if args.perception_config else PerceptionConfig()
         scan, pcfg = read_input(args, pcfg)
         xyz, rgb = scan.xyz, scan.rgb
-        if args.segment:
+        if args.segment:  # the object's priors (--expect-radius/--expect-length, perception config) hold for the fit
+            config = config.model_copy(update={"expect_radius": pcfg.prior.radius, "expect_length": pcfg.prior.length})
             from services.perception.pipeline import segment
 
             seg = segment(xyz, rgb, pcfg, sensor_frame=scan.sensor_frame)
