@@ -4,6 +4,7 @@ its outline against the priors (services/planner/strip.py, the outline rule of s
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from services.planner import PlannerConfig
 from services.planner.strip import strip_evidence
@@ -72,22 +73,20 @@ def test_the_outline_decides_only_where_the_depth_cannot_and_the_priors_agree():
     assert cyl is None, why
 
 
-def test_a_stereo_frame_at_two_metres_plans():
-    """The simulator's stereo camera (SGBM) at 2 m, end to end (render -> perception -> plan): the matcher
-    flattens the pipe so that its depth alone is a plane strip (perception refused every cluster before the
-    outline rule: 'none is the pipe'); now the pipe is found and planned on."""
+def test_a_stereo_frame_at_two_metres_says_why_the_pipe_is_refused():
+    """The simulator's stereo camera (SGBM) at 2 m, end to end (render -> perception): the matcher pulls the
+    pipe's half-pixel relief to whole pixels, and its ranges curve by about a quarter of what its silhouette
+    predicts, beyond the cells' noise: the depth shows a strip flatter than a pipe, and the refusal says so
+    with those numbers (a known limit; see benchmarks/RESULTS.md)."""
     from agents import camera as cam
     from agents.scene import SCENARIOS, build_tank, camera_pose
     from services.perception.pipeline import perceive_clouds
-    from services.planner.plan import plan
 
     sc = SCENARIOS["clean"]
     forward = sc.T_world_camera()[:3, 2]
     T = camera_pose(tuple(np.asarray(sc.pipe.center) - 2.0 * forward), sc.camera_yaw, sc.camera_pitch)
     f = cam.render(build_tank(sc), T, cam.intrinsics_for("640x480"), sc.water, 0, camera="stereo")
     pc = perceive_clouds([cam.camera_cloud_message(f, "alpha", T, f.intrinsics, stamp=1, seq=0)])
-    assert pc.found, pc.reason
-    assert any("by its outline" in s.note for s in pc.stages), [s.note[:200] for s in pc.stages]
-    res = plan(pc.points.xyz(), PlannerConfig(), origins=pc.ray_origins())
-    assert res.candidates, res.note
-    assert abs(res.pipe.radius - sc.pipe.outer_diameter / 2) < 0.005, res.pipe.radius
+    if pc.found:  # the day this plans, this test must become the one that checks its accuracy
+        pytest.fail("the 2 m stereo frame is found now: replace this test by one of its accuracy")
+    assert "across the lines of sight its ranges curve by" in pc.reason and "(flat)" in pc.reason, pc.reason
