@@ -453,13 +453,13 @@ def fit_detailed(
             config.box_plane_share, rays,
         )  # fmt: skip
         note = radius_note if kind == ShapeKind.CYLINDER else note
-        if kind == ShapeKind.PLANE and o_pool is not None:
+        if kind in (ShapeKind.PLANE, ShapeKind.UNKNOWN) and o_pool is not None:
             sub = slice(0, config.refine_points)
             axis = None if shape_cyl is None else shape_cyl.d
             outline, why = _pipe_by_outline(pool[sub], o_pool[sub], shape_noise, config, axis)
             if outline is not None:
                 cyl, kind, rayed = outline, ShapeKind.CYLINDER, True
-                note = f"a pipe by its outline, where depth alone says plane: {why}; the depth's verdict: {note}"
+                note = f"a pipe by its outline, where depth alone cannot say so: {why}; the depth's verdict: {note}"
             elif why:
                 note = f"{note}; {why}"
     if cyl is None:
