@@ -4,7 +4,6 @@ its outline against the priors (services/planner/strip.py, the outline rule of s
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
 from services.planner import PlannerConfig
 from services.planner.strip import strip_evidence
@@ -73,20 +72,26 @@ def test_the_outline_decides_only_where_the_depth_cannot_and_the_priors_agree():
     assert cyl is None, why
 
 
-def test_a_stereo_frame_at_two_metres_says_why_the_pipe_is_refused():
-    """The simulator's stereo camera (SGBM) at 2 m, end to end (render -> perception): the matcher pulls the
-    pipe's half-pixel relief to whole pixels, and its ranges curve by about a quarter of what its silhouette
-    predicts, beyond the cells' noise: the depth shows a strip flatter than a pipe, and the refusal says so
-    with those numbers (a known limit; see benchmarks/RESULTS.md)."""
+def test_a_stereo_frame_at_two_metres_plans_by_its_outline():
+    """The simulator's stereo camera (SGBM) at 2 m, end to end (render -> perception -> plan): the matcher pulls
+    the pipe's half-pixel relief towards whole pixels, so that its depth alone is a plane strip (before the
+    outline rule perception refused every cluster: 'none is the pipe'); its ranges still curve away from the
+    camera beyond the cells' noise (+4.9 +- 1.6 /m, where its silhouette predicts 17 /m: a convex strip, close
+    to the 3-sigma line), its outline is the pipe's, and it is planned on."""
     from agents import camera as cam
     from agents.scene import SCENARIOS, build_tank, camera_pose
     from services.perception.pipeline import perceive_clouds
+    from services.planner.plan import plan
 
     sc = SCENARIOS["clean"]
     forward = sc.T_world_camera()[:3, 2]
     T = camera_pose(tuple(np.asarray(sc.pipe.center) - 2.0 * forward), sc.camera_yaw, sc.camera_pitch)
     f = cam.render(build_tank(sc), T, cam.intrinsics_for("640x480"), sc.water, 0, camera="stereo")
     pc = perceive_clouds([cam.camera_cloud_message(f, "alpha", T, f.intrinsics, stamp=1, seq=0)])
-    if pc.found:  # the day this plans, this test must become the one that checks its accuracy
-        pytest.fail("the 2 m stereo frame is found now: replace this test by one of its accuracy")
-    assert "across the lines of sight its ranges curve by" in pc.reason and "(flat)" in pc.reason, pc.reason
+    assert pc.found, pc.reason
+    res = plan(pc.points.xyz(), PlannerConfig(), origins=pc.ray_origins())
+    assert res.candidates, res.note
+    p = res.pipe
+    assert abs(p.radius - sc.pipe.outer_diameter / 2) < 0.005, 1000 * p.radius
+    d = np.asarray(sc.pipe.axis) / np.linalg.norm(sc.pipe.axis)
+    assert abs(float(p.axis_direction.to_numpy() @ d)) > np.cos(np.radians(0.5))

@@ -30,14 +30,22 @@ class Silhouette:
     offset: float  # [m] mean lateral coordinate from the given axis, pooled: ~0 for a whole silhouette
 
 
+def camera_views(o: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The distinct ray origins of (N, 3) ``o`` to the millimetre, (V, 3), and which of them each row is, (N,)
+    (one camera, the usual case, without sorting the rows)."""
+    if o.shape[0] and bool((o == o[0]).all()):
+        return np.round(o[:1], 3), np.zeros(o.shape[0], dtype=np.int64)
+    views, which = np.unique(np.round(o, 3), axis=0, return_inverse=True)
+    return views, which.reshape(-1)
+
+
 def silhouette(c: np.ndarray, d: np.ndarray, r: float, p: np.ndarray, o: np.ndarray) -> Silhouette | None:
     """What (N, 3) points ``p`` seen from ray origins ``o`` (N, 3) show across their lines of sight about the
     axis (c, d) of a cylinder of radius about ``r``; None when no camera sees at least 30 points from outside it
     (a camera in a bore sees no silhouette)."""
     if p.shape[0] < _MIN_POINTS:
         return None
-    views, which = np.unique(np.round(o, 3), axis=0, return_inverse=True)
-    which = which.reshape(-1)
+    views, which = camera_views(o)
     w = np.cross(d, p - o)
     norm = np.linalg.norm(w, axis=1)
     lateral = np.einsum("ij,ij->i", p - c, w) / np.maximum(norm, 1e-12)

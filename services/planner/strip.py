@@ -30,7 +30,7 @@ from typing import Literal
 
 import numpy as np
 
-from services.planner.silhouette import silhouette
+from services.planner.silhouette import camera_views, silhouette
 
 Profile = Literal["curved", "flat", "unresolved"]
 _QUADRATIC = 45.0 * np.pi / 192.0  # c x r of -sqrt(r^2 - s^2) fitted with a + c s^2 over uniform s in [-r, r]
@@ -96,19 +96,38 @@ def _main_axis(p: np.ndarray, o: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return centre, d / np.linalg.norm(d)
 
 
-def _quadratic(s: np.ndarray, e: np.ndarray) -> float:
-    """c of e = a + b s + c s^2, fitted again without the residuals beyond 3 robust sigmas."""
-    A = np.column_stack([np.ones(s.size), s, s * s])
+def _quadratics(cell: np.ndarray, s: np.ndarray, e: np.ndarray, min_span: float) -> np.ndarray:
+    """c of e = a + b s + c s^2 in every cell (labels ``cell`` (K,) >= 0 of (K,) lateral coordinates ``s`` and
+    range residuals ``e``), fitted again without the residuals beyond 3 robust sigmas (their median over all
+    cells); only cells of at least _CELL_POINTS points whose s spans ``min_span``. All cells at once: the
+    sums of their normal equations by bincount, one batched 3 x 3 solve."""
+    n_cells = int(cell.max()) + 1 if cell.size else 0
+    if n_cells == 0:
+        return np.zeros(0)
+    count = np.bincount(cell, minlength=n_cells).astype(float)
+    s = s - (np.bincount(cell, weights=s, minlength=n_cells) / np.maximum(count, 1))[cell]  # centred per cell
+    lo = np.full(n_cells, np.inf)
+    hi = np.full(n_cells, -np.inf)
+    np.minimum.at(lo, cell, s)
+    np.maximum.at(hi, cell, s)
     use = np.ones(s.size, bool)
-    sol = np.zeros(3)
+    sol = np.zeros((n_cells, 3))
+    good = np.zeros(n_cells, bool)
     for _ in range(2):
-        sol, *_ = np.linalg.lstsq(A[use], e[use], rcond=None)
-        res = np.abs(e - A @ sol)
-        keep = res < 3.0 * 1.4826 * max(float(np.median(res)), 1e-6)
-        if keep.sum() < _CELL_POINTS:
+        powers = [np.bincount(cell[use], weights=s[use] ** k, minlength=n_cells) for k in range(5)]
+        rhs = [np.bincount(cell[use], weights=e[use] * s[use] ** k, minlength=n_cells) for k in range(3)]
+        M = np.stack([np.stack([powers[i + j] for j in range(3)], axis=-1) for i in range(3)], axis=-2)
+        b = np.stack(rhs, axis=-1)
+        good = (powers[0] >= _CELL_POINTS) & (hi - lo >= min_span) & (np.abs(np.linalg.det(M)) > 1e-30)
+        if not good.any():
+            return np.zeros(0)
+        sol[good] = np.linalg.solve(M[good], b[good][..., None])[..., 0]
+        res = np.abs(e - (sol[cell, 0] + sol[cell, 1] * s + sol[cell, 2] * s * s))
+        keep = res < 3.0 * 1.4826 * max(float(np.median(res[good[cell]])), 1e-6)
+        if np.bincount(cell[keep], minlength=n_cells)[good].min() < _CELL_POINTS:
             break
         use = keep
-    return float(sol[2])
+    return sol[good, 2]
 
 
 def strip_evidence(
@@ -131,8 +150,7 @@ def strip_evidence(
     lateral = np.einsum("ij,ij->i", q, w) / np.maximum(np.linalg.norm(w, axis=1), 1e-12)
     along = q @ d
     lo, hi = np.percentile(along, [1, 99])
-    views, which = np.unique(np.round(o, 3), axis=0, return_inverse=True)
-    which = which.reshape(-1)
+    views, which = camera_views(o)
     cell = np.floor((along - lo) / (cell_radii * r)).astype(np.int64)
     coefficients = []
     for k in range(views.shape[0]):
@@ -142,19 +160,13 @@ def strip_evidence(
         normal -= (normal @ d) * d
         normal /= max(float(np.linalg.norm(normal)), 1e-12)
         cos = u @ normal
-        ok = mine & (np.abs(cos) > 0.25)
-        e = np.where(ok, (q @ normal) / np.where(ok, cos, 1.0), np.nan)
-        for j in np.unique(cell[mine]):
-            m = ok & (cell == j)
-            if m.sum() < _CELL_POINTS:
-                continue
-            s = lateral[m] - lateral[m].mean()
-            if np.ptp(s) < r:  # the cell does not span most of the strip's width
-                continue
-            coefficients.append(_quadratic(s, e[m]))
-    if len(coefficients) < _MIN_CELLS:
+        ok = mine & (np.abs(cos) > 0.25) & (cell >= 0)  # cell < 0: beyond the 1st percentile along the axis
+        e = (q[ok] @ normal) / cos[ok]
+        # a cell must span most of the strip's width (r of its 2 r)
+        coefficients.append(_quadratics(cell[ok], lateral[ok], e, r))
+    c = np.concatenate(coefficients) if coefficients else np.zeros(0)
+    if c.size < _MIN_CELLS:
         return None
-    c = np.asarray(coefficients)
     return StripEvidence(
         radius=r, length=float(hi - lo), curvature=float(c.mean()), error=float(c.std(ddof=1) / np.sqrt(c.size)),
         expected=_QUADRATIC / r, cells=int(c.size), direction=d, centre=centre,
