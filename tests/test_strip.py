@@ -81,7 +81,7 @@ def test_a_stereo_frame_at_two_metres_plans_by_its_outline():
     from agents import camera as cam
     from agents.scene import SCENARIOS, build_tank, camera_pose
     from services.perception.pipeline import perceive_clouds
-    from services.planner.plan import plan
+    from services.planner.planning import plan
 
     sc = SCENARIOS["clean"]
     forward = sc.T_world_camera()[:3, 2]
