@@ -1,10 +1,12 @@
-"""Packed point arrays in Foxglove's PointCloud layout, carried as standard-alphabet base64.
+"""Packed point arrays in Foxglove's PointCloud layout: the records' bytes, standard-alphabet base64 in JSON.
 
 A record of ``point_stride`` bytes per point; each field names its byte offset and numeric type
-(the numbering of ``foxglove.NumericType``). All values are little-endian. pydantic's own base64 type uses the
-URL-safe alphabet, so the data here is a plain string in the standard one, encoded and decoded with pybase64
-(the same alphabet and strictness as :mod:`base64`, about 7x faster on a 6.6 MB camera cloud; see
-benchmarks/RESULTS.md). A model decodes its data once and keeps the read-only records.
+(the numbering of ``foxglove.NumericType``). All values are little-endian. In Python ``data`` holds the raw
+record bytes (``bytes``, or a read-only ``memoryview`` of a received payload: the packed wire format hands the
+array over without a copy, see :mod:`schemas.codec`). In JSON it is a string of standard base64: pydantic's own
+base64 type uses the URL-safe alphabet, so the data is encoded and decoded here with pybase64 (the same alphabet
+and strictness as :mod:`base64`, about 7x faster on a 6.6 MB camera cloud; see benchmarks/RESULTS.md). A model
+views its bytes as numpy records once and keeps the read-only view.
 """
 
 from __future__ import annotations
@@ -12,10 +14,20 @@ from __future__ import annotations
 import binascii
 from enum import IntEnum
 from functools import lru_cache
+from typing import Annotated
 
 import numpy as np
 import pybase64
-from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    PlainSerializer,
+    PlainValidator,
+    PrivateAttr,
+    WithJsonSchema,
+    model_validator,
+)
 
 from schemas.ints import U63
 
@@ -88,14 +100,46 @@ def _layout_dtype(layout: tuple[tuple[str, int, int], ...], stride: int) -> np.d
     )
 
 
+def _record_bytes(value: object) -> bytes | memoryview:
+    """Raw record bytes from base64 text (JSON, or a caller holding text) or from a bytes-like object."""
+    if isinstance(value, str):
+        if len(value) % 4:
+            raise ValueError(f"array data is not base64: length {len(value)} is not a multiple of 4")
+        try:
+            return pybase64.b64decode(value, validate=True)
+        except (binascii.Error, ValueError) as exc:
+            raise ValueError(f"array data is not standard base64: {exc}") from None
+    if isinstance(value, bytes):
+        return value
+    if isinstance(value, memoryview) and value.c_contiguous:  # kept, not copied: its owner must not change it
+        view = value.cast("B") if value.format != "B" or value.ndim != 1 else value
+        return view.toreadonly()
+    if isinstance(value, (bytearray, memoryview)):
+        return bytes(value)
+    raise ValueError(f"array data must be bytes or standard base64 text, not {type(value).__name__}")
+
+
+def _base64_text(data: bytes | memoryview) -> str:
+    return pybase64.b64encode_as_string(data)
+
+
+RecordBytes = Annotated[
+    bytes | memoryview,
+    PlainValidator(_record_bytes),
+    PlainSerializer(_base64_text, return_type=str),
+    WithJsonSchema({"type": "string", "contentEncoding": "base64"}),
+]
+"""Raw little-endian records in Python; standard base64 text in JSON (and in ``model_dump``)."""
+
+
 class PackedPoints(BaseModel):
-    """Points as little-endian packed records, base64 (standard alphabet) in ``data``."""
+    """Points as little-endian packed records: raw bytes in ``data``, standard base64 in JSON."""
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
     point_stride: U63 = Field(gt=0, description="bytes per point record [bytes]")
     fields: tuple[PackedField, ...] = Field(description="layout of one record")
-    data: str = Field(description="standard base64 of count * point_stride bytes")
+    data: RecordBytes = Field(repr=False, description="count * point_stride bytes of records; standard base64 in JSON")
     _decoded: _DecodeCache = PrivateAttr(default_factory=_DecodeCache)
 
     @model_validator(mode="after")
@@ -104,25 +148,28 @@ class PackedPoints(BaseModel):
             end = f.offset + np.dtype(_DTYPES[f.type]).itemsize
             if end > self.point_stride:
                 raise ValueError(f"field {f.name!r} ends at byte {end}, past point_stride {self.point_stride}")
-        n_b64 = len(self.data)
-        if n_b64 % 4:
-            raise ValueError(f"array data is not base64: length {n_b64} is not a multiple of 4")
-        nbytes = n_b64 // 4 * 3 - self.data[-2:].count("=") if n_b64 else 0
+        nbytes = len(self.data)
         if nbytes % self.point_stride:
             raise ValueError(f"array data holds {nbytes} bytes, not a multiple of point_stride {self.point_stride}")
         return self
 
     @property
     def count(self) -> int:
-        n = len(self.data)
-        nbytes = n // 4 * 3 - self.data[-2:].count("=") if n else 0
-        return nbytes // self.point_stride
+        return len(self.data) // self.point_stride
+
+    @property
+    def nbytes(self) -> int:
+        return len(self.data)
+
+    def base64(self) -> str:
+        """The records as standard base64 text (what JSON carries; Foxglove's PointCloud ``data``)."""
+        return _base64_text(self.data)
 
     def field_names(self) -> tuple[str, ...]:
         return tuple(f.name for f in self.fields)
 
     def to_records(self) -> np.ndarray:
-        """A structured numpy array, one record per point (a read-only view of the decoded bytes, decoded once)."""
+        """A structured numpy array, one record per point (a read-only view of ``data``, made once)."""
         cache = self._decoded
         if (
             cache.records is not None
@@ -130,11 +177,8 @@ class PackedPoints(BaseModel):
             and cache.source[1:] == (self.fields, self.point_stride)
         ):
             return cache.records
-        try:
-            raw = pybase64.b64decode(self.data, validate=True)
-        except (binascii.Error, ValueError) as exc:
-            raise ValueError(f"array data is not standard base64: {exc}") from exc
-        records = np.frombuffer(raw, dtype=_record_dtype(self.fields, self.point_stride))
+        records = np.frombuffer(self.data, dtype=_record_dtype(self.fields, self.point_stride))
+        records.flags.writeable = False
         cache.records, cache.source = records, (self.data, self.fields, self.point_stride)
         return records
 
@@ -183,8 +227,7 @@ class PackedPoints(BaseModel):
                 raise ValueError(f"field {name!r} has dtype {dt}, which packed points cannot carry")
             fields.append(PackedField(name=name, offset=offset, type=kind))
         le = records.astype(records.dtype.newbyteorder("<"), copy=False)
-        data = pybase64.b64encode(np.ascontiguousarray(le).tobytes()).decode("ascii")
-        return cls(point_stride=records.dtype.itemsize, fields=tuple(fields), data=data)
+        return cls(point_stride=records.dtype.itemsize, fields=tuple(fields), data=np.ascontiguousarray(le).tobytes())
 
     @classmethod
     def from_xyz_rgb(cls, xyz: np.ndarray, rgb: np.ndarray | None = None) -> PackedPoints:
@@ -214,4 +257,4 @@ class PackedPoints(BaseModel):
                 PackedField(name="blue", offset=14, type=NumericType.UINT8),
                 PackedField(name="alpha", offset=15, type=NumericType.UINT8),
             ]
-        return cls(point_stride=stride, fields=tuple(fields), data=pybase64.b64encode(buf).decode("ascii"))
+        return cls(point_stride=stride, fields=tuple(fields), data=buf)

@@ -20,6 +20,7 @@ from schemas.geometry import Capsule, Pose, Vector3, matrices_of
 from schemas.ints import I64, U63
 
 SCHEMA_VERSION = 1
+WireFormat = Literal["json", "packed"]
 
 Stamp = Annotated[U63, Field(description="time of the data, integer nanoseconds since the Unix epoch")]
 Seq = Annotated[U63, Field(description="per-publisher message counter, starting at 0")]
@@ -32,6 +33,7 @@ class Message(BaseModel):
 
     SCHEMA: ClassVar[str]
     VERSION: ClassVar[int] = SCHEMA_VERSION
+    WIRE: ClassVar[WireFormat] = "json"  # how publishers send it; readers take both (schemas.codec)
 
     schema_version: I64 = Field(default=SCHEMA_VERSION, description="version of this message's schema")
     stamp: Stamp = 0
@@ -69,7 +71,11 @@ class CameraIntrinsics(BaseModel):
 
 
 class CameraCloud(Message):
-    """An organised xyz+rgb cloud from a vehicle's stereo camera, row-major, missing points NaN."""
+    """An organised xyz+rgb cloud from a vehicle's stereo camera, row-major, missing points NaN.
+
+    Travels packed on the bus (the JSON header, then the records' 4.9 MB raw at 640x480: schemas.packed)."""
+
+    WIRE: ClassVar[WireFormat] = "packed"
 
     vehicle: str = Field(description="name of the vehicle that carries the camera")
     frame_id: str = Field(description="frame of the points, the camera's optical frame, e.g. 'alpha/camera'")

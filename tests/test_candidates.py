@@ -168,7 +168,7 @@ def test_decoding_builds_no_object_per_candidate():
 
 def test_an_empty_set_keeps_its_layout():
     empty = PackedCandidates.empty()
-    assert len(empty) == 0 and not empty and empty.data == ""
+    assert len(empty) == 0 and not empty and empty.data == b""
     assert [f.name for f in empty.fields] == list(CANDIDATE_DTYPE.names or ())
     back = PackedCandidates.model_validate_json(empty.model_dump_json())
     assert back == empty and len(back.arrays()) == 0 and back.arrays().grasp_xyz.shape == (0, 3)

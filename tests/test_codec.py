@@ -287,8 +287,9 @@ def test_every_message_type_is_covered_by_a_strategy():
 def test_packed_points_round_trip_and_use_the_standard_alphabet(p):
     q = PackedPoints.from_xyz_rgb(p.xyz(), p.rgb())
     assert np.array_equal(q.xyz(), p.xyz(), equal_nan=True)
-    assert "-" not in p.data and "_" not in p.data  # the URL-safe alphabet would use these
-    assert base64.b64decode(p.data, validate=True) == base64.b64decode(q.data)
+    text = json.loads(p.model_dump_json())["data"]
+    assert text == p.base64() and "-" not in text and "_" not in text  # the URL-safe alphabet would use these
+    assert base64.b64decode(text, validate=True) == bytes(p.data) == bytes(q.data)
 
 
 @settings(max_examples=60, deadline=None)
