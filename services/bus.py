@@ -145,7 +145,7 @@ class Publisher(Generic[M]):
     def __init__(self, session: zenoh.Session, key: str, model: type[M], *, droppable: bool = False) -> None:
         self.key = key
         self.model = model
-        self.encoding = codec.encoding_of(model)
+        self.encoding = codec.wire_encoding_of(model)  # packed for the camera clouds, else JSON
         # BLOCK by default: a message that cannot be sent now waits instead of being silently dropped
         # (measured through a router, DROP lost up to 23% of 4 MB messages). Only views may opt out.
         cc = zenoh.CongestionControl.DROP if droppable else zenoh.CongestionControl.BLOCK
@@ -170,7 +170,7 @@ class Publisher(Generic[M]):
         with self._lock:
             return self._numbered(message)
 
-    def put(self, message: M, *, encode: Callable[[M], bytes] = codec.encode) -> M:
+    def put(self, message: M, *, encode: Callable[[M], bytes] = codec.encode_wire) -> M:
         """Number ``message`` and send it (``encode``: a faster encoder giving the same bytes); what was sent."""
         self._check(message)
         with self._lock:
@@ -183,7 +183,7 @@ class Publisher(Generic[M]):
         """Send ``message`` with the seq it has: a relay of another stream's message (its source numbered it)."""
         self._check(message)
         with self._lock:
-            self._pub.put(codec.encode(message))
+            self._pub.put(codec.encode_wire(message))
             self.sent += 1
 
     def put_raw(self, payload: bytes, encoding: str | None = None) -> None:
@@ -249,7 +249,7 @@ class Subscription:
             self._handler(key, sample)
             return
         try:
-            message = codec.decode(sample.payload, self._model or sample.encoding)
+            message = codec.decode(sample.payload, self._model or sample.encoding, encoding=sample.encoding)
         except codec.DecodeError as exc:
             self._reject(sample, exc)
             return
@@ -296,14 +296,14 @@ class Queryable(Generic[M]):
                 payload = query.payload
                 if payload is None:
                     raise codec.ValidationFailed(f"{self.key}: the request has no payload")
-                request = codec.decode(payload.to_bytes(), self._request_model)
+                request = codec.decode(payload.to_bytes(), self._request_model, encoding=str(query.encoding))
                 reply = self._handler(request)
             except Exception as exc:  # every failure becomes an error reply; the queryable keeps serving
                 if self._on_error is not None:
                     self._on_error(self.key, exc)
                 query.reply_err(f"{type(exc).__name__}: {exc}".encode(), encoding="text/plain")
                 return
-            query.reply(self.key, codec.encode(reply), encoding=codec.encoding_of(reply))
+            query.reply(self.key, codec.encode_wire(reply), encoding=codec.wire_encoding_of(reply))
             self.answered += 1
 
     def close(self) -> None:
@@ -318,8 +318,8 @@ def _replies(
     """Send ``message`` as a query; yield (decoded reply, "") or (None, why) for each reply as it comes."""
     replies = session.get(
         key_expr,
-        payload=codec.encode(message),
-        encoding=codec.encoding_of(message),
+        payload=codec.encode_wire(message),
+        encoding=codec.wire_encoding_of(message),
         timeout=timeout,
         congestion_control=zenoh.CongestionControl.BLOCK,
         **get,
@@ -327,7 +327,7 @@ def _replies(
     for reply in replies:
         if reply.ok is not None:
             try:
-                yield codec.decode(reply.ok.payload.to_bytes(), reply_model), ""
+                yield codec.decode(reply.ok.payload.to_bytes(), reply_model, encoding=str(reply.ok.encoding)), ""
             except codec.DecodeError as exc:
                 yield None, f"{reply.ok.key_expr}: {exc}"
         elif reply.err is not None:
@@ -377,8 +377,8 @@ def ask_each(
 ) -> list[Answer[M]]:
     """Send ``message`` to each key in turn without waiting, then collect every reply of each (all of them: a
     second replier on one key shows as a second answer) until each query is done or ``timeout`` ran out."""
-    payload = codec.encode(message)
-    encoding = codec.encoding_of(message)
+    payload = codec.encode_wire(message)
+    encoding = codec.wire_encoding_of(message)
     pending = [
         (
             key,
@@ -399,7 +399,8 @@ def ask_each(
             if reply.ok is not None:
                 where = str(reply.ok.key_expr)
                 try:
-                    out.append(Answer(key, where, codec.decode(reply.ok.payload.to_bytes(), reply_model)))
+                    got = codec.decode(reply.ok.payload.to_bytes(), reply_model, encoding=str(reply.ok.encoding))
+                    out.append(Answer(key, where, got))
                 except codec.DecodeError as exc:
                     out.append(Answer(key, where, None, f"{where}: {exc}"))
             elif reply.err is not None:

@@ -179,7 +179,7 @@ def info(path: Path) -> dict[str, Any]:
 
 def _unsupported(encoding: str) -> str:
     """Why this build cannot decode a channel's messages (a schema version it does not speak), or ''."""
-    if not encoding.startswith(codec.ENCODING_PREFIX + ";"):
+    if not codec.is_twingrasp(encoding):
         return ""
     try:
         codec.model_for(encoding)

@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from ros2_peer import decode_independently, pointcloud2
 
-from services.ros2 import convert, pointcloud, rostypes
+from services.ros2 import convert, fastpath, pointcloud, rostypes
 from services.ros2.errors import BadPointCloud
 
 
@@ -140,12 +140,10 @@ def test_the_word_fast_paths_give_what_the_general_paths_give(n, seed, with_inf)
     assert fastpath.camera_words(PackedPoints.from_xyz_rgb(xyz)) is None
 
 
-def test_the_spliced_json_is_the_codecs_byte_for_byte():
-    from schemas import codec
-    from services.ros2 import fastpath
-
-    c = camera_cloud(5, width=16, height=8)
-    assert fastpath.message_json(c) == codec.encode(c)
-    odd = c.model_copy(update={"frame_id": 'cam "data":"" x'})  # a quote in a string is escaped: still one key
-    assert fastpath.message_json(odd) == codec.encode(odd)
-    assert codec.decode(fastpath.message_json(odd), type(c)) == odd
+def test_a_standard_cloud_becomes_twingrasp_points_without_a_copy_of_the_words():
+    xyz = np.arange(12, dtype=np.float32).reshape(4, 3)
+    rgb = np.arange(12, dtype=np.uint8).reshape(4, 3)
+    msg = _through_cdr(pointcloud2(xyz, rgb, width=4, height=1, frame_id="f", stamp_ns=0))
+    back = fastpath.packed_points(msg)
+    assert isinstance(back.data, memoryview) and back.data.readonly
+    assert np.array_equal(back.xyz32(), xyz) and np.array_equal(back.rgb(), rgb)

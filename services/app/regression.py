@@ -82,7 +82,8 @@ def run_regression(args: argparse.Namespace) -> int:
         messages = list(read_messages(path))
         if not any(m.schema == "CameraCloud" and not m.rejected for m in messages):
             raise RecordingError(f"{path} holds no camera clouds to replay")
-        codec.decode(next(m.data for m in messages if m.schema == "CameraCloud" and not m.rejected), CameraCloud)
+        first = next(m for m in messages if m.schema == "CameraCloud" and not m.rejected)
+        codec.decode(first.data, CameraCloud, encoding=first.zenoh_encoding)
     except (RecordingError, codec.DecodeError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
@@ -111,7 +112,8 @@ def _run(
     """The harness itself (see the module docstring); the services' logs go to ``workdir``."""
     mission = meta.get("mission", "clean")
     prefix = args.prefix
-    clouds = [codec.decode(m.data, CameraCloud) for m in messages if m.schema == "CameraCloud" and not m.rejected]
+    clouds = [codec.decode(m.data, CameraCloud, encoding=m.zenoh_encoding)
+              for m in messages if m.schema == "CameraCloud" and not m.rejected]  # fmt: skip
     recorded = [codec.decode(m.data, GraspAssignment) for m in messages if m.schema == "GraspAssignment"]
     if args.max_clouds:
         clouds = clouds[-args.max_clouds :]

@@ -103,7 +103,7 @@ class CameraImport:
             svc.count("ros_rejected")
             svc.report_error(s.key, exc)
             return
-        self.pub.put(cloud, encode=fastpath.message_json)  # == codec.encode(cloud), 10x faster on 640x480
+        self.pub.put(cloud)  # packed: the records' bytes as they are
         svc.count("imported")
         svc.gauge("import_superseded", sum(c.worker.superseded for c in self.bridge.imports))
 
@@ -194,7 +194,7 @@ class Bridge:
         if names is None or names["vehicle"] in self.translator.skip_cameras:
             return
         try:
-            cloud = codec.decode(sample.payload, CameraCloud)
+            cloud = codec.decode(sample.payload, CameraCloud, encoding=sample.encoding)
         except codec.DecodeError as exc:
             self.svc.reject(sample, exc)
             return

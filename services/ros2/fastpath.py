@@ -10,11 +10,8 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-import pybase64
 
-from schemas import codec
 from schemas.arrays import PackedPoints
-from schemas.messages import Message
 from services.ros2.errors import BadPointCloud
 
 _XYZ = (("x", 0), ("y", 4), ("z", 8))
@@ -74,21 +71,4 @@ def packed_points(cloud: Any) -> PackedPoints:
         words[rows, :3] = np.array([np.nan] * 3, dtype="<f4").view("<u4")
     words[:, 3] = twingrasp_of_pcl_rgb(np.ascontiguousarray(words[:, 3]))
     template = PackedPoints.from_xyz_rgb(np.zeros((0, 3)), np.zeros((0, 3), np.uint8))
-    return PackedPoints(point_stride=16, fields=template.fields,
-                        data=pybase64.b64encode_as_string(words.tobytes()))  # fmt: skip
-
-
-_EMPTY_DATA = b'"data":""'
-
-
-def message_json(message: Message, points_field: str = "points") -> bytes:
-    """``codec.encode(message)``, byte for byte, without pydantic walking the multi-megabyte base64 string: the
-    message is dumped with empty point data and the data spliced in (base64 needs no JSON escaping; a quote
-    inside any string is escaped, so the empty ``"data":""`` can only be the key itself)."""
-    points = getattr(message, points_field)
-    head = codec.encode(message.model_copy(update={points_field: points.model_copy(update={"data": ""})}))
-    at = head.find(_EMPTY_DATA)
-    if at < 0 or head.find(_EMPTY_DATA, at + 1) >= 0:
-        return codec.encode(message)
-    cut = at + len(_EMPTY_DATA) - 1
-    return b"".join((head[:cut], points.data.encode("ascii"), head[cut:]))
+    return PackedPoints(point_stride=16, fields=template.fields, data=words.data)  # words is ours: no copy

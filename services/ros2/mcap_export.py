@@ -113,7 +113,7 @@ def export_recording(src: Path, dst: Path, namespace: str = "/twingrasp") -> Exp
     writer = Ros2McapWriter(dst)
     try:
         for m in mcapfile.read_messages(src):
-            if m.rejected or not m.zenoh_encoding.startswith(codec.ENCODING_PREFIX):
+            if m.rejected or not codec.is_twingrasp(m.zenoh_encoding):
                 report.skipped[m.topic] += 1
                 continue
             try:
