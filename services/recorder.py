@@ -3,6 +3,13 @@
 Log time is the receive time, publish time the message's own stamp. A message that does not decode is still
 written, on a channel of its key flagged ``twingrasp.rejected=true``: nothing received is lost silently.
 
+Payloads are written as they arrived. JSON ones on ``json`` channels (``jsonschema`` schemas: Foxglove reads
+them); packed ones (the camera clouds, schemas.packed) on channels of message encoding ``twingrasp-packed``
+with the same model's JSON Schema, which Foxglove lists but cannot parse: it draws the clouds from the views
+on ``<prefix>/viz/camera/<vehicle>`` instead. Re-encoding them to JSON would cost the recorder ~4 ms and 1.6 MB
+more per 640x480 cloud (benchmarks/RESULTS.md). Each channel's ``zenoh_encoding`` metadata is the encoding of
+its samples, so ``replay`` publishes each payload as it was received.
+
 Memory is bounded (``RecordOptions.memory_budget``, default 512 MiB): samples wait in a ``SampleQueue`` whose
 policy (services/recordqueue.py) sheds the newest camera frame when the budget is reached or the writer is
 ``max_lag`` seconds behind, keeps every other message, and records a marker of each shed frame on a channel of
@@ -46,6 +53,7 @@ log = logging.getLogger(__name__)
 
 COMPRESSIONS = {name: CompressionType[name.upper()] for name in COMPRESSION_NAMES}
 PROFILE = "twingrasp"
+PACKED_ENCODING = "twingrasp-packed"  # MCAP message encoding of packed payloads (schemas.packed)
 REJECTED = "twingrasp.rejected"
 SHED = "twingrasp.shed"
 RECORDER_METADATA = "twingrasp.recorder"
@@ -66,7 +74,7 @@ class RecorderError(TwingraspError):
 @dataclass
 class _Channels:
     schemas: dict[str, int] = field(default_factory=dict)  # schema name -> id
-    channels: dict[tuple[str, str], int] = field(default_factory=dict)  # (key, ''/'rejected'/'shed') -> id
+    channels: dict[tuple[str, str], int] = field(default_factory=dict)  # (key, kind) -> id; kind below
 
 
 class McapSink:
@@ -156,7 +164,9 @@ class McapSink:
             assert self._writer is not None
             self._maybe_split()
             self._encodings.setdefault(sample.key, sample.encoding)
-            channel_id = self._channel(sample.key, model, rejected=error is not None)
+            packed = codec.is_packed(sample.payload, sample.encoding)
+            kind = "rejected" if error is not None else "packed" if packed else ""
+            channel_id = self._channel(sample.key, model, kind, sample.encoding)
             self._add(channel_id, sample.recv_ns, sample.payload, publish, seq)
             if message is not None and self.options.viz and self._viz_due(sample):
                 self._write_viz(sample, message)
@@ -173,7 +183,7 @@ class McapSink:
         with self._lock:
             assert self._writer is not None
             self._maybe_split()
-            channel_id = self._channel(marker.key, None, shed=True)
+            channel_id = self._channel(marker.key, None, "shed", "")
             self._add(channel_id, marker.recv_ns, b"", marker.stamp, marker.seq)
             self._dirty = True
             self.shed[marker.key] = self.shed.get(marker.key, 0) + 1
@@ -196,15 +206,18 @@ class McapSink:
         try:
             if model is None:
                 model = codec.model_for(sample.encoding)
-            return model, codec.decode(sample.payload, model), None
+            return model, codec.decode(sample.payload, model, encoding=sample.encoding), None
         except codec.DecodeError as exc:
             return model, None, exc
 
-    def _channel(self, key: str, model: type[Message] | None, *, rejected: bool = False, shed: bool = False) -> int:
+    def _channel(self, key: str, model: type[Message] | None, kind: str, encoding: str) -> int:
+        """The channel of ``key`` for ``kind``: '' (JSON), 'packed', 'rejected' or 'shed'; ``encoding`` is the
+        Zenoh encoding of the sample that opens it."""
         assert self._writer is not None
-        ident = (key, "rejected" if rejected else "shed" if shed else "")
+        ident = (key, kind)
         if ident in self._ch.channels:
             return self._ch.channels[ident]
+        rejected, shed = kind == "rejected", kind == "shed"
         schema_id = 0
         if model is not None and not (rejected or shed):
             schema_id = self._ch.schemas.get(model.SCHEMA, 0)
@@ -212,14 +225,14 @@ class McapSink:
                 data = json.dumps(codec.json_schema(model)).encode()
                 schema_id = self._writer.register_schema(name=model.SCHEMA, encoding="jsonschema", data=data)
                 self._ch.schemas[model.SCHEMA] = schema_id
-        metadata = {"zenoh_encoding": "" if shed else self._encodings.get(key, "")}
+        metadata = {"zenoh_encoding": "" if shed else encoding if not rejected else self._encodings.get(key, "")}
         if rejected:
             metadata[REJECTED] = "true"
         if shed:
             metadata[SHED] = "true"
         channel_id = self._writer.register_channel(
             topic=key,
-            message_encoding="json" if not (rejected or shed) else "",
+            message_encoding=PACKED_ENCODING if kind == "packed" else "json" if not (rejected or shed) else "",
             schema_id=schema_id,
             metadata=metadata,
         )

@@ -9,6 +9,11 @@
 | GraspCandidates (``planner/candidates``) | ``viz/pipe_model``, ``viz/candidates`` | foxglove.SceneUpdate |
 | GraspAssignment (``assignment/plan``) | ``viz/plan`` | foxglove.SceneUpdate |
 | AgentState (``<vehicle>/state``) | ``viz/vehicles``, ``viz/tf`` | SceneUpdate, FrameTransforms |
+| CameraCloud (``<vehicle>/camera/points``) | ``viz/camera/<vehicle>`` | foxglove.PointCloud |
+
+The camera clouds travel packed (raw records, not JSON), which Foxglove cannot read from a recording; their view
+is the cloud's valid points at every ``CAMERA_VIEW_STEP``-th pixel of every ``CAMERA_VIEW_STEP``-th row, placed
+in ``world`` by the pose of the camera.
 
 Payloads are plain dicts in the field layout of Foxglove's published JSON Schemas (``@foxglove/schemas``);
 ``FOXGLOVE_SCHEMAS`` holds those schemas (descriptions left out) for MCAP ``jsonschema`` schema records and
@@ -25,13 +30,16 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
 import orjson
+import pybase64
 
 from schemas import topics
 from schemas.geometry import Capsule, Pose, Quaternion, Vector3
 from schemas.messages import (
     AgentState,
     AssignmentStatus,
+    CameraCloud,
     GraspAssignment,
     GraspCandidates,
     Health,
@@ -41,7 +49,7 @@ from schemas.messages import (
 )
 from services.viz_schemas import FOXGLOVE_SCHEMAS, FRAME_TRANSFORMS, POINT_CLOUD, SCENE_UPDATE
 
-__all__ = ["FOXGLOVE_SCHEMAS", "VIZ_TOPICS", "VizMessage", "to_foxglove", "viz_topic"]
+__all__ = ["FOXGLOVE_SCHEMAS", "VIZ_TOPICS", "VizMessage", "camera_viz_topic", "to_foxglove", "viz_topic"]
 
 
 VIZ_TOPICS: dict[str, str] = {
@@ -52,7 +60,8 @@ VIZ_TOPICS: dict[str, str] = {
     "vehicles": SCENE_UPDATE,
     "tf": FRAME_TRANSFORMS,
 }
-"""Name under ``<prefix>/viz/`` -> Foxglove schema name."""
+"""Name under ``<prefix>/viz/`` -> Foxglove schema name (and, one per vehicle, ``camera/<vehicle>``)."""
+CAMERA_VIEW_STEP = 2  # the camera view keeps every 2nd pixel of every 2nd row: 76,800 of a 640x480 cloud
 
 DELETE_MATCHING_ID = 0  # foxglove.SceneEntityDeletionType
 DELETE_ALL = 1
@@ -82,6 +91,11 @@ def viz_topic(prefix: str, name: str) -> str:
     return f"{prefix}/viz/{name}"
 
 
+def camera_viz_topic(prefix: str, vehicle: str) -> str:
+    """``<prefix>/viz/camera/<vehicle>``: the view of a vehicle's camera cloud (foxglove.PointCloud)."""
+    return f"{prefix}/viz/camera/{vehicle}"
+
+
 def to_foxglove(key: str, message: Message, prefix: str) -> list[VizMessage]:
     """The Foxglove messages that draw ``message`` (received on ``key``); [] for what is not drawn."""
     entry = _CONVERTERS.get(type(message))
@@ -104,9 +118,29 @@ def _pipe_cloud(msg: PipeCloud, prefix: str) -> list[VizMessage]:
         "pose": _pose(_ORIGIN, _IDENTITY),
         "point_stride": pts.point_stride,
         "fields": [{"name": f.name, "offset": f.offset, "type": int(f.type)} for f in pts.fields],
-        "data": pts.data,  # already standard base64 of little-endian records
+        "data": pts.base64(),  # standard base64 of the little-endian records
     }
     return [VizMessage(viz_topic(prefix, "pipe_cloud"), POINT_CLOUD, payload)]
+
+
+def _camera_cloud(msg: CameraCloud, prefix: str) -> list[VizMessage]:
+    pts, step = msg.points, CAMERA_VIEW_STEP
+    w, h, stride = msg.intrinsics.width, msg.intrinsics.height, pts.point_stride
+    # on the bytes, not the records: numpy's strided and masked copies of structured records are ~5x slower
+    raw = np.frombuffer(pts.data, np.uint8).reshape(h, w, stride)[::step, ::step].reshape(-1, stride)
+    rec = raw.view(pts.to_records().dtype).reshape(-1)
+    if "z" in (rec.dtype.names or ()):
+        raw = raw[np.isfinite(rec["z"])]  # a missing point is NaN in all three coordinates
+    T = msg.T_world_camera
+    payload = {
+        "timestamp": _time(msg.stamp),
+        "frame_id": "world",
+        "pose": _pose(_v(T.position), (T.orientation.x, T.orientation.y, T.orientation.z, T.orientation.w)),
+        "point_stride": pts.point_stride,
+        "fields": [{"name": f.name, "offset": f.offset, "type": int(f.type)} for f in pts.fields],
+        "data": pybase64.b64encode_as_string(np.ascontiguousarray(raw).tobytes()),
+    }
+    return [VizMessage(camera_viz_topic(prefix, msg.vehicle), POINT_CLOUD, payload)]
 
 
 def _candidates(msg: GraspCandidates, prefix: str) -> list[VizMessage]:
@@ -228,6 +262,7 @@ def _vehicles(msg: AgentState, prefix: str) -> list[VizMessage]:
 
 _CONVERTERS: dict[type[Message], tuple[topics.Topic, Callable[[Any, str], list[VizMessage]]]] = {
     PipeCloud: (topics.PIPE, _pipe_cloud),
+    CameraCloud: (topics.CAMERA, _camera_cloud),
     GraspCandidates: (topics.CANDIDATES, _candidates),
     GraspAssignment: (topics.PLAN, _plan),
     AgentState: (topics.STATE, _vehicles),

@@ -319,11 +319,25 @@ def test_vehicle_capsules_and_frames(a: tuple[float, ...], b: tuple[float, ...],
 
 def test_what_is_not_drawn_gives_nothing() -> None:
     cloud = pipe_cloud(np.zeros((2, 3)))
-    assert viz.to_foxglove(topics.CAMERA.key(PREFIX, vehicle="alpha"), camera_cloud(0, 4, 3), PREFIX) == []
     assert viz.to_foxglove(topics.STATUS.key(PREFIX, service="planner"), service_status(0), PREFIX) == []
     assert viz.to_foxglove(topics.PIPE.key("other"), cloud, PREFIX) == []  # another mission
     assert viz.to_foxglove(topics.PLAN_QUERY.key(PREFIX), pipe_candidates(), PREFIX) == []  # a reply, not the topic
     assert len(viz.to_foxglove(topics.PIPE.key(PREFIX), cloud, PREFIX)) == 1
+
+
+def test_a_camera_cloud_is_drawn_in_world_from_every_second_pixel_of_every_second_row() -> None:
+    cam = camera_cloud(3, width=8, height=6, vehicle="beta")
+    (vm,) = viz.to_foxglove(topics.CAMERA.key(PREFIX, vehicle="beta"), cam, PREFIX)
+    assert vm.topic == viz.camera_viz_topic(PREFIX, "beta") == f"{PREFIX}/viz/camera/beta"
+    assert vm.schema_name == "foxglove.PointCloud"
+    VALIDATORS[vm.schema_name].validate(json.loads(vm.encode()))
+    p = vm.payload
+    assert p["frame_id"] == "world" and p["pose"]["position"] == {"x": 1.0, "y": 2.0, "z": 3.0}
+    rec = cam.points.to_records().reshape(6, 8)[::2, ::2].reshape(-1)
+    rec = rec[np.isfinite(rec["z"])]
+    assert base64.b64decode(p["data"]) == rec.tobytes() and p["point_stride"] == 16
+    assert 0 < len(rec) <= 12
+    assert viz.to_foxglove(topics.CAMERA.key("other", vehicle="beta"), cam, PREFIX) == []  # another mission
 
 
 def test_viz_topic_names() -> None:
