@@ -24,7 +24,7 @@ from typing import Any
 
 from schemas import codec, topics
 from schemas.messages import AgentState, GraspAssignment, GraspCandidates, Message, PipeCloud, ServiceStatus
-from services.viz import FOXGLOVE_SCHEMAS, to_foxglove, viz_topic
+from services.viz import FOXGLOVE_SCHEMAS, camera_viz_topic, to_foxglove, viz_topic
 
 NAME = "viz_bridge"  # service name: its status is <prefix>/viz_bridge/status, apart from the viz/** topics
 RAW_TOPICS = (topics.PLAN, topics.STATUS, topics.STATE)  # also forwarded as they are
@@ -167,6 +167,12 @@ def layout_document(prefix: str = topics.DEFAULT_PREFIX, vehicles: tuple[str, ..
                 visible=True, color_mode="rgba-fields", point_size=3.0
             ),
             **{viz_topic(prefix, name): scene for name in ("pipe_model", "candidates", "plan", "vehicles")},
+            **{  # the recorder's views of the (packed) camera clouds; the live view does not draw them
+                camera_viz_topic(prefix, v): fl.BaseRendererPointCloudTopicSettings(
+                    visible=True, color_mode="rgba-fields", point_size=1.5
+                )
+                for v in vehicles
+            },
         },
         transforms={"frame:world": fl.BaseRendererLayerSettingsTransform(visible=True)},
         layers={

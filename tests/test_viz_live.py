@@ -189,6 +189,7 @@ def test_the_layout_shows_every_drawn_viz_topic() -> None:
     three_d = panels["3D!twingrasp"]
     assert three_d["followTf"] == "world"
     drawn = {viz.viz_topic("mission7", n) for n, s in viz.VIZ_TOPICS.items() if s != viz.FRAME_TRANSFORMS}
+    drawn |= {viz.camera_viz_topic("mission7", v) for v in ("alpha", "beta")}  # the recorder's camera views
     assert set(three_d["topics"]) == drawn
     assert all(t["visible"] for t in three_d["topics"].values())
     assert panels["RawMessages!plan"]["topicPath"] == topics.PLAN.key("mission7")
