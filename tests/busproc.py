@@ -49,10 +49,12 @@ def main() -> int:
     p.add_argument("--small", type=int, default=20)
     p.add_argument("--period", type=float, default=0.0, help="seconds between messages")
     p.add_argument("--forever", action="store_true", help="repeat the mix until killed")
+    p.add_argument("--wire", action="store_true", help="each message in its wire format (clouds packed), not JSON")
     args = p.parse_args()
     settings = BusSettings(connect=(args.connect,), prefix=args.prefix)
     mix = [
-        (key, codec.encode(msg), codec.encoding_of(msg))
+        (key, codec.encode_wire(msg), codec.wire_encoding_of(msg)) if args.wire
+        else (key, codec.encode(msg), codec.encoding_of(msg))
         for key, msg in message_mix(args.prefix, args.clouds, args.small)
     ]
     session = bus.open_session(settings)

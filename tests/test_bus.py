@@ -9,7 +9,7 @@ import pytest
 from factories import agent_state, camera_cloud, service_status
 
 from schemas import codec, topics
-from schemas.messages import AgentState, ErrorReport, ServiceState, ServiceStatus
+from schemas.messages import AgentState, CameraCloud, ErrorReport, ServiceState, ServiceStatus
 from services import bus
 from services.errors import RequestFailed, RequestTimeout
 from services.runtime import Service
@@ -267,6 +267,55 @@ def test_a_publisher_numbers_its_stream_even_when_two_threads_share_it(pair, pre
     assert got == list(range(2 * n))  # every number once, and the wire order is the numbering order
     reply = pub.number(agent_state(0))
     assert reply.seq == 2 * n and pub.put(agent_state(0)).seq == 2 * n + 1
+    for e in (pub, sub, alive):
+        e.close()
+    token.undeclare()
+
+
+def test_camera_clouds_travel_packed_and_a_malformed_packed_sample_is_named_and_survived(pair, prefix):
+    """Packed on the wire, the same model on arrival (bit-exact records, a read-only view of the payload); each
+    malformed packed sample reaches on_error with its typed error, old JSON clouds still decode, and the
+    subscription keeps serving."""
+    a, b = pair
+    key = topics.CAMERA.key(prefix, vehicle="alpha")
+    got: list[tuple[str, object]] = []
+    errors: list[codec.DecodeError] = []
+    cond = threading.Condition()
+
+    def on_cloud(_k, m):
+        with cond:
+            got.append(("cloud", m))
+            cond.notify_all()
+
+    def on_error(_s, e):
+        with cond:
+            errors.append(e)
+            cond.notify_all()
+
+    sub = bus.Subscription(b, key, on_cloud, model=CameraCloud, on_error=on_error)
+    token = _ready(b, prefix, "listener")
+    alive = bus.Liveliness(a, prefix)
+    assert alive.wait_for({"listener"}, 10)
+    pub = bus.Publisher(a, key, CameraCloud)
+    assert pub.encoding == codec.packed_encoding_of(CameraCloud)
+    cloud = camera_cloud(3, 32, 24)
+    sent = pub.put(cloud)
+    good = codec.pack(sent)
+    bad_magic = b"\x89TGX" + good[4:]
+    mismatch = good[:8] + (len(good)).to_bytes(8, "little") + good[16:]  # array length is the payload's
+    for payload in (good[:-1], bad_magic, mismatch, codec.encode(sent)):
+        pub.put_raw(payload)  # with the packed encoding: the JSON one is not packed either
+    pub.put_raw(codec.encode(sent), codec.encoding_of(CameraCloud))  # an old JSON cloud, named as such
+    pub.put(cloud)
+    with cond:
+        assert cond.wait_for(lambda: len(got) == 3 and len(errors) == 4, 15), (got, errors)
+    assert [type(e) for e in errors] == [codec.TruncatedPayload, codec.BadMagic, codec.TruncatedPayload,
+                                         codec.BadMagic]  # fmt: skip
+    assert all("CameraCloud" in str(e) for e in errors)
+    first, old, last = (m for _, m in got)
+    assert first == sent and old == sent and last.seq == sent.seq + 1  # type: ignore[attr-defined]
+    assert bytes(first.points.data) == bytes(cloud.points.data)  # type: ignore[attr-defined]
+    assert isinstance(first.points.data, memoryview) and first.points.data.readonly  # type: ignore[attr-defined]
     for e in (pub, sub, alive):
         e.close()
     token.undeclare()

@@ -229,3 +229,20 @@ def test_the_prefix_layout_is_what_the_module_says():
     magic, h, a = struct.unpack_from("<4sIQ", payload)
     assert magic == b"\x89TGP" and a == 12 * 16 and len(payload) == 16 + h + a
     assert PlanRequest.WIRE == "json"  # only the camera clouds are sent packed today
+
+
+def test_an_old_json_recording_still_decodes():
+    """recordings/clean.mcap was written when the clouds travelled as JSON: its clouds decode by their encoding."""
+    from pathlib import Path
+
+    from services import mcapfile
+
+    path = Path(__file__).resolve().parents[1] / "recordings" / "clean.mcap"
+    clouds = [m for m in mcapfile.read_messages(path) if m.schema == "CameraCloud" and not m.rejected]
+    assert clouds and all(m.zenoh_encoding == JSON for m in clouds)
+    first = codec.decode(clouds[0].data, CameraCloud, encoding=clouds[0].zenoh_encoding)
+    assert first.points.count == first.intrinsics.width * first.intrinsics.height
+    assert codec.encode(first) == clouds[0].data  # the JSON this build writes is the JSON it read
+    assert codec.decode(codec.pack(first), CameraCloud) == first
+    (cam,) = {c["message_encoding"] for c in mcapfile.info(path)["channels"] if c["schema"] == "CameraCloud"}
+    assert cam == "json"

@@ -11,6 +11,7 @@ from factories import message_mix
 from procs import Process, start, wait_alive
 
 from schemas import codec
+from schemas.messages import CameraCloud
 from services import bus, mcapfile
 
 pytestmark = [pytest.mark.service]
@@ -192,6 +193,57 @@ def test_record_replay_record_keeps_order_and_timing(tmp_path, router, prefix, s
     for key, ta in times_a.items():
         for da, db in zip(ta, times_b[key], strict=True):
             assert abs(da - db) / 1e9 <= 0.1 * span_a, (key, da / 1e9, db / 1e9)
+
+
+def test_packed_clouds_are_recorded_as_received_replayed_as_received_and_reported(tmp_path, router, prefix, session,
+                                                                                   procs):  # fmt: skip
+    """Camera clouds in their wire format (packed): kept byte for byte on a ``twingrasp-packed`` channel with their
+    own Zenoh encoding, listed by ``info``, decoded from the file into the model they were, re-published as they
+    were by ``replay``, drawn on ``viz/camera/<vehicle>``, and salvaged by ``recover``."""
+    first = tmp_path / "packed.mcap"
+    rec = start(procs, tmp_path, "rec1", ["record", str(first), "--connect", router, "--prefix", prefix])
+    wait_alive(session, prefix, "recorder")
+    pub = _publisher(procs, tmp_path, router, prefix, "--clouds", "2", "--small", "6", "--wire")
+    assert pub.wait(120) == 0, pub.stderr
+    mix = message_mix(prefix, 2, 6)
+    expected = [(k, codec.encode_wire(m)) for k, m in mix]
+    _wait_recorded(session, prefix, len(expected))
+    assert rec.stop() == 0, rec.stderr
+    cam_key = next(k for k, m in mix if isinstance(m, CameraCloud))
+    got = [m for m in mcapfile.read_messages(first) if m.topic in {k for k, _ in expected}]
+    assert _per_key([(m.topic, m.data) for m in got]) == _per_key(expected)
+    clouds = [m for m in got if m.topic == cam_key]
+    assert len(clouds) == 2 and all(m.zenoh_encoding == codec.packed_encoding_of(CameraCloud) for m in clouds)
+    originals = [m for _, m in mix if isinstance(m, CameraCloud)]
+    assert [codec.decode(m.data, CameraCloud, encoding=m.zenoh_encoding) for m in clouds] == originals
+
+    d = mcapfile.info(first)
+    (cam,) = [c for c in d["channels"] if c["topic"] == cam_key]
+    assert (cam["schema"], cam["message_encoding"], cam["messages"]) == ("CameraCloud", "twingrasp-packed", 2)
+    assert not cam["rejected"] and not cam["unsupported"]
+    views = [c for c in d["channels"] if c["topic"] == f"{prefix}/viz/camera/beta"]
+    assert views and views[0]["schema"] == "foxglove.PointCloud" and views[0]["message_encoding"] == "json"
+    assert f"{cam_key}" in mcapfile.format_info(d) and "CameraCloud" in mcapfile.format_info(d)
+
+    second = tmp_path / "again.mcap"
+    rec2 = start(procs, tmp_path, "rec2", ["record", str(second), "--connect", router, "--prefix", prefix,
+                                            "--topics", cam_key])  # fmt: skip
+    wait_alive(session, prefix, "recorder")
+    rp = start(procs, tmp_path, "replay", ["replay", str(first), "--connect", router, "--prefix", prefix,
+                                           "--wait-for", "recorder", "--topics", cam_key])  # fmt: skip
+    assert rp.wait(120) == 0, rp.stderr
+    _wait_recorded(session, prefix, 2)
+    assert rec2.stop() == 0, rec2.stderr
+    again = [m for m in mcapfile.read_messages(second) if m.topic == cam_key]
+    assert [(m.data, m.zenoh_encoding) for m in again] == [(m.data, m.zenoh_encoding) for m in clouds]
+
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(first.read_bytes()[: first.stat().st_size - 100])  # no footer, no summary
+    fixed = tmp_path / "fixed.mcap"
+    report = mcapfile.recover(cut, fixed)
+    assert report.per_topic.get(cam_key) == 2
+    kept = [m for m in mcapfile.read_messages(fixed) if m.topic == cam_key]
+    assert [codec.decode(m.data, m.zenoh_encoding) for m in kept] == originals
 
 
 if __name__ == "__main__":
