@@ -16,6 +16,7 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
+from factories import camera_cloud
 from procs import wait_alive
 
 from schemas import codec, topics
@@ -23,6 +24,7 @@ from schemas.arrays import PackedPoints
 from schemas.messages import (
     AgentState,
     AssignmentStatus,
+    CameraCloud,
     GraspAssignment,
     GraspCandidates,
     PlanRequest,
@@ -141,12 +143,18 @@ def test_malformed_messages_on_every_topic_leave_services_serving(mission: Missi
         topics.PLAN.key(PREFIX): "alpha",
     }
     wrong_schema = codec.encode(PlanRequest(points=PackedPoints.from_xyz_rgb([[0.0, 0.0, 0.0]])))
+    cloud = codec.pack(camera_cloud(1, 8, 6, vehicle="intruder"))
+    packed_bad = [  # the camera clouds travel packed: a cut one and one of the wrong magic, named as packed
+        (cloud[:-5], codec.packed_encoding_of(CameraCloud)),
+        (b"\x89TGX" + cloud[4:], codec.packed_encoding_of(CameraCloud)),
+    ]
     mission.wait(lambda: all(sv in mission.statuses for sv in targets.values()), 30, "a status from every target")
     for key, service in targets.items():
         # garbage with zenoh's default encoding, and a message of another schema with its own encoding: both are
         # refused on arrival, before a keep-newest slot could let the next real message replace them unread
         pub = s.declare_publisher(key)
-        for payload, encoding in ((GARBAGE, None), (wrong_schema, codec.encoding_of(PlanRequest))):
+        bad = [(GARBAGE, None), (wrong_schema, codec.encoding_of(PlanRequest))]
+        for payload, encoding in bad + (packed_bad if service == "perception" else []):
             n = mission.statuses[service].counters.get("rejected", 0)
             pub.put(payload, encoding=encoding)
             mission.wait(
@@ -168,7 +176,7 @@ def test_malformed_messages_on_every_topic_leave_services_serving(mission: Missi
     for n in before:
         st = mission.statuses[n]
         assert st.last_error, n
-        assert any(k in st.last_error for k in ("NotJson", "ValidationFailed", "UnknownSchema"))
+        assert any(k in st.last_error for k in ("NotJson", "ValidationFailed", "UnknownSchema", "BadMagic"))
     # still serving: a fresh plan arrives, and the queryables answer good requests
     t = time.monotonic()
     mission.wait(lambda: _optimal_after(mission, t), 120, "an optimal plan after the malformed messages")
@@ -245,3 +253,6 @@ def test_recording_keeps_every_message_seen_on_the_bus(mission: Mission):
     rejected = [m for m in mcapfile.read_messages(mission.recording) if m.rejected]
     assert sum(1 for m in rejected if m.data == GARBAGE) >= 4  # one per topic, each kept, flagged
     assert len(seen) > 100
+    cams = [c for c in mcapfile.info(mission.recording)["channels"] if c["topic"].endswith("/camera/points")]
+    good = {c["message_encoding"] for c in cams if not (c["rejected"] or c["shed"])}
+    assert good == {"twingrasp-packed"}, cams  # the vehicles' clouds went packed, and were planned from
