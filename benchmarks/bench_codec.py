@@ -1,6 +1,13 @@
-"""Codec benchmark: encode and decode of a 480-candidate GraspCandidates, packed (version 2) vs objects (version 1).
+"""Codec benchmark: the camera clouds' wire formats, and a 480-candidate GraspCandidates, packed vs objects.
 
-    python benchmarks/bench_codec.py [--quick] [--count 480]
+    python benchmarks/bench_codec.py [--quick] [--count 480] [--no-clouds] [--no-candidates] [--hops 30]
+
+Clouds (first): a rendered 640x480 clean-tank CameraCloud and a 20k-point PipeCloud, as JSON with base64 inside
+(the format before) and packed (schemas/packed.py: the JSON header, then the raw records): encode, decode,
+decode + the views perception reads (``xyz32`` and the records); the recorder's choice (write the packed payload
+as it is, or re-encode it to JSON); the camera view the recorder draws; and one hop of each payload from a client
+through a router process to another client (``--hops`` samples of each, alternating), which is the transport part
+of "frame published -> pipe received", with the packed payload also put from a Zenoh shared-memory buffer.
 
 Version 1 held every candidate as a frozen model (a copy of that model is kept below, ``V1GraspCandidates``);
 version 2 packs them as one record per candidate. Both messages carry the same candidates (a synthetic set of
@@ -128,12 +135,141 @@ def _service_heap() -> int:
     return len(gc.get_objects())
 
 
+def clouds(reps: int, hops: int) -> None:
+    """The camera-cloud rows (see the module docstring)."""
+    import tempfile
+
+    from bench_mission import frames, one_hop
+
+    from schemas.arrays import PackedPoints
+    from schemas.messages import CameraCloud, PipeCloud
+    from services.viz import to_foxglove
+
+    cam = frames(1)["alpha"][0].model_copy(update={"stamp": time.time_ns(), "seq": 7})
+    rng = np.random.default_rng(1)
+    xyz = rng.normal([2.0, 0.0, 3.0], 0.05, (20_000, 3))
+    pipe = PipeCloud(stamp=cam.stamp, sources=("alpha",), source_stamps=(cam.stamp,), found=True, stages=(),
+                     points=PackedPoints.from_xyz_rgb(xyz, rng.integers(0, 256, (20_000, 3))))  # fmt: skip
+    for name, msg, cls in (("CameraCloud 640x480", cam, CameraCloud), ("PipeCloud 20k", pipe, PipeCloud)):
+        j, p = codec.encode(msg), codec.pack(msg)
+        assert codec.decode(j, cls) == codec.decode(p, cls) == msg  # the same model from both
+        assert bytes(codec.decode(p, cls).points.data) == bytes(msg.points.data)  # bit-exact
+
+        def read(payload: bytes, cls: type[Message] = cls) -> None:
+            m = codec.decode(payload, cls)
+            m.points.xyz32(), m.points.to_records()  # type: ignore[attr-defined]  # what perception reads
+
+        timed(f"{name}: JSON+base64 encode", lambda msg=msg: codec.encode(msg), reps)
+        timed(f"{name}: packed encode", lambda msg=msg: codec.pack(msg), reps)
+        timed(f"{name}: JSON+base64 decode", lambda j=j, cls=cls: codec.decode(j, cls), reps)
+        timed(f"{name}: packed decode", lambda p=p, cls=cls: codec.decode(p, cls), reps)
+        timed(f"{name}: JSON+base64 decode + xyz32 + records", lambda j=j: read(j), reps)
+        timed(f"{name}: packed decode + xyz32 + records", lambda p=p: read(p), reps)
+        TABLE.value(f"{name}: JSON+base64 size", len(j) / 1e6, "MB")
+        TABLE.value(f"{name}: packed size", len(p) / 1e6, "MB")
+    p = codec.pack(cam)
+    timed("recorder: packed cloud re-encoded to JSON (decode + encode)",
+          lambda: codec.encode(codec.decode(p, CameraCloud)), reps)  # fmt: skip
+    timed("recorder: packed cloud decoded only (kept as received)", lambda: codec.decode(p, CameraCloud), reps)
+    key = f"bench/{cam.vehicle}/camera/points"
+    timed("recorder: camera view (every 2nd pixel and row) + orjson",
+          lambda: [v.encode() for v in to_foxglove(key, codec.decode(p, CameraCloud), "bench")], reps)  # fmt: skip
+    TABLE.value("recorder: camera view size", len(to_foxglove(key, cam, "bench")[0].encode()) / 1e6, "MB")
+    if hops <= 0:
+        return
+    j = codec.encode(cam)
+    by: dict[str, list[float]] = {"JSON+base64": [], "packed": []}
+    with tempfile.TemporaryDirectory() as tmp:
+        for _ in range(3):  # three rounds, alternating, so both see the same machine
+            by["JSON+base64"] += one_hop(Path(tmp), False, j, max(1, hops // 3))
+            by["packed"] += one_hop(Path(tmp), False, p, max(1, hops // 3))
+    for fmt, ts in by.items():
+        TABLE.times(f"CameraCloud 640x480 one router hop, {fmt} payload", np.array(ts) * 1e3, "ms")
+    for fmt, ts in shm_hops(p, hops).items():
+        TABLE.times(f"CameraCloud 640x480 one router hop, packed, {fmt}", np.array(ts) * 1e3, "ms")
+
+
+def shm_hops(payload: bytes, n: int) -> dict[str, list[float]]:
+    """Seconds for ``payload`` through a router process, put as bytes or written into a Zenoh shared-memory buffer
+    (the write included), until the receiver's callback and until it holds the bytes (``to_bytes``), alternating
+    in rounds. An experiment: the product does not use shared memory (benchmarks/RESULTS.md says why)."""
+    import json
+    import tempfile
+    import threading
+
+    import zenoh
+
+    from services.app.process import Process, free_port, wait_port
+
+    port = free_port()
+    out: dict[str, list[float]] = {k: [] for k in ("bytes: arrived", "bytes: + to_bytes", "shm: arrived",
+                                                    "shm: + to_bytes")}  # fmt: skip
+    with tempfile.TemporaryDirectory() as tmp:
+        router = Process(["router", "--listen", f"tcp/127.0.0.1:{port}"], Path(tmp), "shm-router")
+        try:
+            wait_port(port, timeout=90)
+            conf = zenoh.Config()
+            conf.insert_json5("mode", '"client"')
+            conf.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+            conf.insert_json5("scouting/multicast/enabled", "false")
+            conf.insert_json5("transport/shared_memory/enabled", "true")
+            got = threading.Condition()
+            arrived: list[tuple[int, int]] = []
+
+            def on(sample: zenoh.Sample) -> None:
+                t = time.perf_counter_ns()
+                data = sample.payload.to_bytes()
+                assert len(data) == len(payload)
+                with got:
+                    arrived.append((t, time.perf_counter_ns()))
+                    got.notify_all()
+
+            with zenoh.open(conf) as a, zenoh.open(conf) as b:
+                sub = b.declare_subscriber("bench/shm", on)
+                pub = a.declare_publisher("bench/shm", congestion_control=zenoh.CongestionControl.BLOCK)
+                provider = zenoh.shm.ShmProvider.default_backend(zenoh.shm.MemoryLayout(16 * len(payload)))
+                policy = zenoh.shm.BlockOn(zenoh.shm.GarbageCollect())
+                for _ in range(3):
+                    for mode in ("bytes", "shm"):
+                        for i in range(max(1, n // 3) + 1):
+                            with got:
+                                k = len(arrived)
+                            t0 = time.perf_counter_ns()
+                            if mode == "shm":
+                                buf = provider.alloc(zenoh.shm.MemoryLayout(len(payload)), policy)
+                                buf[0 : len(payload)] = payload
+                                pub.put(buf)
+                                del buf
+                            else:
+                                pub.put(payload)
+                            with got:
+                                if not got.wait_for(lambda k=k: len(arrived) > k, 30):
+                                    raise TimeoutError("a frame did not arrive within 30 s")
+                                t1, t2 = arrived[k]
+                            if i:  # the first one also sets up the route
+                                out[f"{mode}: arrived"].append((t1 - t0) / 1e9)
+                                out[f"{mode}: + to_bytes"].append((t2 - t0) / 1e9)
+                pub.undeclare()
+                sub.undeclare()
+        finally:
+            router.stop()
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer repetitions")
     parser.add_argument("--count", type=int, default=480, help="candidates per message")
+    parser.add_argument("--no-clouds", action="store_true", help="leave out the camera-cloud rows")
+    parser.add_argument("--no-candidates", action="store_true", help="leave out the candidate rows")
+    parser.add_argument("--hops", type=int, default=30, help="router hops of each cloud payload (0: none)")
     args = parser.parse_args()
     reps = 30 if args.quick else 300
+    if not args.no_clouds:
+        clouds(max(10, reps // 10), 4 if args.quick else args.hops)
+    if args.no_candidates:
+        TABLE.print()
+        return
 
     from services.testing.assignment_instances import make_candidates, make_report
 

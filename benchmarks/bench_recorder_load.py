@@ -1,11 +1,13 @@
 """The recorder under a two-vehicle camera load, then kill -9: memory, backlog, shed frames, and what a kill loses.
 
-    python benchmarks/bench_recorder_load.py [--quick] [--rates 10 15] [--seconds 60] [--budget 512M]
+    python benchmarks/bench_recorder_load.py [--quick] [--rates 10 15] [--seconds 60] [--budget 512M] \
+        [--wire packed json]
 
 Real processes on one router: `twingrasp record` (default options: no compression, Foxglove views at 5 Hz per
 key, 512 MiB budget) and two publisher processes (this script with `--publish VEHICLE`), each publishing
-pre-rendered 640x480 clean-tank clouds (6.6 MB of JSON each) at the rate, with a fresh stamp and seq in every
-frame. This process samples the recorder's RSS (/proc) and its 1 Hz status (backlog, queued bytes, lag, shed).
+pre-rendered 640x480 clean-tank clouds at the rate, with a fresh stamp and seq in every frame, in each wire
+format of ``--wire`` in turn: packed (4.9 MB each, what the vehicles send) or JSON (6.6 MB, the format
+before). This process samples the recorder's RSS (/proc) and its 1 Hz status (backlog, queued bytes, lag, shed).
 At the end of each run, with both publishers still going, the recorder is killed with SIGKILL; the file is
 recovered with `twingrasp recover`, and every frame published before the kill is looked up in it: recorded,
 shed (its marker on the `twingrasp.shed` channel), or lost. The loss window is the time from the oldest lost
@@ -40,7 +42,7 @@ SEQ0 = 10**9
 # ---------------------------------------------------------------------------------------------- publisher
 
 
-def publish(vehicle: str, endpoint: str, rate: float, seconds: float, log: Path) -> None:
+def publish(vehicle: str, endpoint: str, rate: float, seconds: float, log: Path, wire: str = "packed") -> None:
     """Render, connect, say "ready", read the start time (epoch seconds) from stdin, publish for ``seconds``."""
     from bench_mission import frames
 
@@ -52,12 +54,14 @@ def publish(vehicle: str, endpoint: str, rate: float, seconds: float, log: Path)
     clouds = frames(2)[vehicle]
     templates = []
     for c in clouds:
-        raw = codec.encode(c.model_copy(update={"stamp": STAMP0, "seq": SEQ0}))
+        template = c.model_copy(update={"stamp": STAMP0, "seq": SEQ0})
+        raw = codec.pack(template) if wire == "packed" else codec.encode(template)  # both: a JSON header first
         i = raw.index(b'"stamp":%d' % STAMP0) + len(b'"stamp":')
         j = raw.index(b'"seq":%d' % SEQ0) + len(b'"seq":')
         templates.append((raw, i, j))
     session = bus.open_session(BusSettings(connect=(endpoint,), prefix=PREFIX))
     pub = bus.Publisher(session, topics.CAMERA.key(PREFIX, vehicle=vehicle), CameraCloud)
+    encoding = codec.packed_encoding_of(CameraCloud) if wire == "packed" else codec.encoding_of(CameraCloud)
     sent: list[tuple[int, int]] = []  # (seq, stamp)
     print("ready", flush=True)
     start_at = float(sys.stdin.readline())
@@ -70,7 +74,7 @@ def publish(vehicle: str, endpoint: str, rate: float, seconds: float, log: Path)
             raw, i, j = templates[k % len(templates)]
             stamp, seq = time.time_ns(), SEQ0 + k
             payload = b"".join((raw[:i], b"%d" % stamp, raw[i + 19 : j], b"%d" % seq, raw[j + 10 :]))
-            pub.put_raw(payload)
+            pub.put_raw(payload, encoding)
             sent.append((seq, stamp))
             k += 1
     finally:
@@ -101,7 +105,7 @@ def _cpu_s(pid: int) -> float:
         return float("nan")
 
 
-def run(rate: float, seconds: float, budget: str, tmp: Path) -> dict[str, float]:
+def run(rate: float, seconds: float, budget: str, tmp: Path, wire: str = "packed") -> dict[str, float]:
     from procs import Process, free_port, wait_alive, wait_port
 
     from schemas import topics
@@ -131,7 +135,7 @@ def run(rate: float, seconds: float, budget: str, tmp: Path) -> dict[str, float]
         wait_alive(session, PREFIX, "recorder", timeout=60)
         for v in ("alpha", "beta"):
             cmd = [sys.executable, __file__, "--publish", v, "--endpoint", endpoint, "--rate", str(rate)]
-            cmd += ["--seconds", str(seconds + 2.0), "--log", str(tmp / f"{v}.json")]
+            cmd += ["--seconds", str(seconds + 2.0), "--log", str(tmp / f"{v}.json"), "--wire", wire]
             pubs.append(subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, cwd=ROOT))
         for p in pubs:
             assert p.stdout is not None and p.stdout.readline().strip() == "ready"
@@ -221,28 +225,31 @@ def main() -> None:
     ap.add_argument("--rates", type=float, nargs="+", default=[10.0, 15.0])
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--budget", default="512M")
+    ap.add_argument("--wire", nargs="+", choices=("packed", "json"), default=["packed"], help="cloud wire formats")
     ap.add_argument("--publish", help=argparse.SUPPRESS)
     ap.add_argument("--endpoint", help=argparse.SUPPRESS)
     ap.add_argument("--rate", type=float, help=argparse.SUPPRESS)
     ap.add_argument("--log", type=Path, help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.publish:
-        publish(a.publish, a.endpoint, a.rate, a.seconds, a.log)
+        publish(a.publish, a.endpoint, a.rate, a.seconds, a.log, a.wire[0])
         return
     rates, seconds = ([10.0], 4.0) if a.quick else (a.rates, a.seconds)
     print(
         f"load {os.getloadavg()[0]:.2f}; 2 publishers of 640x480 clouds, recorder budget {a.budget}, {seconds:g} s each"
     )
     print(
-        f"{'Hz':>4} {'published':>9} {'before kill':>11} {'recorded':>8} {'shed':>5} {'lost':>4} {'loss window s':>13} "
+        f"{'wire':>6} {'Hz':>4} {'published':>9} {'before kill':>11} {'recorded':>8} {'shed':>5} {'lost':>4} "
+        f"{'loss window s':>13} "
         f"{'RSS med/max MB':>15} {'queue max MB':>12} {'backlog max':>11} {'lag max ms':>10} {'rec. CPU':>9}"
     )
     ok = True
-    for rate in rates:
+    for rate, wire in [(r, w) for r in rates for w in a.wire]:
         with tempfile.TemporaryDirectory(dir=os.environ.get("BENCH_TMP")) as tmp:
-            r = run(rate, seconds, a.budget, Path(tmp))
+            r = run(rate, seconds, a.budget, Path(tmp), wire)
         print(
-            f"{r['rate']:>4g} {r['published']:>9} {r['published_before_kill']:>11} {r['recorded']:>8} {r['shed']:>5} "
+            f"{wire:>6} {r['rate']:>4g} {r['published']:>9} {r['published_before_kill']:>11} {r['recorded']:>8} "
+            f"{r['shed']:>5} "
             f"{r['lost']:>4} {r['loss_window_s']:>13.2f} {r['rss_median_mb']:>7.0f}/{r['rss_max_mb']:<7.0f} "
             f"{r['queued_max_mb']:>12.0f} {r['backlog_max']:>11} {r['lag_max_ms']:>10} {r['recorder_cpu']:>9.2f}",
             flush=True,

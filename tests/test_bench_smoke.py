@@ -79,6 +79,10 @@ def test_codec():
     assert medians["v2 decode 480, collector on"] < medians["v1 decode 480, collector on"]
     assert medians["v2 message size 480"] < medians["v1 message size 480"]
     assert all(m > 0 for m in medians.values())
+    cam = "CameraCloud 640x480: "  # the clouds' wire formats, timed in the same run
+    assert medians[cam + "packed size"] < 0.76 * medians[cam + "JSON+base64 size"]
+    assert medians[cam + "packed decode, CPU"] < medians[cam + "JSON+base64 decode, CPU"]
+    assert "CameraCloud 640x480 one router hop, packed, shm: arrived" in medians
 
 
 def test_recorder():
