@@ -53,7 +53,8 @@ def cdr_with_stamp(cdr: bytes, stamp_ns: int) -> bytes:
 
 
 def json_with_stamp(payload: bytes, stamp_ns: int) -> bytes:
-    """An encoded message with another (19-digit) top-level stamp: the load generator does not re-encode 6.6 MB."""
+    """An encoded message (JSON, or packed: its header is JSON) with another (19-digit) top-level stamp: the load
+    generator does not re-encode 5-7 MB."""
     m = _STAMP.search(payload[:200])
     assert m is not None and len(m.group(1)) == len(str(stamp_ns))
     return payload[: m.start(1)] + str(stamp_ns).encode() + payload[m.end(1) :]
@@ -81,7 +82,7 @@ def work(cloud: CameraCloud, reps: int) -> None:
     """The bridge's own work per 640x480 cloud, in this process (no bus): what bounds its throughput."""
     from services.ros2 import fastpath
 
-    raw = codec.encode(cloud)
+    raw = codec.encode_wire(cloud)  # packed, as the vehicles send it
     cdr = ros_cloud_cdr(cloud)
 
     def export() -> bytes:
@@ -90,11 +91,11 @@ def work(cloud: CameraCloud, reps: int) -> None:
 
     def import_() -> bytes:
         msg = rostypes.deserialize(cdr, rostypes.POINTCLOUD2)
-        return fastpath.message_json(cloud.model_copy(update={"points": fastpath.packed_points(msg)}))
+        return codec.encode_wire(cloud.model_copy(update={"points": fastpath.packed_points(msg)}))
 
     t = Table()
-    ex = t.timed("export: JSON decode, convert, CDR", export, reps, 1e3, "ms")
-    im = t.timed("import: CDR, twingrasp points, JSON", import_, reps, 1e3, "ms")
+    ex = t.timed("export: packed decode, convert, CDR", export, reps, 1e3, "ms")
+    im = t.timed("import: CDR, twingrasp points, packed", import_, reps, 1e3, "ms")
     t.print()
     per_s = 20 * (statistics.median(ex) + statistics.median(im))
     print(f"  2 clouds at 10 Hz each way: {per_s:.2f} s of this work per second")
@@ -136,7 +137,8 @@ def throughput(tmp: Path, clouds: dict[str, list[CameraCloud]], seconds: float, 
         pubs = {v: bus.Publisher(session, topics.CAMERA.key(PREFIX, vehicle=v), CameraCloud) for v in ("alpha", "beta")}
         cdr = {"gamma": ros_cloud_cdr(g), "delta": ros_cloud_cdr(d)}
         now = time.time_ns()
-        encoded = {v: [codec.encode(c.model_copy(update={"stamp": now})) for c in clouds[v]] for v in ("alpha", "beta")}
+        encoded = {v: [codec.encode_wire(c.model_copy(update={"stamp": now})) for c in clouds[v]]
+                   for v in ("alpha", "beta")}  # fmt: skip
         sent = 0
         t0 = time.monotonic()
         k = 0

@@ -72,7 +72,7 @@ def test_a_small_budget_sheds_camera_frames_keeps_every_state_and_counts_both(tm
     recorder = Recorder(session, settings, RecordOptions(out=out, viz=False, memory_budget=16 * 2**20))
     n_clouds, n_states = 12, 40
     try:
-        cloud = codec.encode(camera_cloud(0))
+        cloud = codec.encode_wire(camera_cloud(0))  # packed, as the publisher's encoding says
         cam = bus.Publisher(pub_session, topics.CAMERA.key("p", vehicle="alpha"), CameraCloud)
         state = bus.Publisher(pub_session, topics.STATE.key("p", vehicle="alpha"), type(agent_state(0)))
         deadline = time.monotonic() + 10

@@ -12,7 +12,8 @@ pytestmark = [pytest.mark.service, pytest.mark.slow]
 
 def test_bench_ros2_quick():
     text = quick("ros2", timeout=600)
-    for row in ("export: JSON decode, convert, CDR", "import: CDR, twingrasp points, JSON", "of this work per second"):
+    for row in ("export: packed decode, convert, CDR", "import: CDR, twingrasp points, packed",
+                "of this work per second"):  # fmt: skip
         assert row in text
     for v in ("alpha", "beta", "gamma", "delta"):
         m = re.search(rf"(export|import) {v}\s.*?: (\d+)/(\d+) received", text)
