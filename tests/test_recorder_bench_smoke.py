@@ -21,7 +21,7 @@ def test_fuzz_of_mutated_recordings_has_no_traceback_no_hang_and_bounded_memory(
 @pytest.mark.slow
 def test_recorder_load_run_prints_its_row():
     out = quick("recorder_load", timeout=300)
-    row = next(line for line in out.splitlines() if line.split()[:1] == ["10"])
-    published, before, recorded, shed, lost = (int(x) for x in row.split()[1:6])
+    row = next(line for line in out.splitlines() if line.split()[:2] == ["packed", "10"])  # wire, rate [Hz]
+    published, before, recorded, shed, lost = (int(x) for x in row.split()[2:7])
     assert recorded + shed + lost == before <= published
     assert recorded > 0
