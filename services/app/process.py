@@ -46,7 +46,8 @@ def pass_on_sigint() -> None:
     A non-interactive shell starts background commands (``cmd &``, CI runners, nohup'd scripts) with SIGINT
     ignored, and children inherit an ignored signal across exec. A twingrasp service installs its own handler
     only once it is up, so a SIGINT sent while it starts would be lost and the process would run on until killed.
-    Python's own KeyboardInterrupt handler instead reaches every child as the default action.
+    With Python's KeyboardInterrupt handler installed here instead, every child starts with SIGINT at its
+    default action (a handler, unlike an ignored signal, does not survive exec).
     """
     if threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
         signal.signal(signal.SIGINT, signal.default_int_handler)

@@ -94,6 +94,7 @@ class AssignmentConfig(BaseModel):
         text = f"min_grasp_separation {self.min_grasp_separation:.2f} m"
         return text + (f" + margin {self.separation_margin:.2f} m" if self.separation_margin else "")
 
+
 def load_config(path: str | Path) -> AssignmentConfig:
     """Read a TOML or JSON file; settings may sit under ``[assignment]`` (see services/configfile.py)."""
     return read_config(path, AssignmentConfig, "assignment", AssignmentConfigError)
