@@ -223,12 +223,7 @@ def _unpack(payload: bytes | bytearray | memoryview, cls: type[Any]) -> Any:
     if name is None:
         raise UnknownSchema(f"{cls.SCHEMA} has no packed array; it travels as JSON only")
     header, array = packed.split(payload)
-    try:
-        obj = json.loads(bytes(header).decode("utf-8"), parse_constant=_reject_constant)
-    except _NonFiniteLiteral as exc:
-        raise NonFinite(f"{cls.SCHEMA}: packed header holds the non-finite literal {exc.args[0]}") from None
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise BadHeader(f"{cls.SCHEMA}: packed header of {len(header)} bytes is not UTF-8 JSON: {exc}") from None
+    obj = _parse_json(header, cls, ("packed header", "packed header"), BadHeader)
     bulk = obj.get(name) if isinstance(obj, dict) else None
     if not isinstance(bulk, dict) or bulk.get("data") != "":
         got = "not a JSON object" if not isinstance(obj, dict) else f"{name!r} is not an array header with empty data"
@@ -238,13 +233,18 @@ def _unpack(payload: bytes | bytearray | memoryview, cls: type[Any]) -> Any:
 
 
 def _decode_slow(payload: bytes, cls: type[Any]) -> Any:
+    return validate(_parse_json(payload, cls, ("JSON", "payload"), NotJson), cls)
+
+
+def _parse_json(data: bytes | memoryview, cls: type[Any], names: tuple[str, str], bad: type[DecodeError]) -> Any:
+    """``data`` parsed as UTF-8 JSON with non-finite literals refused; ``names``: what holds a literal and what
+    is not JSON, in the messages; ``bad``: the error of bytes that are not JSON."""
     try:
-        obj = json.loads(bytes(payload).decode("utf-8"), parse_constant=_reject_constant)
+        return json.loads(bytes(data).decode("utf-8"), parse_constant=_reject_constant)
     except _NonFiniteLiteral as exc:
-        raise NonFinite(f"{cls.SCHEMA}: JSON holds the non-finite literal {exc.args[0]}") from None
+        raise NonFinite(f"{cls.SCHEMA}: {names[0]} holds the non-finite literal {exc.args[0]}") from None
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise NotJson(f"{cls.SCHEMA}: payload of {len(payload)} bytes is not UTF-8 JSON: {exc}") from None
-    return validate(obj, cls)
+        raise bad(f"{cls.SCHEMA}: {names[1]} of {len(data)} bytes is not UTF-8 JSON: {exc}") from None
 
 
 def validate(obj: Any, model: type[M]) -> M:

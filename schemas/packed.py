@@ -53,13 +53,11 @@ def problem(payload: bytes | bytearray | memoryview) -> tuple[str, str] | None:
     """What is wrong with the payload's layout, as (kind, why) with kind one of "magic", "truncated", "header",
     "array"; None when the lengths add up. Reads the 16-byte prefix and one header byte only."""
     n = len(payload)
-    if n < PREFIX.size:
-        if bytes(payload[:4]) != MAGIC[:min(n, 4)]:
-            return "magic", f"payload does not start with the packed magic {MAGIC!r} (starts {bytes(payload[:8])!r})"
-        return "truncated", f"packed payload of {n} bytes is shorter than its {PREFIX.size}-byte prefix"
-    magic, h, a = PREFIX.unpack_from(payload)
-    if magic != MAGIC:
+    if bytes(payload[:4]) != MAGIC[: min(n, 4)]:
         return "magic", f"payload does not start with the packed magic {MAGIC!r} (starts {bytes(payload[:8])!r})"
+    if n < PREFIX.size:
+        return "truncated", f"packed payload of {n} bytes is shorter than its {PREFIX.size}-byte prefix"
+    _, h, a = PREFIX.unpack_from(payload)
     if h == 0 or h > MAX_HEADER:
         return "header", f"packed header length {h} is not in 1..{MAX_HEADER}"
     if n != PREFIX.size + h + a:
