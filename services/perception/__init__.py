@@ -6,9 +6,9 @@ Public API: :class:`PerceptionConfig`, :func:`load_config`, :func:`segment` -> :
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
+from services.lazy import lazy_names
 from services.perception.errors import (
     CloudFileError,
     MalformedCloudError,
@@ -32,11 +32,7 @@ _LAZY = {
     "segment": "services.perception.pipeline",
 }
 
-
-def __getattr__(name: str) -> Any:
-    if name in _LAZY:
-        return getattr(importlib.import_module(_LAZY[name]), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__ = lazy_names(__name__, _LAZY)
 
 
 __all__ = [

@@ -7,9 +7,9 @@ command's ``--help`` does not pull numpy in with the package.
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
+from services.lazy import lazy_names
 from services.planner.errors import ConfigError, PlannerError, PointArrayError
 
 if TYPE_CHECKING:
@@ -26,11 +26,7 @@ _LAZY = {
     "plan": "services.planner.planning",
 }
 
-
-def __getattr__(name: str) -> Any:
-    if name in _LAZY:
-        return getattr(importlib.import_module(_LAZY[name]), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__ = lazy_names(__name__, _LAZY)
 
 
 __all__ = [
