@@ -13,6 +13,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from services.configfile import read_config
 from services.perception.errors import PerceptionConfigError
+from services.planner.config import EXPECT_LENGTH, EXPECT_RADIUS, RADIUS_TOLERANCE
 
 _STRICT = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 RGBTriple = tuple[int, int, int]
@@ -69,9 +70,9 @@ class PriorConfig(BaseModel):
 
     model_config = _STRICT
 
-    radius: tuple[float, float] = Field(default=(0.022, 0.05), description="expected radius, min and max [m]")
+    radius: tuple[float, float] = Field(default=EXPECT_RADIUS, description="expected radius, min and max [m]")
     length: tuple[float, float] = Field(
-        default=(0.3, 6.0), description="expected visible length along the axis, min and max [m]"
+        default=EXPECT_LENGTH, description="expected visible length along the axis, min and max [m]"
     )
     colour_weight: float = Field(
         default=0.5,
@@ -179,7 +180,7 @@ class ShapeConfig(BaseModel):
     min_inlier_ratio: float = Field(default=0.6, gt=0, le=1, description="cylinder inliers among its points")
     min_arc_deg: float = Field(default=40.0, ge=0, le=360, description="circumference a cluster must show [deg]")
     radius_tolerance: float = Field(
-        default=0.15, ge=0, description="a fitted radius may miss the prior's range by this share of it"
+        default=RADIUS_TOLERANCE, ge=0, description="a fitted radius may miss the prior's range by this share of it"
     )
     merge_gap: float = Field(default=1.0, ge=0, description="largest gap along the axis between pieces [m]")
     redetect_seconds: float = Field(

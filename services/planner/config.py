@@ -14,6 +14,12 @@ from pydantic import BaseModel, ConfigDict, Field
 from services.configfile import read_config
 from services.planner.errors import ConfigError
 
+# The configured pipe (75 mm outer diameter, 2.5 m; a campaign's are 50-85 mm and 1-4 m): the priors' defaults,
+# here and in perception's PriorConfig, which picks the object the planner then fits.
+EXPECT_RADIUS = (0.022, 0.05)  # [m] min, max
+EXPECT_LENGTH = (0.3, 6.0)  # [m] min, max visible length
+RADIUS_TOLERANCE = 0.15  # share of the prior's range a measured radius may miss it by
+
 
 class PlannerConfig(BaseModel):
     """Cylinder fit and grasp-candidate settings. Frozen; unknown keys are an error."""
@@ -59,16 +65,16 @@ class PlannerConfig(BaseModel):
         "None: no check",
     )
     expect_radius: tuple[float, float] = Field(
-        default=(0.022, 0.05),
+        default=EXPECT_RADIUS,
         description="radius the object is expected to have, min and max [m] (perception's prior; the configured "
         "pipe): a strip whose depth cannot show its curvature is a cylinder only when its silhouette is this "
         "wide, within radius_tolerance",
     )
     expect_length: tuple[float, float] = Field(
-        default=(0.3, 6.0), description="visible length the object is expected to have, min and max [m]"
+        default=EXPECT_LENGTH, description="visible length the object is expected to have, min and max [m]"
     )
     radius_tolerance: float = Field(
-        default=0.15, ge=0, description="a silhouette radius may miss expect_radius by this share of it"
+        default=RADIUS_TOLERANCE, ge=0, description="a silhouette radius may miss expect_radius by this share of it"
     )
     normal_threshold_deg: float = Field(
         default=35.0,
