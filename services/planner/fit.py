@@ -306,6 +306,13 @@ def _ray_inliers(res: np.ndarray, ranges: np.ndarray, noise: NoiseModel, config:
     return np.abs(res) < config.inlier_sigmas * noise.sigma(ranges, res.size)
 
 
+def _away_from_cameras(p: np.ndarray, o: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """(3,) unit direction across the axis ``d`` along the mean line of sight from origins ``o`` to points ``p``."""
+    view = np.mean(p - o, axis=0)
+    view -= (view @ d) * d
+    return view / max(float(np.linalg.norm(view)), 1e-12)
+
+
 _SILHOUETTE_SLACK = 0.002  # [m] added to the silhouette tolerance
 _SILHOUETTE_OFFSET = 0.25  # a silhouette centred further than this share of its radius from the axis is not used
 
@@ -330,10 +337,7 @@ def _silhouette_check(
     if sil.offset > _SILHOUETTE_OFFSET * r_sil or not config.min_radius <= r_sil <= config.max_radius:
         return cyl, noise, ""
     # start with the near surface where the depth fit put it: the axis moved towards the cameras by the change
-    view = np.mean(p - o, axis=0)
-    view -= (view @ cyl.d) * cyl.d
-    toward = -view / max(float(np.linalg.norm(view)), 1e-12)
-    start = Cylinder(cyl.c + (cyl.r - r_sil) * toward, cyl.d, r_sil)
+    start = Cylinder(cyl.c - (cyl.r - r_sil) * _away_from_cameras(p, o, cyl.d), cyl.d, r_sil)
     new, res = refine_along_rays(p, o, start, noise, fixed_radius=True)
     if _strays(new, cyl, config) or res.size < 30:
         return cyl, noise, ""
@@ -376,9 +380,7 @@ def _pipe_by_outline(
     text = ev.text()
     if why or not config.min_radius <= ev.radius <= config.max_radius:
         return None, f"{text}: not a pipe by its outline ({', '.join(why) or 'radius out of range'})"
-    view = np.mean(p - o, axis=0)
-    view -= (view @ ev.direction) * ev.direction
-    away = view / max(float(np.linalg.norm(view)), 1e-12)
+    away = _away_from_cameras(p, o, ev.direction)
     start = Cylinder(ev.centre + ev.radius * away, ev.direction, ev.radius)  # the strip is its near side
     new, res = refine_along_rays(p, o, start, noise, fixed_radius=True)
     if _strays(new, start, config) or res.size < 30:

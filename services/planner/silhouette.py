@@ -39,6 +39,14 @@ def camera_views(o: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return views, which.reshape(-1)
 
 
+def lateral_coordinates(c: np.ndarray, d: np.ndarray, p: np.ndarray, o: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(N,) signed distances of points ``p`` from the axis point ``c`` across their lines of sight from ``o``
+    (along d x ray), and (N,) |d x ray| (~0 for a ray along the axis)."""
+    w = np.cross(d, p - o)
+    norm = np.linalg.norm(w, axis=1)
+    return np.einsum("ij,ij->i", p - c, w) / np.maximum(norm, 1e-12), norm
+
+
 def silhouette(c: np.ndarray, d: np.ndarray, r: float, p: np.ndarray, o: np.ndarray) -> Silhouette | None:
     """What (N, 3) points ``p`` seen from ray origins ``o`` (N, 3) show across their lines of sight about the
     axis (c, d) of a cylinder of radius about ``r``; None when no camera sees at least 30 points from outside it
@@ -46,9 +54,7 @@ def silhouette(c: np.ndarray, d: np.ndarray, r: float, p: np.ndarray, o: np.ndar
     if p.shape[0] < _MIN_POINTS:
         return None
     views, which = camera_views(o)
-    w = np.cross(d, p - o)
-    norm = np.linalg.norm(w, axis=1)
-    lateral = np.einsum("ij,ij->i", p - c, w) / np.maximum(norm, 1e-12)
+    lateral, norm = lateral_coordinates(c, d, p, o)
     spread = shift = 0.0
     count = 0
     for k, view in enumerate(views):

@@ -30,7 +30,7 @@ from typing import Literal
 
 import numpy as np
 
-from services.planner.silhouette import camera_views, silhouette
+from services.planner.silhouette import camera_views, lateral_coordinates, silhouette
 
 Profile = Literal["curved", "flat", "unresolved"]
 _QUADRATIC = 45.0 * np.pi / 192.0  # c x r of -sqrt(r^2 - s^2) fitted with a + c s^2 over uniform s in [-r, r]
@@ -146,8 +146,7 @@ def strip_evidence(
     v = p - o
     t_ray = np.linalg.norm(v, axis=1)
     u = v / np.maximum(t_ray, 1e-12)[:, None]
-    w = np.cross(d, v)
-    lateral = np.einsum("ij,ij->i", q, w) / np.maximum(np.linalg.norm(w, axis=1), 1e-12)
+    lateral, _ = lateral_coordinates(centre, d, p, o)
     along = q @ d
     lo, hi = np.percentile(along, [1, 99])
     views, which = camera_views(o)
