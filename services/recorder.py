@@ -225,14 +225,16 @@ class McapSink:
                 data = json.dumps(codec.json_schema(model)).encode()
                 schema_id = self._writer.register_schema(name=model.SCHEMA, encoding="jsonschema", data=data)
                 self._ch.schemas[model.SCHEMA] = schema_id
-        metadata = {"zenoh_encoding": "" if shed else encoding if not rejected else self._encodings.get(key, "")}
+        # a shed marker has no payload; a rejected channel names the encoding its key first came with
+        zenoh_encoding = {"shed": "", "rejected": self._encodings.get(key, "")}.get(kind, encoding)
+        metadata = {"zenoh_encoding": zenoh_encoding}
         if rejected:
             metadata[REJECTED] = "true"
         if shed:
             metadata[SHED] = "true"
         channel_id = self._writer.register_channel(
             topic=key,
-            message_encoding=PACKED_ENCODING if kind == "packed" else "json" if not (rejected or shed) else "",
+            message_encoding={"": "json", "packed": PACKED_ENCODING}.get(kind, ""),
             schema_id=schema_id,
             metadata=metadata,
         )
