@@ -215,6 +215,7 @@ def build_problem(candidates: GraspCandidates, reports: Sequence[ReachReport], c
     arms: list[ArmInfo] = []
     results: list[list[CandidateReach | None]] = []
     links: list[ArmLinks] = []
+    reachable_rows: list[np.ndarray] = []
     for v, rep in enumerate(reports):
         arm_names = [a.arm for a in rep.arms]
         if len(set(arm_names)) != len(arm_names):
@@ -227,11 +228,10 @@ def build_problem(candidates: GraspCandidates, reports: Sequence[ReachReport], c
                 if ci >= 0:
                     row[ci] = res
             results.append(row)
-            ok = np.fromiter((r is not None and r.reachable for r in row), bool, n)
-            links.append(_links(a, ok, index))
+            reachable_rows.append(np.fromiter((r is not None and r.reachable for r in row), bool, n))
+            links.append(_links(a, reachable_rows[-1], index))
     k = len(arms)
-    reachable = np.array([[r is not None and r.reachable for r in row] for row in results], dtype=bool)
-    reachable = reachable.reshape(k, n)
+    reachable = np.array(reachable_rows, dtype=bool).reshape(k, n)
     err = np.array([[r.position_error if r is not None else np.inf for r in row] for row in results]).reshape(k, n)
     manip = np.array([[r.manipulability if r is not None else 0.0 for r in row] for row in results]).reshape(k, n)
     hulls = [CapsuleArray.of(r.hull) for r in reports]
