@@ -65,6 +65,15 @@ class PoseRPY(BaseModel):
     def pose(self) -> Pose:
         return Pose.of_matrix(self.matrix())
 
+    @classmethod
+    def of_matrix(cls, T: np.ndarray) -> PoseRPY:
+        """The pose of a (4, 4) homogeneous transform (rpy: the ZYX Euler angles of its rotation)."""
+        from scipy.spatial.transform import Rotation
+
+        T = np.asarray(T, dtype=float)
+        yaw, pitch, roll = Rotation.from_matrix(T[:3, :3]).as_euler("ZYX")
+        return cls(xyz=tuple(float(x) for x in T[:3, 3]), rpy=(float(roll), float(pitch), float(yaw)))  # type: ignore[arg-type]
+
 
 def _urdf_limits() -> tuple[Joints6, Joints6]:
     chain = bravo7_chain()
@@ -171,12 +180,7 @@ class VehicleConfig(BaseModel):
 
     def with_pose(self, T_world_vehicle: np.ndarray) -> VehicleConfig:
         """A copy hovering at another pose (4, 4), e.g. the measured one."""
-        T = np.asarray(T_world_vehicle, dtype=float)
-        from scipy.spatial.transform import Rotation
-
-        yaw, pitch, roll = Rotation.from_matrix(T[:3, :3]).as_euler("ZYX")
-        station = PoseRPY(xyz=tuple(T[:3, 3]), rpy=(roll, pitch, yaw))  # type: ignore[arg-type]
-        return self.model_copy(update={"station": station})
+        return self.model_copy(update={"station": PoseRPY.of_matrix(T_world_vehicle)})
 
 
 def load_vehicles(path: str | Path) -> tuple[VehicleConfig, ...]:

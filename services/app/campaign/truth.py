@@ -13,7 +13,6 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from agents.missions import MissionBase
 from agents.process import placed
@@ -61,11 +60,6 @@ class Truth:
     true: tuple[VehicleConfig, ...]  # with the true arm mounts
 
 
-def _pose_rpy(T: np.ndarray) -> PoseRPY:
-    yaw, pitch, roll = Rotation.from_matrix(T[:3, :3]).as_euler("ZYX")
-    return PoseRPY(xyz=tuple(float(x) for x in T[:3, 3]), rpy=(float(roll), float(pitch), float(yaw)))  # type: ignore[arg-type]
-
-
 def believed_vehicles(mission: MissionBase) -> tuple[VehicleConfig, ...]:
     """The mission's vehicles where they hover, as the agents place themselves (agents.process.placed)."""
     sc = mission.tank_scenario()
@@ -81,7 +75,7 @@ def true_vehicle(vehicle: VehicleConfig, mission: MissionBase) -> VehicleConfig:
         if err is None:
             arms.append(arm)
             continue
-        arms.append(arm.model_copy(update={"mount": _pose_rpy(arm.mount.matrix() @ err.pose_rpy().matrix())}))
+        arms.append(arm.model_copy(update={"mount": PoseRPY.of_matrix(arm.mount.matrix() @ err.pose_rpy().matrix())}))
     return vehicle.model_copy(update={"arms": tuple(arms)})
 
 
