@@ -17,6 +17,7 @@ RViz wants a z-up fixed frame: pick ``world_enu``; ``world`` (NED, z down) hangs
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -59,11 +60,15 @@ class RosOut:
 
 
 def ros_pose(p: Pose) -> Any:
+    o = p.orientation
+    return ros_pose_of((p.position.x, p.position.y, p.position.z), (o.x, o.y, o.z, o.w))
+
+
+def ros_pose_of(t: Sequence[float] | np.ndarray, q: Sequence[float] | np.ndarray) -> Any:
+    """geometry_msgs/Pose of a position (x, y, z) and a quaternion (x, y, z, w)."""
     return msg("geometry_msgs/msg/Pose")(
-        position=msg("geometry_msgs/msg/Point")(x=p.position.x, y=p.position.y, z=p.position.z),
-        orientation=msg("geometry_msgs/msg/Quaternion")(
-            x=p.orientation.x, y=p.orientation.y, z=p.orientation.z, w=p.orientation.w
-        ),
+        position=msg("geometry_msgs/msg/Point")(x=t[0], y=t[1], z=t[2]),
+        orientation=msg("geometry_msgs/msg/Quaternion")(x=q[0], y=q[1], z=q[2], w=q[3]),
     )
 
 
@@ -138,10 +143,7 @@ def _segment_pose(a: np.ndarray, b: np.ndarray) -> Any:
     mid = (a + b) / 2
     d = b - a
     q = _z_to(d) if np.linalg.norm(d) > 1e-9 else np.array([0.0, 0.0, 0.0, 1.0])
-    return msg("geometry_msgs/msg/Pose")(
-        position=msg("geometry_msgs/msg/Point")(x=mid[0], y=mid[1], z=mid[2]),
-        orientation=msg("geometry_msgs/msg/Quaternion")(x=q[0], y=q[1], z=q[2], w=q[3]),
-    )
+    return ros_pose_of(mid, q)
 
 
 def pipe_marker(stamp_ns: int, pipe: PipeModel) -> Any:
@@ -174,10 +176,7 @@ def vehicle_markers(state: AgentState) -> list[Any]:
     for arm in state.arms:
         out += capsule_markers(state.stamp, f"{state.vehicle}/{arm.arm}", arm.links, LINK_RGBA)
     p = state.T_world_vehicle.position
-    label = msg("geometry_msgs/msg/Pose")(
-        position=msg("geometry_msgs/msg/Point")(x=p.x, y=p.y, z=p.z - 0.8),
-        orientation=msg("geometry_msgs/msg/Quaternion")(x=0.0, y=0.0, z=0.0, w=1.0),
-    )
+    label = ros_pose_of((p.x, p.y, p.z - 0.8), (0.0, 0.0, 0.0, 1.0))
     out.append(_marker(state.stamp, f"{state.vehicle}/label", 0, M.TEXT_VIEW_FACING, label, (0.0, 0.0, 0.2),
                        (1.0, 1.0, 1.0, 1.0), STATE_LIFETIME_NS, text=f"{state.vehicle} {state.phase}"))  # fmt: skip
     return out
@@ -231,12 +230,8 @@ def pipe_cloud(pipe: PipeCloud) -> Any:
 
 def pose_array(c: GraspCandidates) -> Any:
     """The grasp poses, one geometry_msgs/Pose each (the packed columns, read once)."""
-    point, quaternion = msg("geometry_msgs/msg/Point"), msg("geometry_msgs/msg/Quaternion")
-    pose = msg("geometry_msgs/msg/Pose")
     a = c.arrays()
-    rows = zip(a.grasp_xyz.tolist(), a.grasp_q_xyzw.tolist(), strict=True)
-    poses = [pose(position=point(x=x, y=y, z=z), orientation=quaternion(x=qx, y=qy, z=qz, w=qw))
-             for (x, y, z), (qx, qy, qz, qw) in rows]  # fmt: skip
+    poses = [ros_pose_of(t, q) for t, q in zip(a.grasp_xyz.tolist(), a.grasp_q_xyzw.tolist(), strict=True)]
     return msg(POSE_ARRAY)(header=rostypes.header(c.stamp, c.frame_id), poses=poses)
 
 
