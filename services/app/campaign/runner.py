@@ -154,6 +154,14 @@ def _angle_deg(u: np.ndarray, v: np.ndarray) -> float:
     return float(np.degrees(np.arccos(min(1.0, c))))
 
 
+def _axis_error(model: Any, truth: Truth) -> tuple[float, float]:
+    """(distance of the fitted axis point from the true axis [m], angle between the axes [deg])."""
+    assert truth.pipe is not None
+    p = model.axis_point.to_numpy() - truth.pipe.centre
+    offset = float(np.linalg.norm(p - (p @ truth.pipe.axis) * truth.pipe.axis))
+    return offset, _angle_deg(model.axis_direction.to_numpy(), truth.pipe.axis)
+
+
 def accuracy(truth: Truth, steps: Steps, judged: Any) -> dict[str, float]:
     """The fitted pipe (the last candidates planned on) and the grasps against the truth."""
     out: dict[str, float] = {}
@@ -162,11 +170,10 @@ def accuracy(truth: Truth, steps: Steps, judged: Any) -> dict[str, float]:
     fits = [c for c in steps.candidates if c.pipe.shape.value == "cylinder"]
     if fits:
         m = fits[-1].pipe
-        d = m.axis_direction.to_numpy()
-        p = m.axis_point.to_numpy() - truth.pipe.centre
+        offset, angle = _axis_error(m, truth)
         out["radius_error_mm"] = (m.radius - truth.pipe.radius) * 1e3
-        out["axis_angle_deg"] = _angle_deg(d, truth.pipe.axis)
-        out["axis_offset_mm"] = float(np.linalg.norm(p - (p @ truth.pipe.axis) * truth.pipe.axis)) * 1e3
+        out["axis_angle_deg"] = angle
+        out["axis_offset_mm"] = offset * 1e3
         out["visible_length_m"] = m.length
     if judged is not None and judged.arms:
         out["grasp_axis_offset_mm_max"] = max(a.axis_offset for a in judged.arms) * 1e3
@@ -178,10 +185,7 @@ def _off_truth(model: Any, truth: Truth) -> str:
     """Why a fitted pipe is another object than the true pipe ("" when it is the pipe)."""
     if truth.pipe is None:
         return ""
-    d = model.axis_direction.to_numpy()
-    p = model.axis_point.to_numpy() - truth.pipe.centre
-    off = float(np.linalg.norm(p - (p @ truth.pipe.axis) * truth.pipe.axis))
-    ang = _angle_deg(d, truth.pipe.axis)
+    off, ang = _axis_error(model, truth)
     if off > 0.1 or ang > 10.0:
         return f"the fitted object is {off * 1e3:.0f} mm and {ang:.1f} deg off the true pipe's axis"
     return ""
@@ -206,8 +210,7 @@ def _why_no_plan(steps: Steps, truth: Truth) -> tuple[str, str, str]:
         refused = "; ".join(f"{v}: {w}" for v, w in steps.refused.items())
         return "execution", "plan_refused", f"the vehicles refused the plan: {refused}"
     text = f"plan {last.status.value}: {'; '.join(last.reasons)}"
-    cands = next(c for c in reversed(steps.candidates) if c.seq == last.candidates_seq) if any(
-        c.seq == last.candidates_seq for c in steps.candidates) else steps.candidates[-1]  # fmt: skip
+    cands = next((c for c in reversed(steps.candidates) if c.seq == last.candidates_seq), steps.candidates[-1])
     pipe = next((p for p in reversed(steps.pipes) if p.found and p.stamp == cands.pipe_stamp), None)
     if pipe is not None and cands.pipe.shape.value == "cylinder":
         t = (pipe.points.xyz().astype(float) - cands.pipe.axis_point.to_numpy()) @ cands.pipe.axis_direction.to_numpy()
