@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from stereo_frames import plan_clean_stereo_frame
 
 from schemas.messages import ShapeKind
 from services.planner import PlannerConfig, fit_pipe
@@ -63,18 +64,7 @@ def test_a_partly_hidden_pipe_keeps_its_depth_fit():
 def test_a_stereo_frame_at_one_metre_gives_the_radius_its_silhouette_shows():
     """The simulator's stereo camera (SGBM) at 1 m: the matcher flattens the pipe's depth profile and the ray
     fit comes out ~16 mm wide; end to end (render -> perception -> plan) the radius is within 2 mm."""
-    from agents import camera as cam
-    from agents.scene import SCENARIOS, build_tank, camera_pose
-    from services.perception.pipeline import perceive_clouds
-    from services.planner.planning import plan
-
-    sc = SCENARIOS["clean"]
-    forward = sc.T_world_camera()[:3, 2]
-    T = camera_pose(tuple(np.asarray(sc.pipe.center) - 1.0 * forward), sc.camera_yaw, sc.camera_pitch)
-    f = cam.render(build_tank(sc), T, cam.intrinsics_for("640x480"), sc.water, 0, camera="stereo")
-    pc = perceive_clouds([cam.camera_cloud_message(f, "alpha", T, f.intrinsics, stamp=1, seq=0)])
-    assert pc.found, pc.reason
-    res = plan(pc.points.xyz(), PlannerConfig(), origins=pc.ray_origins())
+    sc, res = plan_clean_stereo_frame(1.0)
     assert res.candidates and abs(res.pipe.radius - sc.pipe.outer_diameter / 2) < 0.002, res.pipe.note
     assert "silhouette" in res.pipe.note
 

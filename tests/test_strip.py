@@ -4,6 +4,7 @@ its outline against the priors (services/planner/strip.py, the outline rule of s
 from __future__ import annotations
 
 import numpy as np
+from stereo_frames import plan_clean_stereo_frame
 
 from services.planner import PlannerConfig
 from services.planner.strip import strip_evidence
@@ -78,18 +79,7 @@ def test_a_stereo_frame_at_two_metres_plans_by_its_outline():
     outline rule perception refused every cluster: 'none is the pipe'); its ranges still curve away from the
     camera beyond the cells' noise (+4.9 +- 1.6 /m, where its silhouette predicts 17 /m: a convex strip, close
     to the 3-sigma line), its outline is the pipe's, and it is planned on."""
-    from agents import camera as cam
-    from agents.scene import SCENARIOS, build_tank, camera_pose
-    from services.perception.pipeline import perceive_clouds
-    from services.planner.planning import plan
-
-    sc = SCENARIOS["clean"]
-    forward = sc.T_world_camera()[:3, 2]
-    T = camera_pose(tuple(np.asarray(sc.pipe.center) - 2.0 * forward), sc.camera_yaw, sc.camera_pitch)
-    f = cam.render(build_tank(sc), T, cam.intrinsics_for("640x480"), sc.water, 0, camera="stereo")
-    pc = perceive_clouds([cam.camera_cloud_message(f, "alpha", T, f.intrinsics, stamp=1, seq=0)])
-    assert pc.found, pc.reason
-    res = plan(pc.points.xyz(), PlannerConfig(), origins=pc.ray_origins())
+    sc, res = plan_clean_stereo_frame(2.0)
     assert res.candidates, res.note
     p = res.pipe
     assert abs(p.radius - sc.pipe.outer_diameter / 2) < 0.005, 1000 * p.radius

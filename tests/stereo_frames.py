@@ -1,0 +1,27 @@
+"""End to end on the simulator's stereo camera: one clean-tank frame at a range, through perception and the planner."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from schemas.messages import GraspCandidates
+
+
+def plan_clean_stereo_frame(distance: float) -> tuple[Any, GraspCandidates]:
+    """(the clean scenario, the plan of its stereo frame taken ``distance`` m from the pipe's centre along the
+    camera's line of sight): render -> perceive_clouds -> plan along the rays; perception must find a pipe."""
+    from agents import camera as cam
+    from agents.scene import SCENARIOS, build_tank, camera_pose
+    from services.perception.pipeline import perceive_clouds
+    from services.planner import PlannerConfig
+    from services.planner.planning import plan
+
+    sc = SCENARIOS["clean"]
+    forward = sc.T_world_camera()[:3, 2]
+    T = camera_pose(tuple(np.asarray(sc.pipe.center) - distance * forward), sc.camera_yaw, sc.camera_pitch)
+    f = cam.render(build_tank(sc), T, cam.intrinsics_for("640x480"), sc.water, 0, camera="stereo")
+    pc = perceive_clouds([cam.camera_cloud_message(f, "alpha", T, f.intrinsics, stamp=1, seq=0)])
+    assert pc.found, pc.reason
+    return sc, plan(pc.points.xyz(), PlannerConfig(), origins=pc.ray_origins())
