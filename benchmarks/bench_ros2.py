@@ -33,7 +33,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from bench_mission import PREFIX, Rig, frames  # noqa: E402
+from bench_mission import PREFIX, Rig, frames, warm_up  # noqa: E402
 from procs import Process, free_port, wait_alive, wait_port  # noqa: E402
 from ros2_peer import RosPeer  # noqa: E402
 from timing import Table  # noqa: E402
@@ -199,7 +199,7 @@ def latency(tmp: Path, clouds: dict[str, list[CameraCloud]], n: int) -> None:
         ros_endpoint = f"tcp/127.0.0.1:{ros_port}"
         rmw = Process(["router", "--listen", ros_endpoint, "--prefix", "rmw"], tmp, "rmw")
         wait_port(ros_port)
-        ros = RosPeer(ros_endpoint)
+        ros = RosPeer(ros_endpoint, listen=False)  # the camera driver: it publishes, it does not echo its clouds
         a, b = clouds["alpha"][0], clouds["beta"][0]
         bridge_args = ["ros2-bridge", "--connect", rig.procs.endpoint, "--prefix", PREFIX, "--ros-connect",
                        ros_endpoint, "--camera", "alpha=/alpha/points", "--camera-pose", f"alpha={_pose(a)}",
@@ -209,12 +209,16 @@ def latency(tmp: Path, clouds: dict[str, list[CameraCloud]], n: int) -> None:
         wait_alive(rig.session, PREFIX, "ros2-bridge", timeout=60)
         assert ros.wait_token("%alpha%points", 20) and ros.wait_token("%beta%points", 20)
         cdr = {v: [ros_cloud_cdr(c) for c in clouds[v]] for v in ("alpha", "beta")}
+        warm = warm_up(rig, clouds)  # as a mission's first seconds: the pipe tracked, the reach answers warm
+        print(f"warm-up: first optimal plan after {warm:.1f} s")
         hop: dict[str, list[float]] = {"direct": [], "bridge": []}
+        to_pipe: dict[str, list[float]] = {"direct": [], "bridge": []}
         out: dict[str, list[float]] = {"direct": [], "bridge": []}
+        after_pipe: dict[str, list[float]] = {"direct": [], "bridge": []}
         missed = {"direct": 0, "bridge": 0}
         for i in range(n):
             v = ("alpha", "beta")[i % 2]
-            mode = ("direct", "bridge")[(i // 2) % 2]
+            mode = ("direct", "bridge", "bridge", "direct")[(i // 2) % 4]  # ABBA: a drift cancels
             j = (i // 2) % len(clouds[v])
             with rig.lock:
                 n_plans = len(rig.plans)
@@ -233,13 +237,25 @@ def latency(tmp: Path, clouds: dict[str, list[CameraCloud]], n: int) -> None:
                 t_plan = next(t for t, p in rig.plans[n_plans:] if rig.source_of(p) == stamp)
                 if stamp in arrived:
                     hop[mode].append((arrived[stamp] - stamp) / 1e9)
+                if ("pipe", stamp) in rig.received:
+                    to_pipe[mode].append((rig.received[("pipe", stamp)] - stamp) / 1e9)
             out[mode].append((t_plan - stamp) / 1e9)
+            if ("pipe", stamp) in rig.received:
+                after_pipe[mode].append((t_plan - rig.received[("pipe", stamp)]) / 1e9)
         d, r = out["direct"], out["bridge"]
         print(f"frame -> plan, one run, frames alternating (640x480, recorder on), {n} frames:")
         print(f"  direct (CameraCloud on the bus):   {len(d)} plans, {_stats(d)}, missed {missed['direct']}")
         print(f"  bridge (PointCloud2 on ROS side):  {len(r)} plans, {_stats(r)}, missed {missed['bridge']}")
         if d and r:
             print(f"  added by the bridge: median {(statistics.median(r) - statistics.median(d)) * 1e3:+.1f} ms")
+        pd, pr = to_pipe["direct"], to_pipe["bridge"]
+        print(f"  frame -> pipe cloud (perception's output): direct {_stats(pd)}; bridge {_stats(pr)}")
+        if pd and pr:
+            print(f"    added by the bridge: median {(statistics.median(pr) - statistics.median(pd)) * 1e3:+.1f} ms")
+        print(
+            f"  pipe cloud -> plan (planner, assignment): direct {_stats(after_pipe['direct'])}; "
+            f"bridge {_stats(after_pipe['bridge'])}"
+        )
         hd, hr = hop["direct"], hop["bridge"]
         print("  the camera hop alone (publish -> CameraCloud at a subscriber on the bus), same frames:")
         print(f"    direct {_stats(hd)}; bridge {_stats(hr)}")

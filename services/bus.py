@@ -201,7 +201,9 @@ class Subscription:
 
     ``handler(key, message)`` gets decoded messages of ``model`` (or of the model the encoding names when
     ``model`` is None); a sample that does not decode goes to ``on_error(sample, error)`` instead.
-    With ``raw=True`` the handler gets the RawSample itself.
+    With ``raw=True`` the handler gets the RawSample itself. ``accept(key)``, when given, picks the samples
+    wanted among those the key expression matches before their payload is copied out of Zenoh (a wildcard
+    cannot leave keys out).
     """
 
     def __init__(
@@ -215,8 +217,10 @@ class Subscription:
         on_error: Callable[[RawSample, codec.DecodeError], None] | None = None,
         maxlen: int | None = None,
         per_key: bool = False,
+        accept: Callable[[str], bool] | None = None,
     ) -> None:
         self.key_expr = key_expr
+        self._accept = accept
         self._handler = handler
         self._model = model
         self._raw = raw
@@ -228,6 +232,8 @@ class Subscription:
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         if sample.kind != zenoh.SampleKind.PUT:
+            return
+        if self._accept is not None and not self._accept(str(sample.key_expr)):
             return
         self.received += 1
         s = raw_sample(sample)

@@ -53,12 +53,13 @@ class RosPeer:
     endpoint: str
     domain: int = 0
     samples: dict[str, list[Seen]] = field(default_factory=lambda: defaultdict(list))
+    listen: bool = True  # False: a camera driver that only publishes (and does not get its own clouds back)
 
     def __post_init__(self) -> None:
         self.cond = threading.Condition()
         self.session = zenoh.open(BusSettings(mode="client", connect=(self.endpoint,)).zenoh_config())
         self.alive: set[str] = set()
-        self._sub = self.session.declare_subscriber(f"{self.domain}/**", self._on)
+        self._sub = self.session.declare_subscriber(f"{self.domain}/**", self._on) if self.listen else None
         self._lv = self.session.liveliness().declare_subscriber(f"@ros2_lv/{self.domain}/**", self._on_token,
                                                                 history=True)  # fmt: skip
 
@@ -110,7 +111,8 @@ class RosPeer:
 
     def close(self) -> None:
         self._lv.undeclare()
-        self._sub.undeclare()
+        if self._sub is not None:
+            self._sub.undeclare()
         self.session.close()
 
 

@@ -98,6 +98,32 @@ def test_typed_publish_subscribe_decodes_and_reports_bad_samples(pair, prefix):
     token.undeclare()
 
 
+def test_a_wildcard_subscription_takes_only_the_keys_it_accepts(pair, prefix):
+    a, b = pair
+    got: list[str] = []
+    done = threading.Event()
+
+    def on_state(k, m):
+        got.append(m.vehicle)
+        if m.vehicle == "beta" and m.seq == 1:
+            done.set()
+
+    wanted = topics.STATE.key(prefix, vehicle="beta")
+    sub = bus.Subscription(b, topics.STATE.wildcard(prefix), on_state, model=AgentState, accept=lambda k: k == wanted)
+    token = _ready(b, prefix, "listener")
+    alive = bus.Liveliness(a, prefix)
+    assert alive.wait_for({"listener"}, 10)
+    pubs = {v: bus.Publisher(a, topics.STATE.key(prefix, vehicle=v), AgentState) for v in ("alpha", "beta")}
+    for seq in range(2):
+        for v, pub in pubs.items():
+            pub.put(agent_state(seq, vehicle=v))
+    assert done.wait(10)
+    assert got == ["beta", "beta"] and sub.received == 2  # alpha's samples were never taken out of Zenoh
+    for e in (*pubs.values(), sub, alive):
+        e.close()
+    token.undeclare()
+
+
 def test_keep_newest_subscriber_bounds_latency_for_a_slow_consumer(pair, prefix):
     """A consumer 10x slower than the stream sees recent frames, not a growing backlog."""
     a, b = pair

@@ -134,16 +134,33 @@ def test_the_word_fast_paths_give_what_the_general_paths_give(n, seed, with_inf)
     slow = pointcloud.decode(msg)
     np.testing.assert_array_equal(back.xyz(), slow.xyz.astype(np.float64))
     np.testing.assert_array_equal(back.rgb(), slow.rgb)
-    assert back.field_names() == points.field_names()
+    assert back.fields == fastpath.ROS_FIELDS
+    # a cloud that came from ROS goes back with the bytes it came with
+    cloud = camera_cloud(0, width=n, height=1)
+    again = convert.camera_cloud(cloud.model_copy(update={"points": back}))
+    assert bytes(again.data) == bytes(msg.data) or with_inf  # an infinite coordinate came back NaN
     assert not fastpath.is_standard(_through_cdr(pointcloud2(xyz, rgb, width=n, height=1, frame_id="f", stamp_ns=0,
                                                              big_endian=True)))  # fmt: skip
     assert fastpath.camera_words(PackedPoints.from_xyz_rgb(xyz)) is None
 
 
-def test_a_standard_cloud_becomes_twingrasp_points_without_a_copy_of_the_words():
+def test_a_standard_cloud_becomes_twingrasp_points_without_a_copy_of_its_bytes():
     xyz = np.arange(12, dtype=np.float32).reshape(4, 3)
     rgb = np.arange(12, dtype=np.uint8).reshape(4, 3)
     msg = _through_cdr(pointcloud2(xyz, rgb, width=4, height=1, frame_id="f", stamp_ns=0))
     back = fastpath.packed_points(msg)
-    assert isinstance(back.data, memoryview) and back.data.readonly
+    assert isinstance(back.data, memoryview)
+    assert np.shares_memory(np.frombuffer(back.data, np.uint8), msg.data)
     assert np.array_equal(back.xyz32(), xyz) and np.array_equal(back.rgb(), rgb)
+
+
+def test_an_infinite_coordinate_from_ros_becomes_a_missing_point_and_the_message_is_left_alone():
+    xyz = np.arange(12, dtype=np.float32).reshape(4, 3)
+    xyz[2, 1] = -np.inf
+    rgb = np.full((4, 3), 200, np.uint8)
+    msg = _through_cdr(pointcloud2(xyz, rgb, width=4, height=1, frame_id="f", stamp_ns=0))
+    before = bytes(msg.data)
+    back = fastpath.packed_points(msg)
+    got = back.xyz32()
+    assert np.isnan(got[2]).all() and np.isfinite(np.delete(got, 2, axis=0)).all()
+    assert np.array_equal(back.rgb(), rgb) and bytes(msg.data) == before

@@ -111,7 +111,7 @@ class CameraImport:
         """Check one sample and make it a CameraCloud; a Ros2Error says what is wrong, with numbers."""
         wire.check_type(s.key, rostypes.POINTCLOUD2)
         att = wire.Attachment.decode(s.attachment)
-        msg = rostypes.deserialize(s.payload, rostypes.POINTCLOUD2)
+        msg = rostypes.deserialize(memoryview(s.payload), rostypes.POINTCLOUD2)  # a view: the data is not copied
         if fastpath.is_standard(msg):
             points = fastpath.packed_points(msg)
         else:
@@ -181,18 +181,19 @@ class Bridge:
         if not self.options.export:
             return
         p = self.svc.prefix
-        # camera clouds arrive raw: those of imported vehicles (not sent back) are never decoded
+        # camera clouds arrive raw; those of imported vehicles (not sent back) are not even copied out of Zenoh
         self._cameras = self.svc.own(bus.Subscription(self.svc.session, topics.CAMERA.wildcard(p), self._on_camera,
-                                                      raw=True, per_key=True))  # fmt: skip
+                                                      raw=True, per_key=True, accept=self._exports_camera))  # fmt: skip
         self.svc.subscribe(topics.STATE.wildcard(p), AgentState, self.export, per_key=True)
         self.svc.subscribe(topics.PIPE.key(p), PipeCloud, self.export, maxlen=2)
         self.svc.subscribe(topics.CANDIDATES.key(p), GraspCandidates, self.export, maxlen=4)
         self.svc.subscribe(topics.PLAN.key(p), GraspAssignment, self.export)
 
-    def _on_camera(self, key: str, sample: bus.RawSample) -> None:
+    def _exports_camera(self, key: str) -> bool:
         names = topics.CAMERA.match(key, self.svc.prefix)
-        if names is None or names["vehicle"] in self.translator.skip_cameras:
-            return
+        return names is not None and names["vehicle"] not in self.translator.skip_cameras
+
+    def _on_camera(self, key: str, sample: bus.RawSample) -> None:
         try:
             cloud = codec.decode(sample.payload, CameraCloud, encoding=sample.encoding)
         except codec.DecodeError as exc:

@@ -199,13 +199,18 @@ def _xyz_rgb(points: PackedPoints) -> tuple[np.ndarray, np.ndarray | None]:
 
 
 def _fast(points: PackedPoints, width: int, height: int, frame_id: str, stamp_ns: int) -> Any | None:
-    words = fastpath.camera_words(points)
-    if words is None:
-        return None
-    fin = np.isfinite(words.view("<f4"))  # the whole contiguous array: strided reductions are much slower
+    """A standard PointCloud2 of twingrasp's 16-byte layout or of a cloud that came from ROS; None otherwise."""
+    if fastpath.is_ros_layout(points):
+        data = np.frombuffer(points.data, np.uint8)
+    else:
+        words = fastpath.camera_words(points)
+        if words is None:
+            return None
+        data = fastpath.pointcloud2_data(words)
+    fin = np.isfinite(data.view("<f4").reshape(-1, 4))  # the whole contiguous array: strided reductions are slower
     dense = bool(fin[:, 0].all() and fin[:, 1].all() and fin[:, 2].all())
-    return pointcloud.message(fastpath.pointcloud2_data(words), True, width=width, height=height, frame_id=frame_id,
-                              stamp_ns=stamp_ns, dense=dense)  # fmt: skip
+    return pointcloud.message(data, True, width=width, height=height, frame_id=frame_id, stamp_ns=stamp_ns,
+                              dense=dense)  # fmt: skip
 
 
 def camera_cloud(cloud: CameraCloud) -> Any:

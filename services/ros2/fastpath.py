@@ -1,21 +1,28 @@
-"""Whole-word copies for the one layout both sides use most: 16-byte points, x, y, z float32 at 0, 4, 8, little
-endian, and the colour in the last 4 bytes. twingrasp's CameraCloud keeps red, green, blue, alpha there (bytes
-12..15), a PointCloud2 ``rgb`` field 0x00RRGGBB (blue first). Moving whole 32-bit words is about ten times
-faster than numpy's strided byte copies of the general path (benchmarks/RESULTS.md, issue 11); the tests check
-that both paths give the same clouds.
+"""The one layout both sides use most, moved as whole 32-bit words: 16-byte points, x, y, z float32 at 0, 4, 8,
+little endian, and the colour in the last 4 bytes. A CameraCloud made by twingrasp keeps red, green, blue,
+alpha there (bytes 12..15); a standard PointCloud2 an ``rgb`` word 0x00RRGGBB (bytes blue, green, red). A cloud
+from ROS keeps its bytes as they came, its packed fields naming PointCloud2's layout, and goes back to ROS as
+it is; twingrasp's own clouds go to ROS with their colour words swapped. Whole words are about ten times faster
+than numpy's strided byte copies of the general path (benchmarks/RESULTS.md, issue 11); the tests check that
+both paths give the same clouds.
 """
-
 from __future__ import annotations
 
 from typing import Any
 
 import numpy as np
 
-from schemas.arrays import PackedPoints
+from schemas.arrays import NumericType, PackedField, PackedPoints
 from services.ros2.errors import BadPointCloud
 
 _XYZ = (("x", 0), ("y", 4), ("z", 8))
 _TWINGRASP_COLOURS = (("red", 12), ("green", 13), ("blue", 14), ("alpha", 15))
+# a standard PointCloud2's point as twingrasp's packed fields: the little-endian word 0x00RRGGBB is the bytes
+# blue, green, red, (unused)
+ROS_FIELDS = (
+    *(PackedField(name=n, offset=o, type=NumericType.FLOAT32) for n, o in _XYZ),
+    *(PackedField(name=n, offset=o, type=NumericType.UINT8) for n, o in (("blue", 12), ("green", 13), ("red", 14))),
+)
 
 
 def camera_words(points: PackedPoints) -> np.ndarray | None:
@@ -35,11 +42,6 @@ def pcl_rgb_of_twingrasp(word: np.ndarray) -> np.ndarray:
     return ((word & 0xFF) << 16) | (word & 0xFF00) | ((word >> 16) & 0xFF)
 
 
-def twingrasp_of_pcl_rgb(word: np.ndarray) -> np.ndarray:
-    """0x??RRGGBB -> bytes r, g, b, 255 (alpha opaque)."""
-    return ((word >> 16) & 0xFF) | (word & 0xFF00) | ((word & 0xFF) << 16) | np.uint32(0xFF000000)
-
-
 def pointcloud2_data(words: np.ndarray) -> np.ndarray:
     """PointCloud2 bytes (x, y, z float32, rgb packed) of twingrasp's (N, 4) words."""
     out = words.copy()
@@ -57,18 +59,26 @@ def is_standard(cloud: Any) -> bool:
 
 
 def packed_points(cloud: Any) -> PackedPoints:
-    """twingrasp's packed points of a standard PointCloud2 (see ``is_standard``); non-finite points become NaN."""
+    """twingrasp's packed points of a standard PointCloud2 (see ``is_standard``), its bytes as they came: the
+    fields name PointCloud2's layout (``ROS_FIELDS``); an infinite coordinate makes its point missing (NaN)."""
     data = np.asarray(cloud.data, dtype=np.uint8).reshape(-1)
     n = int(cloud.width) * int(cloud.height)
     if data.size != 16 * n:
         raise BadPointCloud(
             f"data holds {data.size} bytes, height {cloud.height} x row_step {cloud.row_step} needs {16 * n}"
         )
-    words = data.view("<u4").reshape(n, 4).copy()
-    inf = np.isinf(words.view("<f4"))  # on the whole contiguous array: a strided (N, 3) reduction is 30x slower
-    rows = inf[:, 0] | inf[:, 1] | inf[:, 2]
-    if rows.any():  # NaN stays NaN; an infinite coordinate makes its point missing
-        words[rows, :3] = np.array([np.nan] * 3, dtype="<f4").view("<u4")
-    words[:, 3] = twingrasp_of_pcl_rgb(np.ascontiguousarray(words[:, 3]))
-    template = PackedPoints.from_xyz_rgb(np.zeros((0, 3)), np.zeros((0, 3), np.uint8))
-    return PackedPoints(point_stride=16, fields=template.fields, data=words.data)  # words is ours: no copy
+    floats = data.view("<f4").reshape(n, 4)
+    if np.isinf(floats).any():  # whole contiguous array first (a strided (N, 3) test is 30x slower); rare
+        inf = np.isinf(floats)
+        rows = inf[:, 0] | inf[:, 1] | inf[:, 2]
+        if rows.any():
+            floats = floats.copy()
+            floats[rows, :3] = np.nan
+            data = floats.reshape(-1).view(np.uint8)
+    return PackedPoints(point_stride=16, fields=ROS_FIELDS, data=data.data)
+
+
+def is_ros_layout(points: PackedPoints) -> bool:
+    """Packed points whose records are a standard PointCloud2's (``ROS_FIELDS``, 16 bytes): they go back to ROS
+    as they are."""
+    return points.point_stride == 16 and points.fields == ROS_FIELDS
