@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import colorsys
 import json
+import re
 from functools import cache
 
 import numpy as np
@@ -54,6 +55,21 @@ def test_pipe_precision_and_recall_targets(name: str, colour: bool):
     assert r.found
     assert p >= 0.99, f"{name}: precision {p:.4f}"
     assert rc >= 0.95, f"{name}: recall {rc:.4f}"
+
+
+def test_clusters_that_cannot_outscore_the_pipe_are_left_unjudged():
+    # a cluster's score is at most its points x its colour factor: once the pipe scores above every bound
+    # left, the smaller clusters are not fitted (each fit costs ~30 ms), and the note says how many
+    f = frame("clean")
+    r = segment(f.xyz, f.rgb)
+    p, rc = precision_recall(r.indices, f.label.reshape(-1) == Label.PIPE)
+    assert r.found and p >= 0.99 and rc >= 0.95
+    shape = next(s for s in r.stages if s.name == "shape")
+    clusters = int(next(s for s in r.stages if s.name == "cluster").note.split()[0])
+    skipped = re.search(r"; (\d+) smaller not judged \(score at most (\d+)\)", shape.note)
+    score = float(re.search(r"^pipe #\d+ \([^)]*\): score (\d+)", shape.note).group(1))
+    assert skipped is not None and 0 < int(skipped.group(1)) < clusters
+    assert float(skipped.group(2)) <= score
 
 
 @pytest.mark.slow

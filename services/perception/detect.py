@@ -19,6 +19,7 @@ from services.perception import objects
 from services.perception import stages as st
 from services.perception.config import PerceptionConfig
 from services.perception.points import in_box
+from services.planner.config import PlannerConfig
 from services.planner.cylinder import Cylinder
 from services.planner.fit import fit_pipe
 from services.planner.noise import ray_residuals
@@ -179,37 +180,66 @@ def _choose(
 ) -> tuple[np.ndarray, str]:  # fmt: skip
     """The pipe among ``clusters`` (labels of the subsampled points ``sub``), by :func:`objects.judge`; then
     the pieces on its axis, and the input points inside its band."""
-    rng = np.random.default_rng(cfg.seed)
     pcfg = objects.fit_config(cfg)
     members = {int(k): sub[point_label == k] for k in clusters}
-    verdicts = []
-    for k, idx in members.items():
-        share = None if colour is None else float(colour[idx].mean())
-        o = None if origins is None else origins[idx]
-        p = xyz[idx].astype(np.float64)
-        residue = max((bg.residue_share(p, o) for bg in planes), default=0.0)
-        if residue >= 0.5:
-            why = f"{100 * residue:.0f}% of its points lie within twice the band of a removed plane: its residue"
-            verdicts.append(objects.ClusterVerdict(k, idx.size, None, 0.0, why))
+    shares = {k: None if colour is None else float(colour[idx].mean()) for k, idx in members.items()}
+    # A cluster's score is at most its point count times its colour factor: clusters are judged from the
+    # highest such bound down, and the rest stay unjudged once an accepted one scores above all their bounds.
+    bound = {k: idx.size * objects.score_factor(shares[k], cfg) for k, idx in members.items()}
+    pending = sorted(members, key=lambda k: -bound[k])
+    verdicts: list[objects.ClusterVerdict] = []
+    accepted: list[objects.ClusterVerdict] = []
+    best_why = ""
+    while True:
+        ceiling = bound[pending[0]] if pending else -np.inf
+        if accepted and accepted[0].score >= ceiling:
+            best = accepted.pop(0)
+            sel, why, model = _collect(xyz, origins, members, best, cfg)
+            if sel.size:
+                log.model = model
+                note = f"pipe {best.describe()} from {why}; clusters: {_summary(verdicts, pending, bound)}"
+                log.done("shape", int(sum(i.size for i in members.values())), sel.size, note)
+                return sel, ""
+            best_why = why
+            log.warnings.append(f"cluster #{best.label}: {why}")
             continue
-        verdicts.append(objects.judge(k, p, o, share, cfg, pcfg, rng))
-    ranked = sorted((v for v in verdicts if not v.why), key=lambda v: -v.score)
-    summary = "; ".join(v.describe() for v in verdicts[:6])
-    for best in ranked:
-        sel, why, model = _collect(xyz, origins, members, best, cfg)
-        if sel.size:
-            log.model = model
-            note = f"pipe {best.describe()} from {why}; clusters: {summary}"
-            log.done("shape", int(sum(i.size for i in members.values())), sel.size, note)
-            return sel, ""
-        best_why = why
-        log.warnings.append(f"cluster #{best.label}: {why}")
-    if ranked:
+        if not pending:
+            break
+        k = pending.pop(0)
+        verdict = _verdict(k, xyz, origins, members[k], shares[k], planes, cfg, pcfg)
+        verdicts.append(verdict)
+        if not verdict.why:
+            accepted.append(verdict)
+            accepted.sort(key=lambda v: -v.score)
+    summary = _summary(verdicts, pending, bound)
+    if best_why:
         reason = f"no accepted cluster makes a pipe of the expected length ({best_why}); clusters: {summary}"
     else:
         reason = f"{len(verdicts)} clusters, none is the pipe: {summary}"
     log.done("shape", int(sum(i.size for i in members.values())), 0, reason)
     return np.zeros(0, dtype=np.int64), reason
+
+
+def _verdict(
+    k: int, xyz: np.ndarray, origins: np.ndarray | None, idx: np.ndarray, share: float | None,
+    planes: list[_Background], cfg: PerceptionConfig, pcfg: PlannerConfig,
+) -> objects.ClusterVerdict:  # fmt: skip
+    """One cluster's verdict; its own random stream, so it does not depend on which others were judged."""
+    o = None if origins is None else origins[idx]
+    p = xyz[idx].astype(np.float64)
+    residue = max((bg.residue_share(p, o) for bg in planes), default=0.0)
+    if residue >= 0.5:
+        why = f"{100 * residue:.0f}% of its points lie within twice the band of a removed plane: its residue"
+        return objects.ClusterVerdict(k, idx.size, None, 0.0, why)
+    return objects.judge(k, p, o, share, cfg, pcfg, np.random.default_rng([cfg.seed, k]))
+
+
+def _summary(verdicts: list[objects.ClusterVerdict], pending: list[int], bound: dict[int, float]) -> str:
+    """The first verdicts, and how many clusters were left unjudged (none of them could have scored higher)."""
+    text = "; ".join(v.describe() for v in verdicts[:6])
+    if pending:
+        text += f"; {len(pending)} smaller not judged (score at most {max(bound[k] for k in pending):.0f})"
+    return text
 
 
 def _collect(

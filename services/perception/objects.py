@@ -142,9 +142,13 @@ def _judge(
             fails.append(f"length {model.length:.2f} m > the prior's {pr.length[1]:.2f} m")
     if fails:
         return ClusterVerdict(label, k, model, 0.0, "; ".join(fails))
-    colour = 1.0 if colour_share is None else colour_factor(colour_share, pr.colour_weight)
-    score = model.inlier_ratio * k * min(1.0, model.length / pr.length[0]) * colour
+    score = model.inlier_ratio * k * min(1.0, model.length / pr.length[0]) * score_factor(colour_share, cfg)
     return ClusterVerdict(label, k, model, float(score), "")
+
+
+def score_factor(colour_share: float | None, cfg: PerceptionConfig) -> float:
+    """What multiplies a cluster's point count at most in its score: its colour factor (1 without colours)."""
+    return 1.0 if colour_share is None else colour_factor(colour_share, cfg.prior.colour_weight)
 
 
 def _most_visible_arc(model: PipeModel, origins: np.ndarray | None, slack_deg: float = 40.0) -> float:
