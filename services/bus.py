@@ -142,14 +142,21 @@ class Publisher(Generic[M]):
     from the same counter with ``number``. ``forward`` sends a message with the seq its source gave it.
     """
 
-    def __init__(self, session: zenoh.Session, key: str, model: type[M], *, droppable: bool = False) -> None:
+    def __init__(
+        self, session: zenoh.Session, key: str, model: type[M], *, droppable: bool = False, remote_only: bool = False
+    ) -> None:
+        """``remote_only``: subscribers of this very session do not get the messages (a process that hands a
+        message to its own consumer directly and puts it on the bus for the others)."""
         self.key = key
         self.model = model
         self.encoding = codec.wire_encoding_of(model)  # packed for the camera clouds, else JSON
         # BLOCK by default: a message that cannot be sent now waits instead of being silently dropped
         # (measured through a router, DROP lost up to 23% of 4 MB messages). Only views may opt out.
         cc = zenoh.CongestionControl.DROP if droppable else zenoh.CongestionControl.BLOCK
-        self._pub = session.declare_publisher(key, encoding=self.encoding, congestion_control=cc)
+        where = zenoh.Locality.REMOTE if remote_only else zenoh.Locality.ANY
+        self._pub = session.declare_publisher(
+            key, encoding=self.encoding, congestion_control=cc, allowed_destination=where
+        )
         self._lock = threading.Lock()
         self._next_seq = 0
         self.sent = 0

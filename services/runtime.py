@@ -172,8 +172,10 @@ class Service:
             self._entities.append(entity)
         return entity
 
-    def publisher(self, key: str, model: type[M], *, droppable: bool = False) -> bus.Publisher[M]:
-        return self.own(bus.Publisher(self.session, key, model, droppable=droppable))
+    def publisher(
+        self, key: str, model: type[M], *, droppable: bool = False, remote_only: bool = False
+    ) -> bus.Publisher[M]:
+        return self.own(bus.Publisher(self.session, key, model, droppable=droppable, remote_only=remote_only))
 
     def subscribe(
         self,
@@ -183,8 +185,10 @@ class Service:
         *,
         maxlen: int | None = None,
         per_key: bool = False,
+        accept: Callable[[str], bool] | None = None,
     ) -> bus.Subscription:
-        """Decoded subscription; inputs that do not decode are counted and reported, never passed on."""
+        """Decoded subscription; inputs that do not decode are counted and reported, never passed on.
+        ``accept(key)``: which of the matching keys to take (see ``bus.Subscription``)."""
 
         def guarded(key: str, message: Any) -> None:
             self.count("received")
@@ -203,6 +207,7 @@ class Service:
                 on_error=self.reject,
                 maxlen=maxlen,
                 per_key=per_key,
+                accept=accept,
             )
         )
         with self._lock:

@@ -20,7 +20,7 @@ from procs import Process, free_port, wait_alive, wait_port
 from ros2_peer import RosPeer, decode_independently, pointcloud2
 
 from schemas import topics
-from schemas.messages import AssignmentStatus, CameraCloud, GraspAssignment, PipeCloud
+from schemas.messages import AssignmentStatus, CameraCloud, GraspAssignment, PipeCloud, ServiceStatus
 from services import bus
 from services.ros2 import rostypes
 from services.ros2.tfbuffer import T_ENU_NED
@@ -182,3 +182,108 @@ def test_ros2_clouds_drive_a_whole_plan_and_the_plan_goes_back_to_ros(tmp_path: 
         for p in reversed(procs):
             if p.popen.poll() is None:
                 p.stop()
+
+
+def test_perception_takes_ros2_clouds_itself_and_still_puts_them_on_the_bus_once(tmp_path: Path):
+    # perception --ros-camera: the bridge's import inside perception (one process hop less); the clouds it
+    # imports go on the bus for the recorder, and perception does not fuse them a second time from there
+    frames = render_frames()
+    procs: list[Process] = []
+    bus_port, ros_port = free_port(), free_port()
+    endpoint, ros_endpoint = f"tcp/127.0.0.1:{bus_port}", f"tcp/127.0.0.1:{ros_port}"
+    procs.append(Process(["router", "--listen", endpoint], tmp_path, "router"))
+    procs.append(Process(["router", "--listen", ros_endpoint, "--prefix", "rmw_zenohd"], tmp_path, "rmw_zenohd"))
+    wait_port(bus_port)
+    wait_port(ros_port)
+    session = bus.open_session(BusSettings(connect=(endpoint,), prefix=PREFIX))
+    ros = RosPeer(ros_endpoint, listen=False)
+    cond = threading.Condition()
+    plans: list[GraspAssignment] = []
+    pipes: list[PipeCloud] = []
+    on_bus: list[tuple[str, int]] = []
+    status: list[ServiceStatus] = []
+
+    def on(_key: str, m: object) -> None:
+        with cond:
+            if isinstance(m, GraspAssignment):
+                plans.append(m)
+            elif isinstance(m, PipeCloud):
+                pipes.append(m)
+            elif isinstance(m, CameraCloud):
+                on_bus.append((m.vehicle, m.stamp))
+            elif isinstance(m, ServiceStatus):
+                status.append(m)
+            cond.notify_all()
+
+    subs = [bus.Subscription(session, topics.PLAN.key(PREFIX), on, model=GraspAssignment),
+            bus.Subscription(session, topics.PIPE.key(PREFIX), on, model=PipeCloud),
+            bus.Subscription(session, topics.CAMERA.wildcard(PREFIX), on, model=CameraCloud),
+            bus.Subscription(session, topics.STATUS.key(PREFIX, service="perception"), on,
+                             model=ServiceStatus)]  # fmt: skip
+    common = ["--connect", endpoint, "--prefix", PREFIX]
+    try:
+        ros_args = ["--ros-connect", ros_endpoint]
+        for v in ("alpha", "beta"):
+            ros_args += ["--ros-camera", f"{v}=/{v}/points", "--camera-pose", f"{v}={_pose_text(frames[v])}"]
+        perception = Process(["perception", "--max-rate", "0", *common, *ros_args], tmp_path, "perception")
+        procs.append(perception)
+        procs.append(Process(["planner", *common], tmp_path, "planner"))
+        procs.append(Process(["assignment", "--vehicles", "alpha", "beta", *common], tmp_path, "assignment"))
+        for v in ("alpha", "beta"):
+            args = ["agent", "--name", v, "--scenario", "clean", "--camera-rate", "0", *common]
+            procs.append(Process(args, tmp_path, v))
+        wait_alive(session, PREFIX, "perception", "planner", "assignment", "alpha", "beta", timeout=120)
+        assert ros.wait_token("%alpha%points", 20) and ros.wait_token("%beta%points", 20)
+        assert ros.wait_token("twingrasp_perception", 5)  # perception is a ROS node of its own
+        cdr = {v: rostypes.serialize(_standard(frames[v]), rostypes.POINTCLOUD2) for v in frames}
+        sent: set[int] = set()
+        deadline = time.monotonic() + 240
+        seq = 0
+        while time.monotonic() < deadline:
+            seq += 1
+            for v in ("alpha", "beta"):
+                stamp = time.time_ns()
+                sent.add(stamp)
+                ros.put(f"/{v}/points", rostypes.POINTCLOUD2, _restamp(cdr[v], stamp), seq=seq)
+            with cond:
+                if cond.wait_for(lambda: any(p.status == AssignmentStatus.OPTIMAL for p in plans), 2.0):
+                    break
+        time.sleep(1.0)  # the last clouds' copies reach this subscriber too
+        with cond:
+            assert any(p.status == AssignmentStatus.OPTIMAL for p in plans), (
+                [pp.reason for pp in pipes][-3:], perception.stderr[-2000:]
+            )
+            found = [p for p in pipes if p.found]
+            seen = list(on_bus)
+        assert found and all(set(p.source_stamps) <= sent for p in found)
+        assert any(set(p.sources) == {"alpha", "beta"} for p in found)
+        # every imported cloud on the bus, once (perception put it there; nothing fused it twice)
+        assert {s for _, s in seen} == sent and len(seen) == len(set(seen)) == len(sent)
+        # and perception took none of them back from the bus: it fused each imported cloud once
+        with cond:
+            n = len(status)
+            assert cond.wait_for(lambda: len(status) > n, 10)
+            counters = status[-1].counters
+        assert counters.get("received", 0) == 0 and counters["frames"] >= 1, counters
+    finally:
+        for s in subs:
+            s.close()
+        ros.close()
+        session.close()
+        for p in reversed(procs):
+            if p.popen.poll() is None:
+                p.stop()
+
+
+def _standard(c: CameraCloud) -> object:
+    """A camera driver's usual PointCloud2: 16-byte points, x, y, z float32 and packed rgb, organised."""
+    from services.ros2 import convert
+
+    return convert.camera_cloud(c)
+
+
+def _restamp(cdr: bytes, stamp_ns: int) -> bytes:
+    """The serialised cloud with another header stamp (its first field, after the 4-byte CDR header)."""
+    import struct
+
+    return cdr[:4] + struct.pack("<iI", stamp_ns // 10**9, stamp_ns % 10**9) + cdr[12:]

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import threading
 import time
+from dataclasses import replace
+from typing import TYPE_CHECKING
 
 from schemas import topics
 from schemas.messages import CameraCloud, PipeCloud
@@ -20,6 +22,9 @@ from services.perception.pipeline import SelectionMemo, perceive_clouds
 from services.perception.service_cli import DEFAULT_VEHICLES
 from services.runtime import NewestWorker, Service
 from services.settings import BusSettings
+
+if TYPE_CHECKING:
+    from services.ros2.bridge import BridgeOptions
 
 NAME = "perception"
 
@@ -109,11 +114,25 @@ class PerceptionNode:
 
 
 def main(settings: BusSettings, config: PerceptionConfig | None = None, fresh_s: float = 1.0,
-         max_rate: float = 10.0, vehicles: tuple[str, ...] = DEFAULT_VEHICLES) -> None:  # fmt: skip
+         max_rate: float = 10.0, vehicles: tuple[str, ...] = DEFAULT_VEHICLES,
+         ros: BridgeOptions | None = None) -> None:  # fmt: skip
+    """``ros``: the ROS 2 cameras perception imports itself (``--ros-camera``): each cloud goes to the node,
+    then on the bus for the others (not back to this process's own subscription)."""
     with Service(NAME, settings) as svc:
         node = PerceptionNode(svc, config or PerceptionConfig(), fresh_s, max_rate, vehicles)
+
+        def from_ros(cloud: CameraCloud) -> None:
+            try:
+                node.on_cloud(topics.CAMERA.key(svc.prefix, vehicle=cloud.vehicle), cloud)
+            except CloudRefused as exc:
+                svc.report_error(f"ros2:{cloud.vehicle}", exc)
+
         svc.subscribe(topics.CAMERA.wildcard(svc.prefix), CameraCloud, node.on_cloud, per_key=True)
         svc.own(node)  # closed before its publisher: owned later, closed earlier
+        if ros is not None:
+            from services.ros2.bridge import start
+
+            start(svc, replace(ros, export=False), deliver=from_ros)  # closed before the node: owned later
         node.start()
         svc.run_until_stopped()
 

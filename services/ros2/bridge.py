@@ -15,6 +15,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -67,14 +68,17 @@ def nominal_intrinsics(width: int, height: int, hfov_deg: float) -> CameraIntrin
 
 
 class CameraImport:
-    """One ROS PointCloud2 topic feeding one vehicle's CameraCloud, newest sample first."""
+    """One ROS PointCloud2 topic feeding one vehicle's CameraCloud, newest sample first: handed to the bridge's
+    ``deliver`` (perception, when the bridge runs inside it) and then put on the bus (the recorder, viz)."""
 
     def __init__(self, bridge: Bridge, vehicle: str, topic: str) -> None:
         self.bridge = bridge
         self.vehicle = vehicle
         self.topic = topic
         svc = bridge.svc
-        self.pub = svc.publisher(topics.CAMERA.key(svc.prefix, vehicle=vehicle), CameraCloud)
+        # with a deliver (perception itself), the bus copy is for the others: not back to this process
+        key = topics.CAMERA.key(svc.prefix, vehicle=vehicle)
+        self.pub = svc.publisher(key, CameraCloud, remote_only=bridge.deliver is not None)
         self.worker: NewestWorker[_Arrived] = NewestWorker(f"ros2:{vehicle}", self._handle, svc.stop_event)
         self.worker.start()
         ros = bridge.ros
@@ -103,6 +107,8 @@ class CameraImport:
             svc.count("ros_rejected")
             svc.report_error(s.key, exc)
             return
+        if self.bridge.deliver is not None:
+            self.bridge.deliver(cloud)
         self.pub.put(cloud)  # packed: the records' bytes as they are
         svc.count("imported")
         svc.gauge("import_superseded", sum(c.worker.superseded for c in self.bridge.imports))
@@ -142,9 +148,15 @@ class CameraImport:
 class Bridge:
     """Both directions of the bridge, on a service (the bus) and a ROS node (the ROS session)."""
 
-    def __init__(self, svc: Service, ros_session: zenoh.Session, options: BridgeOptions) -> None:
+    def __init__(
+        self, svc: Service, ros_session: zenoh.Session, options: BridgeOptions,
+        deliver: Callable[[CameraCloud], None] | None = None,
+    ) -> None:  # fmt: skip
+        """``deliver``: called with each imported cloud before it is put on the bus (the service the bridge
+        runs inside, so the cloud skips a hop)."""
         self.svc = svc
         self.options = options
+        self.deliver = deliver
         self.ros = RosNode(ros_session, options.domain, options.namespace, options.node)
         self.poses = dict(options.camera_poses)
         self.tf = TfBuffer()
@@ -240,15 +252,21 @@ class Bridge:
         self.ros.close()
 
 
+def start(svc: Service, options: BridgeOptions, deliver: Callable[[CameraCloud], None] | None = None) -> Bridge:
+    """A bridge on its own ROS session, owned by ``svc`` (closed with it, the bridge first)."""
+    ros_session = zenoh.open(options.ros.zenoh_config())
+    try:
+        bridge = Bridge(svc, ros_session, options, deliver)
+    except BaseException:
+        ros_session.close()
+        raise
+    svc.own(_Closing(bridge, ros_session))
+    return bridge
+
+
 def main(settings: BusSettings, options: BridgeOptions) -> None:
     with Service(NAME, settings) as svc:
-        ros_session = zenoh.open(options.ros.zenoh_config())
-        try:
-            bridge = Bridge(svc, ros_session, options)
-        except BaseException:
-            ros_session.close()
-            raise
-        svc.own(_Closing(bridge, ros_session))
+        bridge = start(svc, options)
         bridge.subscribe()
         svc.set_detail(
             f"ROS domain {options.domain} via {', '.join(options.ros.connect) or 'its config'}; "
