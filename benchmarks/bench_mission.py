@@ -68,10 +68,11 @@ def frames(n: int) -> dict[str, list[CameraCloud]]:
 
 
 class Rig:
-    def __init__(self, tmp: Path, secure: bool = False) -> None:
+    def __init__(self, tmp: Path, secure: bool = False, service_args: dict[str, list[str]] | None = None) -> None:
         port = free_port()
         self.extra: list[Any] = []  # the camera sessions of a secured rig
-        layout = MissionLayout(prefix=PREFIX, agent_args=["--scenario", "clean", "--camera-rate", "0"])
+        layout = MissionLayout(prefix=PREFIX, agent_args=["--scenario", "clean", "--camera-rate", "0"],
+                               service_args=service_args or {})  # fmt: skip
         if secure:  # mutual TLS + access control (twingrasp secure init); this process takes viz's identity
             from services.secure import init
 

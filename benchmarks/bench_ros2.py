@@ -47,9 +47,12 @@ from services.settings import BusSettings  # noqa: E402
 _STAMP = re.compile(rb'"stamp":(\d+)')
 
 
-def cdr_with_stamp(cdr: bytes, stamp_ns: int) -> bytes:
-    """A serialised message whose Header (its first field, right after the 4-byte CDR header) gets a new stamp."""
-    return cdr[:4] + struct.pack("<iI", stamp_ns // 10**9, stamp_ns % 10**9) + cdr[12:]
+def cdr_with_stamp(cdr: bytes, stamp_ns: int) -> bytearray:
+    """A serialised message whose Header (its first field, right after the 4-byte CDR header) gets a new stamp;
+    one copy, as a driver serialising its cloud makes one (the direct camera's encoding makes one too)."""
+    out = bytearray(cdr)
+    struct.pack_into("<iI", out, 4, stamp_ns // 10**9, stamp_ns % 10**9)
+    return out
 
 
 def json_with_stamp(payload: bytes, stamp_ns: int) -> bytes:
@@ -178,20 +181,89 @@ def throughput(tmp: Path, clouds: dict[str, list[CameraCloud]], seconds: float, 
             p.stop()
 
 
+def perception_import(tmp: Path, clouds: dict[str, list[CameraCloud]], seconds: float, rate: float) -> None:
+    """perception --ros-camera at 2 x ``rate`` Hz: how many clouds it fused, and that every one it imported went
+    on the bus (for the recorder), late by how much."""
+    bus_port, ros_port = free_port(), free_port()
+    endpoint, ros_endpoint = f"tcp/127.0.0.1:{bus_port}", f"tcp/127.0.0.1:{ros_port}"
+    procs = [Process(["router", "--listen", endpoint], tmp, "p-router"),
+             Process(["router", "--listen", ros_endpoint, "--prefix", "rmw"], tmp, "p-rmw")]  # fmt: skip
+    wait_port(bus_port)
+    wait_port(ros_port)
+    session = bus.open_session(BusSettings(connect=(endpoint,), prefix=PREFIX))
+    ros = RosPeer(ros_endpoint, listen=False)
+    copies: dict[str, list[float]] = defaultdict(list)
+    pipes: list[int] = []
+    status: list[ServiceStatus] = []
+    lock = threading.Lock()
+
+    def on_copy(key: str, s: bus.RawSample) -> None:
+        m = _STAMP.search(s.payload[:200])
+        with lock:
+            copies[key.split("/")[1]].append((s.recv_ns - int(m.group(1))) / 1e9 if m else float("nan"))
+
+    subs = [bus.Subscription(session, topics.CAMERA.wildcard(PREFIX), on_copy, raw=True),
+            bus.Subscription(session, topics.PIPE.key(PREFIX), lambda _k, _s: pipes.append(1), raw=True),
+            bus.Subscription(session, topics.STATUS.key(PREFIX, service="perception"),
+                             lambda _k, m: status.append(m), model=ServiceStatus)]  # fmt: skip
+    args = ["perception", "--connect", endpoint, "--prefix", PREFIX, "--ros-connect", ros_endpoint]
+    for v in ("alpha", "beta"):
+        args += ["--ros-camera", f"{v}=/{v}/points", "--camera-pose", f"{v}={_pose(clouds[v][0])}"]
+    procs.append(Process(args, tmp, "p-perception"))
+    try:
+        wait_alive(session, PREFIX, "perception", timeout=60)
+        assert ros.wait_token("%alpha%points", 20) and ros.wait_token("%beta%points", 20)
+        cdr = {v: [ros_cloud_cdr(c) for c in clouds[v]] for v in ("alpha", "beta")}
+        sent = 0
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < seconds:
+            time.sleep(max(0.0, t0 + sent / rate - time.monotonic()))  # pacing the load generator
+            for v in ("alpha", "beta"):
+                c = cdr[v][sent % len(cdr[v])]
+                ros.put(f"/{v}/points", rostypes.POINTCLOUD2, cdr_with_stamp(c, time.time_ns()), seq=sent + 1)
+            sent += 1
+        elapsed = time.monotonic() - t0
+        time.sleep(3.0)  # the measurement window's tail: what is still in flight arrives (not synchronisation)
+        print(f"perception --ros-camera: {sent} clouds per camera in {elapsed:.1f} s ({sent / elapsed:.1f} Hz)")
+        with lock:
+            for v in ("alpha", "beta"):
+                print(f"  bus copy {v:<6}: {len(copies[v])}/{sent} put on the bus, ROS publish -> bus "
+                      f"{_stats(copies[v])}")  # fmt: skip
+            print(f"  pipe clouds published: {len(pipes)}")
+        if status:
+            c = status[-1].counters
+            print(f"  perception status: frames {c.get('frames', 0)}, superseded {c.get('superseded', 0)}, "
+                  f"bus copies dropped {c.get('bus_copies_dropped', 0)}")  # fmt: skip
+    finally:
+        for sub in subs:
+            sub.close()
+        ros.close()
+        session.close()
+        for p in reversed(procs):
+            p.stop()
+
+
 # ----------------------------------------------------------------------------------------------- latency
 
 
+MODES = ("direct", "bridge", "perception")
+
+
 def latency(tmp: Path, clouds: dict[str, list[CameraCloud]], n: int) -> None:
-    rig = Rig(tmp)
+    """Frame -> plan, one frame at a time, the camera source cycling over MODES (and back, so a drift cancels):
+    ``direct`` a CameraCloud on the bus, ``bridge`` a PointCloud2 through ros2-bridge, ``perception`` a
+    PointCloud2 on a topic perception imports itself (--ros-camera)."""
     rmw = bridge = None
+    rig: Rig | None = None
     ros: RosPeer | None = None
     cam_sub: bus.Subscription | None = None
     arrived: dict[int, int] = {}  # camera stamp -> when its CameraCloud reached this process [ns]
+    lock = threading.Lock()
 
     def on_camera(_key: str, s: bus.RawSample) -> None:
         m = _STAMP.search(s.payload[:200])
         if m:
-            with rig.lock:
+            with lock:
                 arrived[int(m.group(1))] = s.recv_ns
 
     try:  # everything started is stopped again, whatever fails on the way
@@ -199,26 +271,32 @@ def latency(tmp: Path, clouds: dict[str, list[CameraCloud]], n: int) -> None:
         ros_endpoint = f"tcp/127.0.0.1:{ros_port}"
         rmw = Process(["router", "--listen", ros_endpoint, "--prefix", "rmw"], tmp, "rmw")
         wait_port(ros_port)
-        ros = RosPeer(ros_endpoint, listen=False)  # the camera driver: it publishes, it does not echo its clouds
         a, b = clouds["alpha"][0], clouds["beta"][0]
+        poses = ["--camera-pose", f"alpha={_pose(a)}", "--camera-pose", f"beta={_pose(b)}"]
+        ros_camera = ["--ros-connect", ros_endpoint, "--ros-camera", "alpha=/alpha/near/points", "--ros-camera",
+                      "beta=/beta/near/points", *poses]  # fmt: skip
+        rig = Rig(tmp, service_args={"perception": ros_camera})
+        ros = RosPeer(ros_endpoint, listen=False)  # the camera driver: it publishes, it does not echo its clouds
         bridge_args = ["ros2-bridge", "--connect", rig.procs.endpoint, "--prefix", PREFIX, "--ros-connect",
-                       ros_endpoint, "--camera", "alpha=/alpha/points", "--camera-pose", f"alpha={_pose(a)}",
-                       "--camera", "beta=/beta/points", "--camera-pose", f"beta={_pose(b)}"]  # fmt: skip
+                       ros_endpoint, "--camera", "alpha=/alpha/points", "--camera", "beta=/beta/points",
+                       *poses]  # fmt: skip
         bridge = Process(bridge_args, tmp, "bridge")
         cam_sub = bus.Subscription(rig.session, topics.CAMERA.wildcard(PREFIX), on_camera, raw=True)
         wait_alive(rig.session, PREFIX, "ros2-bridge", timeout=60)
-        assert ros.wait_token("%alpha%points", 20) and ros.wait_token("%beta%points", 20)
+        for part in ("%alpha%points", "%beta%points", "%alpha%near%points", "%beta%near%points"):
+            assert ros.wait_token(part, 20), part
         cdr = {v: [ros_cloud_cdr(c) for c in clouds[v]] for v in ("alpha", "beta")}
         warm = warm_up(rig, clouds)  # as a mission's first seconds: the pipe tracked, the reach answers warm
         print(f"warm-up: first optimal plan after {warm:.1f} s")
-        hop: dict[str, list[float]] = {"direct": [], "bridge": []}
-        to_pipe: dict[str, list[float]] = {"direct": [], "bridge": []}
-        out: dict[str, list[float]] = {"direct": [], "bridge": []}
-        after_pipe: dict[str, list[float]] = {"direct": [], "bridge": []}
-        missed = {"direct": 0, "bridge": 0}
+        hop: dict[str, list[float]] = {m: [] for m in MODES}
+        to_pipe: dict[str, list[float]] = {m: [] for m in MODES}
+        out: dict[str, list[float]] = {m: [] for m in MODES}
+        after_pipe: dict[str, list[float]] = {m: [] for m in MODES}
+        missed = dict.fromkeys(MODES, 0)
+        cycle = (*MODES, *reversed(MODES))
         for i in range(n):
             v = ("alpha", "beta")[i % 2]
-            mode = ("direct", "bridge", "bridge", "direct")[(i // 2) % 4]  # ABBA: a drift cancels
+            mode = cycle[(i // 2) % len(cycle)]
             j = (i // 2) % len(clouds[v])
             with rig.lock:
                 n_plans = len(rig.plans)
@@ -226,7 +304,8 @@ def latency(tmp: Path, clouds: dict[str, list[CameraCloud]], n: int) -> None:
                 stamp = rig.publish(clouds[v][j])
             else:
                 stamp = time.time_ns()
-                ros.put(f"/{v}/points", rostypes.POINTCLOUD2, cdr_with_stamp(cdr[v][j], stamp), seq=i + 1)
+                topic = f"/{v}/points" if mode == "bridge" else f"/{v}/near/points"
+                ros.put(topic, rostypes.POINTCLOUD2, cdr_with_stamp(cdr[v][j], stamp), seq=i + 1)
             with rig.lock:
                 ok = rig.lock.wait_for(
                     lambda s=stamp, k=n_plans: any(rig.source_of(p) == s for _, p in rig.plans[k:]), 30
@@ -235,32 +314,27 @@ def latency(tmp: Path, clouds: dict[str, list[CameraCloud]], n: int) -> None:
                     missed[mode] += 1
                     continue
                 t_plan = next(t for t, p in rig.plans[n_plans:] if rig.source_of(p) == stamp)
-                if stamp in arrived:
-                    hop[mode].append((arrived[stamp] - stamp) / 1e9)
-                if ("pipe", stamp) in rig.received:
-                    to_pipe[mode].append((rig.received[("pipe", stamp)] - stamp) / 1e9)
+                t_pipe = rig.received.get(("pipe", stamp))
+            with lock:
+                t_cam = arrived.get(stamp)
+            if t_cam is not None:
+                hop[mode].append((t_cam - stamp) / 1e9)
             out[mode].append((t_plan - stamp) / 1e9)
-            if ("pipe", stamp) in rig.received:
-                after_pipe[mode].append((t_plan - rig.received[("pipe", stamp)]) / 1e9)
-        d, r = out["direct"], out["bridge"]
-        print(f"frame -> plan, one run, frames alternating (640x480, recorder on), {n} frames:")
-        print(f"  direct (CameraCloud on the bus):   {len(d)} plans, {_stats(d)}, missed {missed['direct']}")
-        print(f"  bridge (PointCloud2 on ROS side):  {len(r)} plans, {_stats(r)}, missed {missed['bridge']}")
-        if d and r:
-            print(f"  added by the bridge: median {(statistics.median(r) - statistics.median(d)) * 1e3:+.1f} ms")
-        pd, pr = to_pipe["direct"], to_pipe["bridge"]
-        print(f"  frame -> pipe cloud (perception's output): direct {_stats(pd)}; bridge {_stats(pr)}")
-        if pd and pr:
-            print(f"    added by the bridge: median {(statistics.median(pr) - statistics.median(pd)) * 1e3:+.1f} ms")
-        print(
-            f"  pipe cloud -> plan (planner, assignment): direct {_stats(after_pipe['direct'])}; "
-            f"bridge {_stats(after_pipe['bridge'])}"
-        )
-        hd, hr = hop["direct"], hop["bridge"]
-        print("  the camera hop alone (publish -> CameraCloud at a subscriber on the bus), same frames:")
-        print(f"    direct {_stats(hd)}; bridge {_stats(hr)}")
-        if hd and hr:
-            print(f"    added by the bridge: median {(statistics.median(hr) - statistics.median(hd)) * 1e3:+.1f} ms")
+            if t_pipe is not None:
+                to_pipe[mode].append((t_pipe - stamp) / 1e9)
+                after_pipe[mode].append((t_plan - t_pipe) / 1e9)
+        print(f"frame -> plan, one run, camera source cycling {'/'.join(cycle)} (640x480, recorder on), {n} frames:")
+        for title, series in (("frame -> plan", out), ("frame -> pipe cloud (perception's output)", to_pipe),
+                              ("pipe cloud -> plan (planner, assignment)", after_pipe),
+                              ("publish -> CameraCloud at a subscriber on the bus", hop)):  # fmt: skip
+            print(f"  {title}:")
+            for m in MODES:
+                extra = ""
+                if m != "direct" and series[m] and series["direct"]:
+                    added = statistics.median(series[m]) - statistics.median(series["direct"])
+                    extra = f", added {added * 1e3:+.1f} ms"
+                print(f"    {m:<10} {len(series[m])} frames, {_stats(series[m])}{extra}")
+        print(f"  missed: {missed}")
     finally:
         if cam_sub is not None:
             cam_sub.close()
@@ -268,7 +342,8 @@ def latency(tmp: Path, clouds: dict[str, list[CameraCloud]], n: int) -> None:
             ros.close()
         if bridge is not None:
             bridge.stop()
-        rig.close()
+        if rig is not None:
+            rig.close()
         if rmw is not None:
             rmw.stop()
 
@@ -279,9 +354,9 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=30.0)
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--rate", type=float, default=10.0)
-    ap.add_argument("--only", choices=("work", "throughput", "latency"), help="run one part")
+    ap.add_argument("--only", choices=("work", "throughput", "perception-import", "latency"), help="run one part")
     a = ap.parse_args()
-    seconds, n = (3.0, 4) if a.quick else (a.seconds, a.frames)
+    seconds, n = (3.0, 2 * len(MODES)) if a.quick else (a.seconds, a.frames)
     clouds = frames(1 if a.quick else 2)
     with open("/proc/loadavg") as f:
         print(f"load before: {f.read().strip()}")
@@ -290,6 +365,8 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         if a.only in (None, "throughput"):
             throughput(Path(tmp), clouds, seconds, a.rate)
+        if a.only in (None, "perception-import"):
+            perception_import(Path(tmp), clouds, seconds, a.rate)
         if a.only in (None, "latency"):
             latency(Path(tmp), clouds, n)
     with open("/proc/loadavg") as f:

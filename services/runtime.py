@@ -345,6 +345,12 @@ class NewestWorker(Generic[T]):
             self._pending = self._item is not None
         self._wake.set()
 
+    @property
+    def pending(self) -> bool:
+        """An item is waiting to be worked on."""
+        with self._lock:
+            return self._pending
+
     def close(self) -> None:
         """Stop (the stop event must be set) and wait for the item in hand."""
         self._wake.set()

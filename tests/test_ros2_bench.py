@@ -18,5 +18,9 @@ def test_bench_ros2_quick():
     for v in ("alpha", "beta", "gamma", "delta"):
         m = re.search(rf"(export|import) {v}\s.*?: (\d+)/(\d+) received", text)
         assert m and int(m.group(2)) > 0, text  # something crossed in each of the four streams
-    assert re.search(r"direct \(CameraCloud on the bus\):\s+\d+ plans", text)
-    assert re.search(r"bridge \(PointCloud2 on ROS side\):\s+[1-9]\d* plans", text), text
+    for v in ("alpha", "beta"):  # perception --ros-camera put every cloud it imported on the bus
+        m = re.search(rf"bus copy {v}\s*: (\d+)/(\d+) put on the bus", text)
+        assert m and int(m.group(1)) == int(m.group(2)) > 0, text
+    plans = text.split("  frame -> plan:")[1].split("  frame -> pipe cloud")[0]
+    for mode in ("direct", "bridge", "perception"):  # a plan came out of each camera source
+        assert re.search(rf"^    {mode}\s+[1-9]\d* frames, median \d+ ms", plans, re.M), text

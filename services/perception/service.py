@@ -60,6 +60,8 @@ class PerceptionNode:
         self.worker: NewestWorker[tuple[str, CameraCloud]] = NewestWorker(
             "perception:fuse", self._fuse_newest, svc.stop_event, 1.0 / max_rate if max_rate > 0 else 0.0
         )
+        self._idle = threading.Condition()
+        self._busy = False  # a cloud offered and not fused yet, or a fusion running
 
     def start(self) -> None:
         self.worker.start()
@@ -83,14 +85,27 @@ class PerceptionNode:
             )
         with self._lock:
             self.latest[cloud.vehicle] = cloud
+        with self._idle:
+            self._busy = True
         self.worker.offer((key, cloud))
         self.svc.gauge("superseded", self.worker.superseded)
 
+    def wait_idle(self, timeout: float) -> bool:
+        """Wait until every cloud offered has been fused (at most ``timeout`` s); whether it is so."""
+        with self._idle:
+            return self._idle.wait_for(lambda: not self._busy, timeout)
+
     def _fuse_newest(self, newest: tuple[str, CameraCloud]) -> None:
         key, cloud = newest
-        with self._lock:
-            clouds = [c for c in self.latest.values() if abs(cloud.stamp - c.stamp) <= self.fresh_ns]
-        self.fuse(key, clouds)
+        try:
+            with self._lock:
+                clouds = [c for c in self.latest.values() if abs(cloud.stamp - c.stamp) <= self.fresh_ns]
+            self.fuse(key, clouds)
+        finally:
+            with self._idle:
+                self._busy = self.worker.pending
+                if not self._busy:
+                    self._idle.notify_all()
 
     def fuse(self, key: str, clouds: list[CameraCloud]) -> None:
         t0 = time.perf_counter()
@@ -132,7 +147,8 @@ def main(settings: BusSettings, config: PerceptionConfig | None = None, fresh_s:
         if ros is not None:
             from services.ros2.bridge import start
 
-            start(svc, replace(ros, export=False), deliver=from_ros)  # closed before the node: owned later
+            # the bus copies wait for a quiet moment: their puts would slow the fusion of the very cloud
+            start(svc, replace(ros, export=False), deliver=from_ros, quiet=node.wait_idle)  # closed before the node
         node.start()
         svc.run_until_stopped()
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -107,9 +108,12 @@ class CameraImport:
             svc.count("ros_rejected")
             svc.report_error(s.key, exc)
             return
-        if self.bridge.deliver is not None:
-            self.bridge.deliver(cloud)
-        self.pub.put(cloud)  # packed: the records' bytes as they are
+        deliver, copies = self.bridge.deliver, self.bridge.copies
+        if deliver is not None and copies is not None:  # inside another service: to it first, then on the bus
+            deliver(cloud)
+            copies.offer(self.pub, cloud)
+        else:
+            self.pub.put(cloud)  # packed: the records' bytes as they are
         svc.count("imported")
         svc.gauge("import_superseded", sum(c.worker.superseded for c in self.bridge.imports))
 
@@ -145,18 +149,69 @@ class CameraImport:
         self.worker.close()
 
 
+class BusCopies:
+    """Puts the clouds a bridge inside another service imported on the bus, in order, each once that service
+    is done with what it was given (``quiet``, at most ``wait`` s) unless more copies are waiting: a 5 MB put
+    and its receivers, during the work on the very cloud, slow that work by about 10 ms (benchmarks/RESULTS.md,
+    issue 11). At most ``limit`` wait; beyond, the oldest is dropped and counted (``bus_copies_dropped``)."""
+
+    def __init__(self, svc: Service, quiet: Callable[[float], bool] | None, limit: int = 16, wait: float = 0.3):
+        self.svc = svc
+        self.quiet = quiet
+        self.limit = limit
+        self.wait = wait
+        self._queue: deque[tuple[bus.Publisher[CameraCloud], CameraCloud]] = deque()
+        self._cond = threading.Condition()
+        self._closing = False
+        self._thread = threading.Thread(target=self._run, name="ros2:bus-copies", daemon=True)
+        self._thread.start()
+
+    def offer(self, pub: bus.Publisher[CameraCloud], cloud: CameraCloud) -> None:
+        with self._cond:
+            if len(self._queue) >= self.limit:
+                self._queue.popleft()
+                self.svc.count("bus_copies_dropped")
+            self._queue.append((pub, cloud))
+            self._cond.notify_all()
+
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                self._cond.wait_for(lambda: self._queue or self._closing)
+                if not self._queue:
+                    return
+                pub, cloud = self._queue.popleft()
+                caught_up = not self._queue and not self._closing
+            if caught_up and self.quiet is not None:
+                self.quiet(self.wait)
+            try:
+                pub.put(cloud)
+            except Exception as exc:  # a failed put is reported; the next copy is tried
+                log.exception("%s: putting an imported cloud on the bus failed", NAME)
+                self.svc.report_error(pub.key, exc)
+
+    def close(self) -> None:
+        """Put what is waiting, then stop."""
+        with self._cond:
+            self._closing = True
+            self._cond.notify_all()
+        self._thread.join(30.0)
+
+
 class Bridge:
     """Both directions of the bridge, on a service (the bus) and a ROS node (the ROS session)."""
 
     def __init__(
         self, svc: Service, ros_session: zenoh.Session, options: BridgeOptions,
-        deliver: Callable[[CameraCloud], None] | None = None,
+        deliver: Callable[[CameraCloud], None] | None = None, quiet: Callable[[float], bool] | None = None,
     ) -> None:  # fmt: skip
         """``deliver``: called with each imported cloud before it is put on the bus (the service the bridge
-        runs inside, so the cloud skips a hop)."""
+        runs inside, so the cloud skips a hop); ``quiet(timeout)``: waits until that service is done with
+        what it was given (see :class:`BusCopies`)."""
         self.svc = svc
         self.options = options
         self.deliver = deliver
+        self.copies = BusCopies(svc, quiet) if deliver is not None else None
         self.ros = RosNode(ros_session, options.domain, options.namespace, options.node)
         self.poses = dict(options.camera_poses)
         self.tf = TfBuffer()
@@ -247,16 +302,21 @@ class Bridge:
     def close(self) -> None:
         for imp in self.imports:
             imp.close()
+        if self.copies is not None:
+            self.copies.close()  # every copy put, before the publishers close
         if self._tf_sub is not None:
             self._tf_sub.undeclare()
         self.ros.close()
 
 
-def start(svc: Service, options: BridgeOptions, deliver: Callable[[CameraCloud], None] | None = None) -> Bridge:
+def start(
+    svc: Service, options: BridgeOptions, deliver: Callable[[CameraCloud], None] | None = None,
+    quiet: Callable[[float], bool] | None = None,
+) -> Bridge:  # fmt: skip
     """A bridge on its own ROS session, owned by ``svc`` (closed with it, the bridge first)."""
     ros_session = zenoh.open(options.ros.zenoh_config())
     try:
-        bridge = Bridge(svc, ros_session, options, deliver)
+        bridge = Bridge(svc, ros_session, options, deliver, quiet)
     except BaseException:
         ros_session.close()
         raise
