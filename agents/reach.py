@@ -523,7 +523,7 @@ class ExecutionStep:
     detail: str = ""
 
 
-def _interpolate(kin: Bravo7Kinematics, q0: np.ndarray, q1: np.ndarray, steps: int) -> np.ndarray:
+def joint_path(kin: Bravo7Kinematics, q0: np.ndarray, q1: np.ndarray, steps: int) -> np.ndarray:
     """(steps, 6) joint vectors from q0 (excluded) to q1 (included); continuous joints take the short way."""
     d = q1 - q0
     d[kin.continuous] = (d[kin.continuous] + np.pi) % (2 * np.pi) - np.pi
@@ -553,7 +553,7 @@ def execute_plan_steps(
     q_pre = from_reported(np.asarray(assignment.pregrasp_joints, dtype=float), arm.zero_offsets, kin)
     q_grasp = from_reported(np.asarray(assignment.grasp_joints, dtype=float), arm.zero_offsets, kin)
     for phase, target in ((TaskPhase.APPROACHING, q_pre), (TaskPhase.GRASPING, q_grasp)):
-        for qi in _interpolate(kin, q, target, steps):
+        for qi in joint_path(kin, q, target, steps):
             yield ExecutionStep(phase=phase, joints=tuple(to_reported(qi, arm.zero_offsets).tolist()))
         q = target
     T_world_tool = T_wv @ arm.mount.matrix() @ kin.fk(q)

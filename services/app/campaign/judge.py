@@ -1,7 +1,7 @@
 """Execution judged against the simulator's ground truth, not against the plan.
 
 Each arm of the plan moves from its pre-grasp to its grasp joints along the same joint path the agents follow
-(``agents.reach._interpolate``: straight in joint space, continuous joints the short way), here at the *true*
+(``agents.reach.joint_path``: straight in joint space, continuous joints the short way), here at the *true*
 geometry: the vehicle where it hovers, the arm on its true mount. A grasp succeeds when, with the jaw at the
 grasp joints,
 
@@ -28,7 +28,7 @@ import numpy as np
 
 from agents.body import LINKS, hull_segments, link_segments, transform_points
 from agents.kinematics import from_reported
-from agents.reach import _interpolate
+from agents.reach import joint_path
 from agents.vehicle import VehicleConfig
 from schemas.geometry import segment_distances
 from schemas.messages import ArmAssignment, GraspAssignment
@@ -80,7 +80,7 @@ def _swept(vehicle: VehicleConfig, a: ArmAssignment, steps: int) -> _Swept:
     kin = arm.kinematics()
     q_pre = from_reported(np.asarray(a.pregrasp_joints, dtype=float), arm.zero_offsets, kin)
     q_grasp = from_reported(np.asarray(a.grasp_joints, dtype=float), arm.zero_offsets, kin)
-    Q = np.vstack([q_pre[None], _interpolate(kin, q_pre, q_grasp, steps)])
+    Q = np.vstack([q_pre[None], joint_path(kin, q_pre, q_grasp, steps)])
     T_base = vehicle.T_world_vehicle @ arm.mount.matrix()
     frames = kin.frames_batch(Q)
     segs = transform_points(T_base, link_segments(frames))
