@@ -2,26 +2,37 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
-from schemas.messages import GraspCandidates
+from schemas.messages import GraspCandidates, PipeCloud
+
+
+def perceive_clean_stereo_frame(distance: float, radius: float | None = None, seed: int = 0) -> tuple[Any, PipeCloud]:
+    """(the clean scenario, perception's PipeCloud of its stereo frame taken ``distance`` m from the pipe's centre
+    along the camera's line of sight); ``radius`` [m]: the pipe's outer radius instead of the scenario's."""
+    from agents import camera as cam
+    from agents.scene import SCENARIOS, build_tank, camera_pose
+    from services.perception.pipeline import perceive_clouds
+
+    sc = SCENARIOS["clean"]
+    if radius is not None:
+        assert sc.pipe is not None
+        sc = replace(sc, pipe=replace(sc.pipe, outer_diameter=2.0 * radius))
+    forward = sc.T_world_camera()[:3, 2]
+    T = camera_pose(tuple(np.asarray(sc.pipe.center) - distance * forward), sc.camera_yaw, sc.camera_pitch)
+    f = cam.render(build_tank(sc), T, cam.intrinsics_for("640x480"), sc.water, seed, camera="stereo")
+    return sc, perceive_clouds([cam.camera_cloud_message(f, "alpha", T, f.intrinsics, stamp=1, seq=0)])
 
 
 def plan_clean_stereo_frame(distance: float) -> tuple[Any, GraspCandidates]:
     """(the clean scenario, the plan of its stereo frame taken ``distance`` m from the pipe's centre along the
     camera's line of sight): render -> perceive_clouds -> plan along the rays; perception must find a pipe."""
-    from agents import camera as cam
-    from agents.scene import SCENARIOS, build_tank, camera_pose
-    from services.perception.pipeline import perceive_clouds
     from services.planner import PlannerConfig
     from services.planner.planning import plan
 
-    sc = SCENARIOS["clean"]
-    forward = sc.T_world_camera()[:3, 2]
-    T = camera_pose(tuple(np.asarray(sc.pipe.center) - distance * forward), sc.camera_yaw, sc.camera_pitch)
-    f = cam.render(build_tank(sc), T, cam.intrinsics_for("640x480"), sc.water, 0, camera="stereo")
-    pc = perceive_clouds([cam.camera_cloud_message(f, "alpha", T, f.intrinsics, stamp=1, seq=0)])
+    sc, pc = perceive_clean_stereo_frame(distance)
     assert pc.found, pc.reason
     return sc, plan(pc.points.xyz(), PlannerConfig(), origins=pc.ray_origins())
