@@ -55,6 +55,7 @@ class Frame:
     label: np.ndarray  # (H, W) int32, agents.scene.Label values
     intrinsics: CameraIntrinsics
     T_world_camera: np.ndarray  # (4, 4)
+    stereo_baseline: float | None = None  # [m] the rig's, when a stereo matcher made the depth
 
     @property
     def valid(self) -> np.ndarray:
@@ -336,4 +337,5 @@ def camera_cloud_message(
         intrinsics=intrinsics,
         T_world_camera=Pose.of_matrix(T_world_camera),
         points=PackedPoints.from_xyz_rgb(xyz, rgb),
+        stereo_baseline=frame.stereo_baseline,
     )

@@ -212,5 +212,5 @@ def render_stereo(
 
     xyz = np.where(valid[..., None], rc.d_cam.reshape(H, W, 3) * z[..., None], np.nan).astype(np.float32)
     rgb = np.where(valid[..., None], left, 0).astype(np.uint8)
-    frame = Frame(xyz=xyz, rgb=rgb, label=label, intrinsics=intr, T_world_camera=T_left)
+    frame = Frame(xyz=xyz, rgb=rgb, label=label, intrinsics=intr, T_world_camera=T_left, stereo_baseline=rig.baseline)
     return StereoFrame(frame, left, right, disp, z_true_img, label_img, rig)

@@ -106,7 +106,7 @@ def measure(sc: Scenario, seed: int, model: str, resolution: str, r: float, fuse
     if not pc.found:
         return Row(sc.name, seed, model, resolution, r, fused, False, False, nan, nan, nan, nan, nan,
                    time.perf_counter() - t0)  # fmt: skip
-    res = plan(pc.points.xyz(), PlannerConfig(), origins=pc.ray_origins())
+    res = plan(pc.points.xyz(), PlannerConfig(), origins=pc.ray_origins(), baselines=pc.ray_baselines())
     seconds = time.perf_counter() - t0
     p = res.pipe
     a, d = p.axis_point.to_numpy(), p.axis_direction.to_numpy()

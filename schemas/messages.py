@@ -84,6 +84,14 @@ class CameraCloud(Message):
     points: PackedPoints = Field(
         description="width*height records x,y,z float32 [m, camera frame] and red,green,blue uint8; NaN = no point"
     )
+    stereo_baseline: float | None = Field(
+        default=None,
+        gt=0,
+        exclude_if=lambda v: v is None,  # absent when unknown: the JSON of older clouds stays as it was
+        description="when the depth comes from a stereo matcher: the distance between the optical centres of its "
+        "rectified pair [m] (the depth of one pixel of disparity is z^2 / (fx * baseline)); None: another sensor, "
+        "or not known",
+    )
 
     @model_validator(mode="after")
     def _organised(self) -> CameraCloud:
@@ -170,6 +178,12 @@ class PipeCloud(Message):
     viewpoints: tuple[Vector3, ...] = Field(
         default=(), description="camera position of each source [m, frame_id], same order as sources"
     )
+    baselines: tuple[Annotated[float, Field(ge=0)], ...] = Field(
+        default=(),
+        exclude_if=lambda v: not v,  # absent when none is known, as before the field existed
+        description="stereo baseline of each source's camera [m] (its CameraCloud's stereo_baseline), same order as "
+        "sources, 0 where the depth is not a stereo matcher's or not known; empty: none known",
+    )
     stages: tuple[StageReport, ...] = Field(description="per-stage counts and timings")
     warnings: tuple[str, ...] = Field(
         default=(), description="input problems that did not stop the run (subsampled, refused clouds), with numbers"
@@ -183,6 +197,17 @@ class PipeCloud(Message):
         if source.size and (source.min() < 0 or source.max() >= len(self.viewpoints)):
             raise ValueError(f"point sources {int(source.min())}..{int(source.max())} name no viewpoint")
         return np.array([v.to_numpy() for v in self.viewpoints])[source]
+
+    def ray_baselines(self) -> np.ndarray | None:
+        """(N,) stereo baseline of the camera that saw each point [m], 0 for a sensor that is not a stereo matcher;
+        None when no source is known to be one."""
+        if not any(b > 0 for b in self.baselines) or "source" not in self.points.field_names():
+            return None
+        if len(self.baselines) != len(self.viewpoints):
+            raise ValueError(f"{len(self.baselines)} baselines for {len(self.viewpoints)} viewpoints")
+        source = self.points.column("source", dtype=np.int64).reshape(-1)
+        return np.asarray(self.baselines, dtype=float)[source]
+
     @model_validator(mode="after")
     def _found_has_points(self) -> PipeCloud:
         if self.found:

@@ -35,4 +35,4 @@ def plan_clean_stereo_frame(distance: float) -> tuple[Any, GraspCandidates]:
 
     sc, pc = perceive_clean_stereo_frame(distance)
     assert pc.found, pc.reason
-    return sc, plan(pc.points.xyz(), PlannerConfig(), origins=pc.ray_origins())
+    return sc, plan(pc.points.xyz(), PlannerConfig(), origins=pc.ray_origins(), baselines=pc.ray_baselines())

@@ -9,6 +9,7 @@ arc where no camera can see."""
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 from stereo_frames import perceive_clean_stereo_frame
 
@@ -23,6 +24,72 @@ def test_a_stereo_frame_at_two_metres_gives_the_radius_within_two_millimetres(ra
     by perception, 230 deg of arc where one camera sees at most 220 deg (fit radius 46.8 mm)."""
     _, pc = perceive_clean_stereo_frame(2.0, radius=radius)
     assert pc.found, pc.reason[:300]
-    res = plan(pc.points.xyz(), PlannerConfig(), origins=pc.ray_origins())
+    res = plan(pc.points.xyz(), PlannerConfig(), origins=pc.ray_origins(), baselines=pc.ray_baselines())
     assert res.candidates, res.pipe.note
     assert abs(res.pipe.radius - radius) <= 0.002, f"{1000 * res.pipe.radius:.1f} mm for {1000 * radius:.1f} mm"
+
+
+def test_a_stereo_cloud_says_its_baseline_and_the_pipe_cloud_carries_it_per_point():
+    """CameraCloud.stereo_baseline survives both wire formats and is absent from the JSON when unknown (the clouds
+    recorded before it encode as they were); PipeCloud.baselines gives each point its camera's, 0 for a sensor that
+    is not a stereo matcher."""
+    from factories import camera_cloud
+
+    from schemas import codec
+    from schemas.geometry import Vector3
+    from schemas.messages import CameraCloud, PipeCloud
+    from services.perception.points import pack
+
+    plain = camera_cloud(0, 8, 4)
+    stereo = plain.model_copy(update={"stereo_baseline": 0.12})
+    assert b"stereo_baseline" not in codec.encode(plain)
+    for wire in (codec.encode, codec.encode_wire):
+        assert codec.decode(wire(stereo), CameraCloud).stereo_baseline == 0.12
+        assert codec.decode(wire(plain), CameraCloud).stereo_baseline is None
+    xyz = np.zeros((5, 3))
+    source = np.array([0, 1, 1, 0, 1], dtype=np.uint8)
+    views = (Vector3.of(np.zeros(3)), Vector3.of(np.ones(3)))
+    fields = dict(sources=("alpha", "beta"), source_stamps=(1, 2), found=True, points=pack(xyz, None, source))
+    pc = PipeCloud(stamp=2, viewpoints=views, baselines=(0.12, 0.0), stages=(), **fields)
+    np.testing.assert_array_equal(pc.ray_baselines(), [0.12, 0.0, 0.0, 0.12, 0.0])
+    assert PipeCloud(stamp=2, viewpoints=views, stages=(), **fields).ray_baselines() is None
+
+
+def test_stereo_depth_beyond_its_baseline_s_range_takes_the_silhouette_radius():
+    """A depth relief at 80 % of the pipe's (a matcher pulling a half-pixel relief towards whole pixels) makes the
+    ray fit ~3 mm wide, inside the silhouette check's tolerance: without the sensor's word the fit stays; as a
+    0.12 m stereo rig's points at 2 m (its relief surer than its outline only within 0.48 m) the radius is the
+    silhouette's; a 1 m rig's relief at 2 m is the surer and keeps the depth fit."""
+    from test_silhouette import R, _seen
+
+    from services.planner import fit_pipe
+
+    p, cam = _seen(6000, depth_sigma=0.002, flatten=0.8)
+    plain = fit_pipe(p, PlannerConfig(), origins=cam)
+    stereo = fit_pipe(p, PlannerConfig(), origins=cam, baselines=0.12)
+    wide = fit_pipe(p, PlannerConfig(), origins=cam, baselines=np.full(p.shape[0], 1.0))
+    assert plain.radius > R + 0.0025 and plain.note == "", (1000 * plain.radius, plain.note)
+    assert abs(stereo.radius - R) < 0.001 and "0.12 m baseline" in stereo.note, (1000 * stereo.radius, stereo.note)
+    assert wide.radius == plain.radius and wide.note == ""
+    off = fit_pipe(p, PlannerConfig(stereo_relief_error=None), origins=cam, baselines=0.12)
+    assert off.radius == plain.radius
+
+
+@pytest.mark.slow
+def test_a_campaign_stereo_mission_s_radius_comes_from_its_outline():
+    """The campaign's seed 1 mission 3 (a 56.6 mm pipe, two stereo cameras ~1.1 m away): the ray fit made it
+    8.4 mm too wide, inside the silhouette check's tolerance; with the clouds' baselines the radius is the
+    silhouette's, within 3 mm (+2.5 mm: the matcher's edges, not yet corrected)."""
+    from services.app.campaign.distribution import draw, mission_seed
+    from services.app.campaign.runner import render_clouds
+    from services.app.campaign.truth import truth_of
+    from services.perception.pipeline import perceive_clouds
+
+    mission, _ = draw(mission_seed(1, 3), name="campaign-1-3")
+    truth = truth_of(mission)
+    assert mission.camera == "stereo" and truth.pipe is not None
+    pc = perceive_clouds(render_clouds(mission, truth, 1))
+    assert pc.found and pc.baselines == (0.12, 0.12), pc.reason[:200]
+    res = plan(pc.points.xyz(), PlannerConfig(), origins=pc.ray_origins(), baselines=pc.ray_baselines())
+    assert abs(res.pipe.radius - truth.pipe.radius) <= 0.003, (1000 * res.pipe.radius, 1000 * truth.pipe.radius)
+    assert "silhouette" in res.pipe.note

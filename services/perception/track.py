@@ -118,6 +118,7 @@ def perceive_tracked(
         found=True,
         points=pack(fused[sel], colours, source),
         viewpoints=tuple(Vector3.of(c.T_world_camera.to_matrix()[:3, 3]) for c in clouds),
+        baselines=tuple(c.stereo_baseline or 0.0 for c in clouds) if any(c.stereo_baseline for c in clouds) else (),
         stages=tuple(log.stages),
         warnings=tuple(log.warnings),
     )

@@ -64,6 +64,14 @@ class PlannerConfig(BaseModel):
         "plus 2 mm, the depth profile is not trusted and the axis is fitted again with the silhouette's radius; "
         "None: no check",
     )
+    stereo_relief_error: float | None = Field(
+        default=0.25,
+        gt=0,
+        description="for points of a stereo matcher (their baseline known): its error in an object's depth relief "
+        "[px of disparity] per pixel of error in the object's outline; the radius from the relief is then less sure "
+        "than the silhouette's beyond range = baseline / this (0.48 m on a 0.12 m rig), and there the silhouette's "
+        "radius is taken whenever it is whole (centred on the axis). None: only silhouette_tolerance decides",
+    )
     expect_radius: tuple[float, float] = Field(
         default=EXPECT_RADIUS,
         description="radius the object is expected to have, min and max [m] (perception's prior; the configured "

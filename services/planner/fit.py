@@ -84,6 +84,21 @@ def _origins(origins: np.ndarray | None, n_rows: int, keep: np.ndarray | None) -
     return np.ascontiguousarray(o if keep is None else o[keep])
 
 
+def _baselines(baselines: np.ndarray | float | None, n_rows: int, keep: np.ndarray | None) -> np.ndarray | None:
+    """(N,) stereo baselines [m] for the kept rows (0: not a stereo matcher's point), from None, one for all rows or
+    (n_rows,) of them; None when no row is a stereo matcher's."""
+    if baselines is None:
+        return None
+    b = np.asarray(baselines, dtype=float)
+    if b.ndim == 0:
+        b = np.full(n_rows, float(b))
+    if b.shape != (n_rows,) or not np.isfinite(b).all() or (b < 0).any():
+        raise PointArrayError(f"baselines must be one finite value >= 0 or ({n_rows},) of them, got {b.shape}")
+    if not (b > 0).any():
+        return None
+    return b if keep is None else b[keep]
+
+
 def pca_axes(p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Centroid (3,), eigenvalues (3,) descending and eigenvectors (3, 3) as columns, of (N, 3) points."""
     centroid = p.mean(axis=0)
@@ -315,22 +330,51 @@ def _away_from_cameras(p: np.ndarray, o: np.ndarray, d: np.ndarray) -> np.ndarra
 
 _SILHOUETTE_SLACK = 0.002  # [m] added to the silhouette tolerance
 _SILHOUETTE_OFFSET = 0.25  # a silhouette centred further than this share of its radius from the axis is not used
+_STEREO_SHARE = 0.5  # the outline decides when at least this share of the points are a stereo matcher's
+
+
+def _outline_first(p: np.ndarray, o: np.ndarray, b: np.ndarray | None, config: PlannerConfig) -> str:
+    """Why the outline of (M, 3) points seen from ``o`` (M, 3) says more about the radius than their depth relief
+    ('' when it does not): most of them are a stereo matcher's (baselines ``b`` (M,) > 0) beyond the range where
+    its relief is the surer. A matcher errs in depth by some share of a pixel of disparity, z^2 / (fx B) each,
+    and in the outline by some pixels, z / fx each, both correlated over its window: the radius from the relief
+    is off by about z^2 e_d / (fx B), the silhouette's by about z e_o / fx, so the outline wins beyond
+    z = B e_o / e_d (``stereo_relief_error`` = e_d / e_o), whatever the focal length and the object."""
+    if b is None or config.stereo_relief_error is None:
+        return ""
+    stereo = b > 0
+    if stereo.mean() < _STEREO_SHARE:
+        return ""
+    z = float(np.median(np.linalg.norm(p[stereo] - o[stereo], axis=1)))
+    base = float(np.median(b[stereo]))
+    beyond = base / config.stereo_relief_error
+    if z <= beyond:
+        return ""
+    return (
+        f"stereo depth at {z:.2f} m on a {base:.2f} m baseline, whose relief is less sure than its outline "
+        f"beyond {beyond:.2f} m"
+    )
 
 
 def _silhouette_check(
-    cyl: Cylinder, p: np.ndarray, o: np.ndarray, noise: NoiseModel, band: float, config: PlannerConfig
+    cyl: Cylinder, p: np.ndarray, o: np.ndarray, noise: NoiseModel, band: float, config: PlannerConfig,
+    b: np.ndarray | None = None,
 ) -> tuple[Cylinder, NoiseModel, str]:  # fmt: skip
     """The ray fit ``cyl`` checked against the radius its points (M, 3) near the surface show across the lines
     of sight from ``o`` (:mod:`.silhouette`): kept when they agree, else the axis fitted again along the rays
     with the silhouette's radius (a stereo matcher's depth profile flattened across a pipe, or depth noise
-    as large as the radius, makes the ray fit's radius wrong while the silhouette stays). Returns the
+    as large as the radius, makes the ray fit's radius wrong while the silhouette stays). Stereo points
+    (baselines ``b`` (M,) > 0) beyond the range where their relief is surer than their outline
+    (:func:`_outline_first`) take the silhouette's radius whenever it is whole, agreeing or not. Returns the
     cylinder, its noise model and a note ('' when the fit was kept)."""
     near = np.abs(cyl.residuals(p)) < 2.0 * band
     if config.silhouette_tolerance is None or near.sum() < 30:
         return cyl, noise, ""
     p, o = p[near], o[near]
+    outline = _outline_first(p, o, None if b is None else b[near], config)
     sil = silhouette(cyl.c, cyl.d, cyl.r, p, o)
-    if sil is None or abs(cyl.r - sil.radius) <= config.silhouette_tolerance * sil.radius + _SILHOUETTE_SLACK:
+    agree = sil is not None and abs(cyl.r - sil.radius) <= config.silhouette_tolerance * sil.radius + _SILHOUETTE_SLACK
+    if sil is None or (agree and not outline):
         return cyl, noise, ""
     r_sil = sil.radius
     # off-centre: part of the pipe's width is hidden (or the points are not one cylinder): the depth fit stays
@@ -345,8 +389,9 @@ def _silhouette_check(
     inl = _ray_inliers(res, ranges, noise, config)
     if inl.sum() >= 20:
         noise = noise_from_ray_residuals(res[inl], ranges[inl], config.noise_floor)
+    why = f" ({outline})" if outline else ""
     note = (
-        f"radius {1000 * r_sil:.1f} mm from the silhouette: the depth profile along the rays gave "
+        f"radius {1000 * r_sil:.1f} mm from the silhouette{why}: the depth profile along the rays gave "
         f"{1000 * cyl.r:.1f} mm"
     )
     return new, noise, note
@@ -389,13 +434,15 @@ def _pipe_by_outline(
 
 
 def fit_detailed(
-    points: np.ndarray, config: PlannerConfig, method: Method = "fit", origins: np.ndarray | None = None
-) -> tuple[PipeModel, FitDetail | None]:
+    points: np.ndarray, config: PlannerConfig, method: Method = "fit", origins: np.ndarray | None = None,
+    baselines: np.ndarray | float | None = None,
+) -> tuple[PipeModel, FitDetail | None]:  # fmt: skip
     """:func:`fit_pipe` plus the intermediate arrays (None when the cloud is empty or degenerate)."""
     if method not in ("fit", "pca"):
         raise PointArrayError(f"method must be 'fit' or 'pca', got {method!r}")
     arr, keep = _finite_rows(points)
     o_all = _origins(origins, arr.shape[0], keep)
+    b_all = None if o_all is None else _baselines(baselines, arr.shape[0], keep)
     p = arr if keep is None else arr[keep]
     dropped = 0 if keep is None else int((~keep).sum())
     n = p.shape[0]
@@ -407,6 +454,7 @@ def fit_detailed(
     idx = pool_indices(n, config, rng)
     pool = p[idx]
     o_pool = None if o_all is None else o_all[idx]
+    b_pool = None if b_all is None else b_all[idx]
     sample = pool[: config.sample_size]
     centroid, vals, vecs = pca_axes(p if method == "pca" else sample)
     spread = np.sqrt(vals)
@@ -440,7 +488,8 @@ def fit_detailed(
                 band, rayed = inlier_band(noise, config), True
                 shape_cyl, shape_noise = cyl, noise
                 # the depth profile says whether the points curve; the silhouette may say by how much
-                cyl, noise, radius_note = _silhouette_check(cyl, pool[sub], o_pool[sub], noise, band, config)
+                b_sub = None if b_pool is None else b_pool[sub]
+                cyl, noise, radius_note = _silhouette_check(cyl, pool[sub], o_pool[sub], noise, band, config, b_sub)
                 band = inlier_band(noise, config)
         shape_band = inlier_band(shape_noise, config)
         sigma = shape_band / config.inlier_sigmas if config.inlier_threshold is None else shape_noise.sigma_ref
@@ -476,14 +525,17 @@ def fit_detailed(
 
 
 def fit_pipe(
-    points: np.ndarray, config: PlannerConfig, method: Method = "fit", origins: np.ndarray | None = None
-) -> PipeModel:
+    points: np.ndarray, config: PlannerConfig, method: Method = "fit", origins: np.ndarray | None = None,
+    baselines: np.ndarray | float | None = None,
+) -> PipeModel:  # fmt: skip
     """Fit the pipe to (N, 3) points [m, any frame]; raises only for a malformed array, not for bad geometry.
 
     Empty, too few, coincident or collinear points give ``shape=unknown`` with the reason in ``note``; a
     plane, sphere or box gives that shape with the fit numbers in ``note``. NaN/inf rows are dropped.
     ``origins``: where each point's ray started (the camera position, one (3,) or (N, 3)); the fit is then
-    made along the rays with range-dependent noise (see :mod:`services.planner.noise`).
+    made along the rays with range-dependent noise (see :mod:`services.planner.noise`). ``baselines``: the
+    stereo baseline of the camera that saw each point [m] (one for all or (N,); 0: not a stereo matcher's), used
+    with ``origins`` to weigh the depth relief against the outline (:func:`_outline_first`).
     Raises :class:`~services.planner.errors.PointArrayError` for an array that is not (N, 3) numbers.
     """
-    return fit_detailed(points, config, method, origins)[0]
+    return fit_detailed(points, config, method, origins, baselines)[0]

@@ -23,6 +23,7 @@ def plan(
     pipe_stamp: int = 0,
     viewpoint: np.ndarray | None = None,
     origins: np.ndarray | None = None,
+    baselines: np.ndarray | float | None = None,
 ) -> GraspCandidates:
     """Fit the pipe to (N, 3) points [m, ``frame_id``] and generate its grasp candidates.
 
@@ -31,10 +32,11 @@ def plan(
     array (not (N, 3) numbers) or a bad ``method`` raises
     (:class:`~services.planner.errors.PointArrayError`).
     ``viewpoint`` (3,) is the camera position in the same frame, if known (see :mod:`.candidates`);
-    ``origins`` ((3,) or (N, 3)) where each point's camera ray started, for the fit along the rays.
+    ``origins`` ((3,) or (N, 3)) where each point's camera ray started, for the fit along the rays;
+    ``baselines`` (one or (N,)) the stereo baseline of each point's camera [m], 0 for other sensors.
     """
     t0 = time.perf_counter()
-    pipe, detail = fit_detailed(points, config, method, origins)
+    pipe, detail = fit_detailed(points, config, method, origins, baselines)
     candidates: CandidateArrays
     if detail is None or pipe.shape != ShapeKind.CYLINDER:
         candidates, note = (

@@ -25,6 +25,7 @@ class PlannerNode:
 
     def _plan(self, points_msg: PipeCloud | PlanRequest, method: str = "fit") -> GraspCandidates:
         origins = points_msg.ray_origins() if isinstance(points_msg, PipeCloud) else None
+        baselines = points_msg.ray_baselines() if isinstance(points_msg, PipeCloud) else None
         result = plan(
             points_msg.points.xyz(),
             self.config,
@@ -33,6 +34,7 @@ class PlannerNode:
             stamp=time.time_ns(),
             pipe_stamp=points_msg.stamp,
             origins=origins,
+            baselines=baselines,
         )
         self.svc.count("plans")
         if result.candidates:

@@ -114,7 +114,8 @@ def run_product(mission: MissionBase, truth: Truth, clouds: list[CameraCloud], c
             continue
         t0 = time.perf_counter()
         cands = plan_pipe(pipe.points.xyz(), cfg.planner, "fit", frame_id=pipe.frame_id, stamp=time.time_ns(),
-                          seq=len(steps.candidates), pipe_stamp=pipe.stamp, origins=pipe.ray_origins())  # fmt: skip
+                          seq=len(steps.candidates), pipe_stamp=pipe.stamp, origins=pipe.ray_origins(),
+                          baselines=pipe.ray_baselines())  # fmt: skip
         seconds["planner"] += time.perf_counter() - t0
         steps.candidates.append(cands)
         t0 = time.perf_counter()
