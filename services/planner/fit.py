@@ -330,6 +330,7 @@ def _away_from_cameras(p: np.ndarray, o: np.ndarray, d: np.ndarray) -> np.ndarra
 
 _SILHOUETTE_SLACK = 0.002  # [m] added to the silhouette tolerance
 _SILHOUETTE_OFFSET = 0.25  # a silhouette centred further than this share of its radius from the axis is not used
+_AGREED_STEPS = 3  # Gauss-Newton steps of the refit with a silhouette radius inside the check's tolerance
 _STEREO_SHARE = 0.5  # the outline decides when at least this share of the points are a stereo matcher's
 
 
@@ -382,7 +383,8 @@ def _silhouette_check(
         return cyl, noise, ""
     # start with the near surface where the depth fit put it: the axis moved towards the cameras by the change
     start = Cylinder(cyl.c - (cyl.r - r_sil) * _away_from_cameras(p, o, cyl.d), cyl.d, r_sil)
-    new, res = refine_along_rays(p, o, start, noise, fixed_radius=True)
+    # a radius that agrees needs only a few steps from there (the fit is over its time budget already)
+    new, res = refine_along_rays(p, o, start, noise, iterations=_AGREED_STEPS if agree else 12, fixed_radius=True)
     if _strays(new, cyl, config) or res.size < 30:
         return cyl, noise, ""
     ranges = np.linalg.norm(p - o, axis=1)[: res.size]
