@@ -203,10 +203,14 @@ class PipeCloud(Message):
         None when no source is known to be one."""
         if not any(b > 0 for b in self.baselines) or "source" not in self.points.field_names():
             return None
-        if len(self.baselines) != len(self.viewpoints):
-            raise ValueError(f"{len(self.baselines)} baselines for {len(self.viewpoints)} viewpoints")
         source = self.points.column("source", dtype=np.int64).reshape(-1)
         return np.asarray(self.baselines, dtype=float)[source]
+
+    @model_validator(mode="after")
+    def _a_baseline_per_viewpoint(self) -> PipeCloud:
+        if self.baselines and len(self.baselines) != len(self.viewpoints):
+            raise ValueError(f"{len(self.baselines)} baselines for {len(self.viewpoints)} viewpoints")
+        return self
 
     @model_validator(mode="after")
     def _found_has_points(self) -> PipeCloud:

@@ -53,6 +53,8 @@ def test_a_stereo_cloud_says_its_baseline_and_the_pipe_cloud_carries_it_per_poin
     pc = PipeCloud(stamp=2, viewpoints=views, baselines=(0.12, 0.0), stages=(), **fields)
     np.testing.assert_array_equal(pc.ray_baselines(), [0.12, 0.0, 0.0, 0.12, 0.0])
     assert PipeCloud(stamp=2, viewpoints=views, stages=(), **fields).ray_baselines() is None
+    with pytest.raises(ValueError, match="1 baselines for 2 viewpoints"):
+        PipeCloud(stamp=2, viewpoints=views, baselines=(0.12,), stages=(), **fields)
 
 
 def test_stereo_depth_beyond_its_baseline_s_range_takes_the_silhouette_radius():
