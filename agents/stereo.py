@@ -5,7 +5,8 @@ along the left camera's +x) with textured surfaces (:mod:`agents.texture`), the 
 backscatter and marine snow as :mod:`agents.camera` (its functions, not a copy), a small optical blur and
 per-image sensor noise; then ``cv2.StereoSGBM`` (uniqueness, left-right check, speckle filter) gives a disparity
 ``d`` per left pixel and the depth ``z = fx * baseline / d``. The result is the same organised
-:class:`agents.camera.Frame` as the fast camera's, in the **left** camera's optical frame: xyz NaN where there is
+:class:`agents.camera.Frame` as the fast camera's (with ``stereo_baseline`` set, as a real stereo driver says it
+in its CameraCloud), in the **left** camera's optical frame: xyz NaN where there is
 no disparity, rgb from the left image, labels from the left raycast. The cloud so carries stereo's own
 artefacts rather than a model of them: holes on hazy or featureless surfaces (the water surface's bright
 underside, far walls in turbid water), in the left band the disparity search cannot reach and in the occluded

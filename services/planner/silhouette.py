@@ -10,7 +10,9 @@ What it misses: grazing rays that the sensor drops thin out the edges (the estim
 about 8 % on the simulator's fast camera at 4 m); a stereo matcher's fattened edges widen it; a pipe hidden
 along one side by something in front shows a narrower silhouette, off-centre about the axis. So it is a check
 on the depth fit, used when the two disagree by far more than either's error and the silhouette is centred on
-the fitted axis (see :func:`services.planner.fit.fit_detailed`), and, in perception, to refuse an object
+the fitted axis (see :func:`services.planner.fit.fit_detailed`); for a stereo matcher's points (their baseline
+known) beyond the range where its depth relief is surer than its outline, it is the radius whenever it is
+centred (:func:`services.planner.fit._outline_first`); and, in perception, to refuse an object
 wider than any the priors allow (:mod:`services.perception.objects`).
 """
 
