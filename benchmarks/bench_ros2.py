@@ -35,7 +35,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from bench_mission import PREFIX, Rig, frames, warm_up  # noqa: E402
 from procs import Process, free_port, wait_alive, wait_port  # noqa: E402
-from ros2_peer import RosPeer  # noqa: E402
+from ros2_peer import RosPeer, close_all, two_routers, with_stamp  # noqa: E402
 from timing import Table  # noqa: E402
 
 from schemas import codec, topics  # noqa: E402
@@ -45,14 +45,6 @@ from services.ros2 import convert, rostypes  # noqa: E402
 from services.settings import BusSettings  # noqa: E402
 
 _STAMP = re.compile(rb'"stamp":(\d+)')
-
-
-def cdr_with_stamp(cdr: bytes, stamp_ns: int) -> bytearray:
-    """A serialised message whose Header (its first field, right after the 4-byte CDR header) gets a new stamp;
-    one copy, as a driver serialising its cloud makes one (the direct camera's encoding makes one too)."""
-    out = bytearray(cdr)
-    struct.pack_into("<iI", out, 4, stamp_ns // 10**9, stamp_ns % 10**9)
-    return out
 
 
 def json_with_stamp(payload: bytes, stamp_ns: int) -> bytes:
@@ -108,12 +100,7 @@ def work(cloud: CameraCloud, reps: int) -> None:
 
 
 def throughput(tmp: Path, clouds: dict[str, list[CameraCloud]], seconds: float, rate: float) -> None:
-    bus_port, ros_port = free_port(), free_port()
-    endpoint, ros_endpoint = f"tcp/127.0.0.1:{bus_port}", f"tcp/127.0.0.1:{ros_port}"
-    procs = [Process(["router", "--listen", endpoint], tmp, "t-router"),
-             Process(["router", "--listen", ros_endpoint, "--prefix", "rmw"], tmp, "t-rmw")]  # fmt: skip
-    wait_port(bus_port)
-    wait_port(ros_port)
+    procs, endpoint, ros_endpoint = two_routers(tmp, "t-")
     session = bus.open_session(BusSettings(connect=(endpoint,), prefix=PREFIX))
     ros = RosPeer(ros_endpoint)
     imported: dict[str, list[float]] = defaultdict(list)
@@ -150,7 +137,7 @@ def throughput(tmp: Path, clouds: dict[str, list[CameraCloud]], seconds: float, 
             for v in ("alpha", "beta"):
                 pubs[v].put_raw(json_with_stamp(encoded[v][k % len(encoded[v])], time.time_ns()))
             for v in ("gamma", "delta"):
-                ros.put(f"/{v}/points", rostypes.POINTCLOUD2, cdr_with_stamp(cdr[v], time.time_ns()), seq=k + 1)
+                ros.put(f"/{v}/points", rostypes.POINTCLOUD2, with_stamp(cdr[v], time.time_ns()), seq=k + 1)
             sent += 1
             k += 1
         elapsed = time.monotonic() - t0
@@ -173,23 +160,13 @@ def throughput(tmp: Path, clouds: dict[str, list[CameraCloud]], seconds: float, 
                   f"superseded (newest kept) on import {c.get('import_superseded', 0)}, on export "
                   f"{c.get('export_superseded', 0)}, rejected {c.get('ros_rejected', 0)}")  # fmt: skip
     finally:
-        for s in subs:
-            s.close()
-        ros.close()
-        session.close()
-        for p in reversed(procs):
-            p.stop()
+        close_all(subs, ros, session, procs)
 
 
 def perception_import(tmp: Path, clouds: dict[str, list[CameraCloud]], seconds: float, rate: float) -> None:
     """perception --ros-camera at 2 x ``rate`` Hz: how many clouds it fused, and that every one it imported went
     on the bus (for the recorder), late by how much."""
-    bus_port, ros_port = free_port(), free_port()
-    endpoint, ros_endpoint = f"tcp/127.0.0.1:{bus_port}", f"tcp/127.0.0.1:{ros_port}"
-    procs = [Process(["router", "--listen", endpoint], tmp, "p-router"),
-             Process(["router", "--listen", ros_endpoint, "--prefix", "rmw"], tmp, "p-rmw")]  # fmt: skip
-    wait_port(bus_port)
-    wait_port(ros_port)
+    procs, endpoint, ros_endpoint = two_routers(tmp, "p-")
     session = bus.open_session(BusSettings(connect=(endpoint,), prefix=PREFIX))
     ros = RosPeer(ros_endpoint, listen=False)
     copies: dict[str, list[float]] = defaultdict(list)
@@ -220,7 +197,7 @@ def perception_import(tmp: Path, clouds: dict[str, list[CameraCloud]], seconds: 
             time.sleep(max(0.0, t0 + sent / rate - time.monotonic()))  # pacing the load generator
             for v in ("alpha", "beta"):
                 c = cdr[v][sent % len(cdr[v])]
-                ros.put(f"/{v}/points", rostypes.POINTCLOUD2, cdr_with_stamp(c, time.time_ns()), seq=sent + 1)
+                ros.put(f"/{v}/points", rostypes.POINTCLOUD2, with_stamp(c, time.time_ns()), seq=sent + 1)
             sent += 1
         elapsed = time.monotonic() - t0
         time.sleep(3.0)  # the measurement window's tail: what is still in flight arrives (not synchronisation)
@@ -235,12 +212,7 @@ def perception_import(tmp: Path, clouds: dict[str, list[CameraCloud]], seconds: 
             print(f"  perception status: frames {c.get('frames', 0)}, superseded {c.get('superseded', 0)}, "
                   f"bus copies dropped {c.get('bus_copies_dropped', 0)}")  # fmt: skip
     finally:
-        for sub in subs:
-            sub.close()
-        ros.close()
-        session.close()
-        for p in reversed(procs):
-            p.stop()
+        close_all(subs, ros, session, procs)
 
 
 # ----------------------------------------------------------------------------------------------- latency
@@ -305,7 +277,7 @@ def latency(tmp: Path, clouds: dict[str, list[CameraCloud]], n: int) -> None:
             else:
                 stamp = time.time_ns()
                 topic = f"/{v}/points" if mode == "bridge" else f"/{v}/near/points"
-                ros.put(topic, rostypes.POINTCLOUD2, cdr_with_stamp(cdr[v][j], stamp), seq=i + 1)
+                ros.put(topic, rostypes.POINTCLOUD2, with_stamp(cdr[v][j], stamp), seq=i + 1)
             with rig.lock:
                 ok = rig.lock.wait_for(
                     lambda s=stamp, k=n_plans: any(rig.source_of(p) == s for _, p in rig.plans[k:]), 30

@@ -9,6 +9,7 @@ import threading
 import time
 from collections import defaultdict
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -16,10 +17,43 @@ import zenoh
 from mcap.records import Schema
 from mcap_ros2.decoder import DecoderFactory
 
+from services.app.process import Process, free_port, wait_port
 from services.ros2 import rostypes
 from services.settings import BusSettings
 
 _DECODERS: dict[str, Any] = {}
+
+
+def two_routers(logdir: Path, tag: str = "") -> tuple[list[Process], str, str]:
+    """The mission's router and the ROS side's (standing in for rmw_zenohd) on free loopback ports, both
+    listening: (their processes, the bus endpoint, the ROS endpoint)."""
+    bus_port, ros_port = free_port(), free_port()
+    endpoint, ros_endpoint = f"tcp/127.0.0.1:{bus_port}", f"tcp/127.0.0.1:{ros_port}"
+    ros_router = ["router", "--listen", ros_endpoint, "--prefix", "rmw_zenohd"]
+    procs = [Process(["router", "--listen", endpoint], logdir, f"{tag}router"),
+             Process(ros_router, logdir, f"{tag}rmw_zenohd")]  # fmt: skip
+    wait_port(bus_port)
+    wait_port(ros_port)
+    return procs, endpoint, ros_endpoint
+
+
+def close_all(subs: list[Any], ros: RosPeer, session: zenoh.Session, procs: list[Process]) -> None:
+    """Subscriptions, the ROS peer and the bus session closed, then the processes stopped, last started first."""
+    for sub in subs:
+        sub.close()
+    ros.close()
+    session.close()
+    for p in reversed(procs):
+        if p.running:
+            p.stop()
+
+
+def with_stamp(cdr: bytes, stamp_ns: int) -> bytearray:
+    """A serialised message whose Header (its first field, right after the 4-byte CDR header) gets another
+    stamp; one copy, as a driver serialising its cloud makes one."""
+    out = bytearray(cdr)
+    struct.pack_into("<iI", out, 4, stamp_ns // 10**9, stamp_ns % 10**9)
+    return out
 
 
 def decode_independently(typename: str, payload: bytes) -> Any:

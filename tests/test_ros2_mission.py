@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from procs import Process, free_port, wait_alive, wait_port
-from ros2_peer import RosPeer, decode_independently, pointcloud2
+from procs import Process, wait_alive
+from ros2_peer import RosPeer, close_all, decode_independently, pointcloud2, two_routers, with_stamp
 
 from schemas import topics
 from schemas.messages import AssignmentStatus, CameraCloud, GraspAssignment, PipeCloud, ServiceStatus
@@ -70,13 +70,7 @@ def _tf_enu(c: CameraCloud, child: str) -> bytes:
 
 def test_ros2_clouds_drive_a_whole_plan_and_the_plan_goes_back_to_ros(tmp_path: Path):
     frames = render_frames()
-    procs: list[Process] = []
-    bus_port, ros_port = free_port(), free_port()
-    endpoint, ros_endpoint = f"tcp/127.0.0.1:{bus_port}", f"tcp/127.0.0.1:{ros_port}"
-    procs.append(Process(["router", "--listen", endpoint], tmp_path, "router"))
-    procs.append(Process(["router", "--listen", ros_endpoint, "--prefix", "rmw_zenohd"], tmp_path, "rmw_zenohd"))
-    wait_port(bus_port)
-    wait_port(ros_port)
+    procs, endpoint, ros_endpoint = two_routers(tmp_path)
     session = bus.open_session(BusSettings(connect=(endpoint,), prefix=PREFIX))
     ros = RosPeer(ros_endpoint)
     cond = threading.Condition()
@@ -175,26 +169,14 @@ def test_ros2_clouds_drive_a_whole_plan_and_the_plan_goes_back_to_ros(tmp_path: 
                     np.allclose(got, x.T_world_grasp.position.to_numpy()) for p in near for x in p.arms
                 ), got
     finally:
-        for s in subs:
-            s.close()
-        ros.close()
-        session.close()
-        for p in reversed(procs):
-            if p.popen.poll() is None:
-                p.stop()
+        close_all(subs, ros, session, procs)
 
 
 def test_perception_takes_ros2_clouds_itself_and_still_puts_them_on_the_bus_once(tmp_path: Path):
     # perception --ros-camera: the bridge's import inside perception (one process hop less); the clouds it
     # imports go on the bus for the recorder, and perception does not fuse them a second time from there
     frames = render_frames()
-    procs: list[Process] = []
-    bus_port, ros_port = free_port(), free_port()
-    endpoint, ros_endpoint = f"tcp/127.0.0.1:{bus_port}", f"tcp/127.0.0.1:{ros_port}"
-    procs.append(Process(["router", "--listen", endpoint], tmp_path, "router"))
-    procs.append(Process(["router", "--listen", ros_endpoint, "--prefix", "rmw_zenohd"], tmp_path, "rmw_zenohd"))
-    wait_port(bus_port)
-    wait_port(ros_port)
+    procs, endpoint, ros_endpoint = two_routers(tmp_path)
     session = bus.open_session(BusSettings(connect=(endpoint,), prefix=PREFIX))
     ros = RosPeer(ros_endpoint, listen=False)
     cond = threading.Condition()
@@ -244,7 +226,7 @@ def test_perception_takes_ros2_clouds_itself_and_still_puts_them_on_the_bus_once
             for v in ("alpha", "beta"):
                 stamp = time.time_ns()
                 sent.add(stamp)
-                ros.put(f"/{v}/points", rostypes.POINTCLOUD2, _restamp(cdr[v], stamp), seq=seq)
+                ros.put(f"/{v}/points", rostypes.POINTCLOUD2, with_stamp(cdr[v], stamp), seq=seq)
             with cond:
                 if cond.wait_for(lambda: any(p.status == AssignmentStatus.OPTIMAL for p in plans), 2.0):
                     break
@@ -266,13 +248,7 @@ def test_perception_takes_ros2_clouds_itself_and_still_puts_them_on_the_bus_once
             counters = status[-1].counters
         assert counters.get("received", 0) == 0 and counters["frames"] >= 1, counters
     finally:
-        for s in subs:
-            s.close()
-        ros.close()
-        session.close()
-        for p in reversed(procs):
-            if p.popen.poll() is None:
-                p.stop()
+        close_all(subs, ros, session, procs)
 
 
 def _standard(c: CameraCloud) -> object:
@@ -280,10 +256,3 @@ def _standard(c: CameraCloud) -> object:
     from services.ros2 import convert
 
     return convert.camera_cloud(c)
-
-
-def _restamp(cdr: bytes, stamp_ns: int) -> bytes:
-    """The serialised cloud with another header stamp (its first field, after the 4-byte CDR header)."""
-    import struct
-
-    return cdr[:4] + struct.pack("<iI", stamp_ns // 10**9, stamp_ns % 10**9) + cdr[12:]
