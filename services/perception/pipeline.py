@@ -33,7 +33,7 @@ from services.perception import stages as st
 from services.perception.config import PerceptionConfig
 from services.perception.detect import StageLog, detect, image_thinning
 from services.perception.errors import MalformedCloudError
-from services.perception.points import cloud_arrays, cloud_view, pack, part_index, to_world
+from services.perception.points import cloud_arrays, cloud_view, pack, part_index, stereo_baselines, to_world
 from services.perception.track import Selected, SelectionMemo, memo_key, perceive_tracked, same_cloud, tracking_due
 
 __all__ = ["SegmentResult", "SelectionMemo", "perceive_clouds", "precision_recall", "segment"]
@@ -238,7 +238,7 @@ def perceive_clouds(
     log = StageLog()
     parts_xyz, parts_rgb, parts_origin, parts_thin, reasons = [], [], [], [], []
     used: list[str] = []
-    used_baselines: list[float] = []  # [m] each used cloud's stereo baseline, 0: not a stereo matcher's
+    used_clouds: list[CameraCloud] = []
     colour_used = bool(clouds) and all(has_rgb) and cfg.colour.mode != "none"
     # a vehicle that joins may see another stretch of the pipe: tracked only within the detection's views
     seen_before = memo is not None and {c.vehicle for c in clouds} <= set(memo.track_sources)
@@ -269,7 +269,7 @@ def perceive_clouds(
             reasons.append(f"{cloud.vehicle}: {part.why}")
             continue
         used.append(cloud.vehicle)
-        used_baselines.append(cloud.stereo_baseline or 0.0)
+        used_clouds.append(cloud)
         parts_xyz.append(part.xyz_world)
         parts_rgb.append(part.rgb)
         position = np.asarray(cloud.T_world_camera.position.to_numpy(), dtype=np.float64)
@@ -316,7 +316,7 @@ def perceive_clouds(
         reason="" if found else "; ".join(reasons),
         points=pack(points, colours, source),
         viewpoints=tuple(viewpoints),
-        baselines=tuple(used_baselines) if viewpoints and any(used_baselines) else (),
+        baselines=stereo_baselines(used_clouds) if viewpoints else (),
         stages=tuple(log.stages),
         warnings=tuple(log.warnings),
     )

@@ -67,3 +67,11 @@ def pack(points: np.ndarray, colours: np.ndarray | None, source: np.ndarray) -> 
         rec["red"], rec["green"], rec["blue"], rec["alpha"] = colours[:, 0], colours[:, 1], colours[:, 2], 255
     rec["source"] = source
     return PackedPoints.of_records(rec)
+
+
+def stereo_baselines(clouds: list[CameraCloud]) -> tuple[float, ...]:
+    """A PipeCloud's ``baselines`` for its source clouds: each one's stereo baseline [m] (0 where its depth is not a
+    stereo matcher's or not known), or () when none is known."""
+    if not any(c.stereo_baseline for c in clouds):
+        return ()
+    return tuple(c.stereo_baseline or 0.0 for c in clouds)

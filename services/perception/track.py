@@ -15,7 +15,7 @@ from schemas.geometry import Vector3
 from schemas.messages import CameraCloud, PipeCloud, PipeModel, StageReport
 from services.perception.config import PerceptionConfig
 from services.perception.detect import StageLog, on_surface
-from services.perception.points import cloud_view, in_box, pack, part_index, to_world
+from services.perception.points import cloud_view, in_box, pack, part_index, stereo_baselines, to_world
 from services.planner.cylinder import Cylinder
 
 
@@ -118,7 +118,7 @@ def perceive_tracked(
         found=True,
         points=pack(fused[sel], colours, source),
         viewpoints=tuple(Vector3.of(c.T_world_camera.to_matrix()[:3, 3]) for c in clouds),
-        baselines=tuple(c.stereo_baseline or 0.0 for c in clouds) if any(c.stereo_baseline for c in clouds) else (),
+        baselines=stereo_baselines(clouds),
         stages=tuple(log.stages),
         warnings=tuple(log.warnings),
     )
