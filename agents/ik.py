@@ -18,7 +18,6 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
-from scipy.optimize import minimize
 
 from agents.kinematics import Bravo7Kinematics, wrap_2pi
 
@@ -162,20 +161,33 @@ def dls_batch(
 
 @lru_cache(maxsize=8)
 def _max_reach(lower: tuple[float, ...], upper: tuple[float, ...]) -> float:
+    """Sampled, then refined by a compass search in the limit box: each round tries a step of h up and down every
+    joint from each of the best three configurations, keeps what reaches further and halves h when nothing does."""
     kin = Bravo7Kinematics(np.array(lower), np.array(upper))
     lo = np.where(kin.continuous, 0.0, kin.lower)
     hi = np.where(kin.continuous, 2 * np.pi, kin.upper)
 
-    def neg(q: np.ndarray) -> float:
-        F = kin.frames(q)
-        return -float(np.linalg.norm(F[7, :3, 3] - F[1, :3, 3]))
+    def reach(q: np.ndarray) -> np.ndarray:
+        F = kin.frames_batch(q)
+        return np.linalg.norm(F[:, 7, :3, 3] - F[:, 1, :3, 3], axis=1)
 
     q = np.random.default_rng(0).uniform(lo, hi, size=(20000, 6))
-    F = kin.frames_batch(q)
-    d = np.linalg.norm(F[:, 7, :3, 3] - F[:, 1, :3, 3], axis=1)
-    starts = q[np.argsort(d)[-3:]]  # refine the three best samples
-    bounds = list(zip(lo, hi, strict=True))
-    return max(-minimize(neg, s, bounds=bounds).fun for s in starts)
+    d = reach(q)
+    best = np.argsort(d)[-3:]
+    q, d = q[best], d[best]
+    steps = np.concatenate([np.eye(6), -np.eye(6)])  # (12, 6)
+    h = 0.05 * (hi - lo)
+    while h.max() > 1e-7:
+        trial = np.clip(q[:, None, :] + steps[None] * h, lo, hi).reshape(-1, 6)
+        dt = reach(trial).reshape(len(q), len(steps))
+        k = dt.argmax(axis=1)
+        better = dt[np.arange(len(q)), k] > d
+        if not better.any():
+            h = h / 2
+            continue
+        q[better] = trial.reshape(len(q), len(steps), 6)[better, k[better]]
+        d[better] = dt[better, k[better]]
+    return float(d.max())
 
 
 def max_reach(kin: Bravo7Kinematics) -> float:

@@ -23,6 +23,7 @@ import logging
 import threading
 import time
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -59,7 +60,7 @@ from services.runtime import Service
 from services.settings import BusSettings
 
 if TYPE_CHECKING:
-    from agents.scene import Scenario
+    from agents.scene import Scenario, Tank
 
 log = logging.getLogger(__name__)
 
@@ -88,13 +89,18 @@ class SimCamera:
 
     def __init__(self, scenario: Scenario, resolution: str, seed: int, model: str = "fast") -> None:
         from agents.camera import intrinsics_for
-        from agents.scene import build_tank
 
         self.scenario = scenario
-        self.tank = build_tank(self.scenario)
         self.intrinsics = intrinsics_for(resolution)
         self.seed = seed
         self.model = model  # "fast" or "stereo" (agents.camera.CameraModel)
+
+    @cached_property
+    def tank(self) -> Tank:
+        """The raycasting scene, built at the first frame: a vehicle whose camera stays off never imports open3d."""
+        from agents.scene import build_tank
+
+        return build_tank(self.scenario)
 
     @property
     def pipe_centre(self) -> np.ndarray | None:

@@ -23,7 +23,6 @@ from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
-from scipy.ndimage import binary_dilation
 
 from agents.kinematics import Bravo7Kinematics
 
@@ -175,6 +174,8 @@ def build_reach_map(kin: Bravo7Kinematics, spec: ReachMapSpec | None = None) -> 
 
 def _dilate(spec: ReachMapSpec, axis_point: np.ndarray, h0: float, hits: np.ndarray, seeds: np.ndarray) -> ReachMap:
     """Grow the hit set by one ring of direction neighbours and ``dilate_cells`` cells; copy seeds along."""
+    from scipy.ndimage import binary_dilation  # as qmc: only a map build needs it, not a cached map
+
     dirs = fibonacci_sphere(spec.n_directions)
     spacing = np.sqrt(4 * np.pi / spec.n_directions)
     cos_nb = np.cos(spec.neighbour_factor * spacing)

@@ -2,6 +2,8 @@
 
     python benchmarks/bench_accuracy.py [--quick] [--seeds 10] [--ranges 1 2 2.5 3 4]
                                         [--resolutions 640x480 1280x720] [--cameras fast stereo] [--json F]
+                                        [--jobs J] [--jsonl F]
+    python benchmarks/bench_accuracy.py --table-from F [F ...]   # the tables of rows saved by --json/--jsonl
 
 For every scenario with a pipe x seed x camera model x range x resolution, one frame from the scenario's
 camera moved along its line of sight so that the pipe's centre is at that range ("single"), and the same
@@ -29,7 +31,7 @@ import inspect
 import json
 import sys
 import time
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -92,10 +94,12 @@ def _truth(sc: Scenario) -> tuple[np.ndarray, np.ndarray, float, float]:
     return np.asarray(sc.pipe.center, dtype=float), d / np.linalg.norm(d), sc.pipe.outer_diameter / 2, sc.pipe.length
 
 
-def measure(sc: Scenario, seed: int, model: str, resolution: str, r: float, fused: bool, tank) -> Row:
+def measure(sc: Scenario, seed: int, model: str, resolution: str, r: float, fused: bool, tank,
+            alpha: cam.Frame | None = None) -> Row:  # fmt: skip
+    """One row; ``alpha`` is the first vehicle's frame when it was rendered already (the single row's)."""
     c_true, d_true, r_true, length = _truth(sc)
     T_a = _pose_at_range(sc, r)
-    frames = [("alpha", _render(tank, sc, T_a, resolution, seed, model), T_a)]
+    frames = [("alpha", alpha if alpha is not None else _render(tank, sc, T_a, resolution, seed, model), T_a)]
     if fused:
         T_b = _pose_at_range(sc, r, yaw=float(np.arctan2(d_true[1], d_true[0])), pitch=np.deg2rad(20.0))
         frames.append(("beta", _render(tank, sc, T_b, resolution, seed + 1000, model), T_b))
@@ -135,18 +139,56 @@ def measure(sc: Scenario, seed: int, model: str, resolution: str, r: float, fuse
                1000 * (p.radius - r_true), ends, contact, seconds)  # fmt: skip
 
 
-def run(scenarios, seeds, models, resolutions, ranges, fusions) -> list[Row]:
+def run_one(name: str, seed: int, models, resolutions, ranges, fusions) -> list[Row]:
+    """Every row of one scenario and seed; the first vehicle's frame is rendered once for its single and fused rows."""
+    sc = SCENARIOS[name]
+    tank = build_tank(sc)
     rows = []
-    for name in scenarios:
-        sc = SCENARIOS[name]
-        sc = replace(sc, bars=sc.bars)
-        tank = build_tank(sc)
-        for seed in seeds:
-            for model in models:
-                for res in resolutions:
-                    for r in ranges:
-                        for fused in fusions:
-                            rows.append(measure(sc, seed, model, res, r, fused, tank))
+    for model in models:
+        for res in resolutions:
+            for r in ranges:
+                alpha = _render(tank, sc, _pose_at_range(sc, r), res, seed, model)
+                rows.extend(measure(sc, seed, model, res, r, fused, tank, alpha) for fused in fusions)
+    return rows
+
+
+def _run_task(task: tuple) -> list[Row]:  # type: ignore[type-arg]
+    return run_one(*task)
+
+
+def run(scenarios, seeds, models, resolutions, ranges, fusions, jobs: int = 1, sink: Path | None = None) -> list[Row]:
+    """All rows, (scenario, seed) tasks on ``jobs`` processes; each task's rows are appended to ``sink`` (JSON lines)
+    as it finishes, so a long run can be read, or its table printed, before it ends."""
+    tasks = [(name, seed, models, resolutions, ranges, fusions) for name in scenarios for seed in seeds]
+    rows: list[Row] = []
+
+    def keep(got: list[Row]) -> None:
+        rows.extend(got)
+        if sink is not None:
+            with sink.open("a") as f:
+                f.writelines(json.dumps(asdict(r)) + "\n" for r in got)
+        print(f"  {got[0].scenario} seed {got[0].seed}: {sum(r.planned for r in got)}/{len(got)} planned",
+              file=sys.stderr, flush=True)  # fmt: skip
+
+    if jobs <= 1:
+        for t in tasks:
+            keep(_run_task(t))
+        return rows
+    import multiprocessing as mp
+
+    with mp.get_context("spawn").Pool(jobs) as pool:
+        for got in pool.imap_unordered(_run_task, tasks):
+            keep(got)
+    return rows
+
+
+def read_rows(paths: list[Path]) -> list[Row]:
+    """Rows written by ``--jsonl`` (one per line) or ``--json`` (one list)."""
+    rows = []
+    for path in paths:
+        text = path.read_text()
+        items = json.loads(text) if text.lstrip().startswith("[") else [json.loads(x) for x in text.splitlines() if x]
+        rows.extend(Row(**d) for d in items)
     return rows
 
 
@@ -175,6 +217,22 @@ def table(rows: list[Row]) -> str:
     return "\n".join(out)
 
 
+def scenario_table(rows: list[Row]) -> str:
+    """Plan rate and median |radius error| per camera and scenario, up to 2.5 m and at 4 m (the targets' ranges)."""
+    out = ["| camera | scenario | plan % <= 2.5 m | abs radius mm <= 2.5 m | plan % at 4 m | abs radius mm at 4 m |",
+           "|---|---|---|---|---|---|"]  # fmt: skip
+    for cam_name, name in sorted({(r.camera, r.scenario) for r in rows}):
+        g = [r for r in rows if (r.camera, r.scenario) == (cam_name, name)]
+        near, far = [r for r in g if r.range_m <= 2.5], [r for r in g if r.range_m >= 4.0]
+
+        def rate(x: list[Row]) -> str:
+            return f"{100.0 * sum(r.planned for r in x) / len(x):.0f} ({len(x)})" if x else "-"
+
+        out.append(f"| {cam_name} | {name} | {rate(near)} | {_median([abs(r.radius_mm) for r in near]):.2f} | "
+                   f"{rate(far)} | {_median([abs(r.radius_mm) for r in far]):.2f} |")  # fmt: skip
+    return "\n".join(out)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="one scenario, one seed, 2.2 m: a smoke run")
@@ -185,19 +243,25 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cameras", nargs="+", default=None, help="fast and/or stereo (default: all there are)")
     ap.add_argument("--single-only", action="store_true")
     ap.add_argument("--json", type=Path, help="write every row here")
+    ap.add_argument("--jsonl", type=Path, help="append each (scenario, seed)'s rows here as they come")
+    ap.add_argument("--jobs", type=int, default=1, help="processes, one (scenario, seed) each at a time")
+    ap.add_argument("--table-from", type=Path, nargs="+", help="print the tables of rows written before; no run")
     args = ap.parse_args(argv)
+    if args.table_from:
+        rows = read_rows(args.table_from)
+        print(table(rows) + "\n\n" + scenario_table(rows))
+        return 0
     models = args.cameras or camera_models()
     if args.quick:
         scenarios, seeds, ranges, resolutions, fusions = ["clean"], [0], [2.2], ["640x480"], [False]
     else:
         scenarios, seeds, ranges = args.scenarios, list(range(args.seeds)), args.ranges
         resolutions, fusions = args.resolutions, [False] if args.single_only else [False, True]
-    rows = run(scenarios, seeds, models, resolutions, ranges, fusions)
-    print(table(rows))
+    rows = run(scenarios, seeds, models, resolutions, ranges, fusions, args.jobs, args.jsonl)
+    print(table(rows) + "\n\n" + scenario_table(rows))
     if args.json:
         args.json.write_text(json.dumps([asdict(r) for r in rows], indent=1))
     return 0
-
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import re
+import subprocess
+import sys
 
 import pytest
-from benchrun import quick
+from benchrun import ROOT, quick
 
 pytestmark = pytest.mark.service  # each runs a benchmark script as a process
 
@@ -38,13 +40,19 @@ def test_planner():
     assert "median / p95 / min" in out
 
 
-def test_accuracy():
-    """Render -> segment -> fit and plan on one frame: a plan, and the radius within the 2 mm goal."""
-    out = quick("accuracy", timeout=300)
+def test_accuracy(tmp_path):
+    """Render -> segment -> fit and plan on one frame: a plan, and the radius within the 2 mm goal; the rows it
+    saved give the same table again without a run."""
+    saved = tmp_path / "rows.jsonl"
+    out = quick("accuracy", "--jsonl", str(saved), timeout=300)
     row = next(line for line in out.splitlines() if line.startswith("| fast | 640x480 | 2.2 | single |"))
     cells = [c.strip() for c in row.strip("|").split("|")]
     assert cells[5] == "100", row
     assert abs(float(cells[6])) <= 2.0 and float(cells[8]) <= 0.5 and float(cells[9]) <= 3.0, row
+    assert "| fast | clean | 100 (1) |" in out
+    again = subprocess.run([sys.executable, "benchmarks/bench_accuracy.py", "--table-from", str(saved)],
+                           capture_output=True, text=True, timeout=120, cwd=ROOT, check=True).stdout  # fmt: skip
+    assert row in again and len(saved.read_text().splitlines()) == 1
 
 
 def _table(name: str, rows: tuple[str, ...]) -> list[str]:
