@@ -56,6 +56,16 @@ def rpy_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
     return Rz @ Ry @ Rx
 
 
+def rpy_of_matrix(R: np.ndarray) -> tuple[float, float, float]:
+    """(roll, pitch, yaw) of a rotation matrix, the inverse of :func:`rpy_matrix` with pitch in [-pi/2, pi/2].
+    At pitch +-pi/2 only yaw -+ roll is defined: roll is then 0 and yaw takes the whole turn."""
+    R = np.asarray(R, dtype=float)
+    pitch = float(np.arcsin(np.clip(-R[2, 0], -1.0, 1.0)))
+    if np.hypot(R[0, 0], R[1, 0]) < 1e-9:  # gimbal lock
+        return 0.0, pitch, float(np.arctan2(-R[0, 1], R[1, 1]))
+    return float(np.arctan2(R[2, 1], R[2, 2])), pitch, float(np.arctan2(R[1, 0], R[0, 0]))
+
+
 def transform(xyz: tuple[float, float, float], rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> np.ndarray:
     """(4, 4) homogeneous transform T(xyz; rpy)."""
     T = np.eye(4)

@@ -27,7 +27,7 @@ from typing import Annotated
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from agents.kinematics import JOINT_NAMES, Bravo7Kinematics, bravo7_chain, rpy_matrix, to_reported
+from agents.kinematics import JOINT_NAMES, Bravo7Kinematics, bravo7_chain, rpy_matrix, rpy_of_matrix, to_reported
 from schemas.geometry import Pose
 from schemas.messages import ArmState
 from services.configfile import describe_validation, read_text_bounded
@@ -68,11 +68,8 @@ class PoseRPY(BaseModel):
     @classmethod
     def of_matrix(cls, T: np.ndarray) -> PoseRPY:
         """The pose of a (4, 4) homogeneous transform (rpy: the ZYX Euler angles of its rotation)."""
-        from scipy.spatial.transform import Rotation
-
         T = np.asarray(T, dtype=float)
-        yaw, pitch, roll = Rotation.from_matrix(T[:3, :3]).as_euler("ZYX")
-        return cls(xyz=tuple(float(x) for x in T[:3, 3]), rpy=(float(roll), float(pitch), float(yaw)))  # type: ignore[arg-type]
+        return cls(xyz=tuple(float(x) for x in T[:3, 3]), rpy=rpy_of_matrix(T[:3, :3]))  # type: ignore[arg-type]
 
 
 def _urdf_limits() -> tuple[Joints6, Joints6]:

@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 from scipy.optimize import minimize
 from scipy.spatial.transform import Rotation
 
-from agents.kinematics import Bravo7Kinematics, from_reported, rpy_matrix, to_reported
+from agents.kinematics import Bravo7Kinematics, from_reported, rpy_matrix, rpy_of_matrix, to_reported
 
 KIN = Bravo7Kinematics()
 LO = np.where(KIN.continuous, 0.0, KIN.lower)
@@ -123,3 +123,16 @@ def test_reported_round_trip(q: np.ndarray, offsets: list[float]) -> None:
     assert np.all((rep >= 0) & (rep < 2 * np.pi))
     back = from_reported(rep, np.array(offsets), KIN)
     assert np.allclose(KIN.fk(back), KIN.fk(q), atol=1e-9)
+
+
+def test_rpy_of_matrix_inverts_rpy_matrix_and_matches_scipy_at_and_near_gimbal_lock() -> None:
+    rng = np.random.default_rng(4)
+    angles = rng.uniform([-np.pi, -np.pi / 2, -np.pi], [np.pi, np.pi / 2, np.pi], size=(200, 3))
+    angles[:4, 1] = [np.pi / 2, -np.pi / 2, np.pi / 2 - 1e-7, -np.pi / 2 + 1e-7]
+    for roll, pitch, yaw in angles:
+        R = rpy_matrix(roll, pitch, yaw)
+        got = rpy_of_matrix(R)
+        assert np.allclose(rpy_matrix(*got), R, atol=1e-9)
+        assert abs(got[1] - pitch) < 1e-6
+        if abs(abs(pitch) - np.pi / 2) > 1e-3:  # away from the lock the angles themselves agree with scipy's
+            assert np.allclose(got, Rotation.from_matrix(R).as_euler("ZYX")[::-1], atol=1e-9)
