@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import threading
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from multiprocessing import get_context
@@ -92,33 +93,42 @@ def compare(local: MissionRun, bus: MissionRun) -> list[str]:
     return diffs
 
 
-def run_through_bus(runs: list[MissionRun], k: int, workdir: Path) -> tuple[list[dict[str, Any]], list[MissionRun]]:
+def run_through_bus(runs: list[MissionRun], k: int, workdir: Path,
+                    jobs: int = 1) -> tuple[list[dict[str, Any]], list[MissionRun]]:  # fmt: skip
+    """The first ``k`` missions again through the bus, ``jobs`` at a time (each on its own router and processes:
+    nothing is shared between two missions), in mission order in the result."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    progress = Progress(k, "through the bus")
+    lock = threading.Lock()
+
+    def one(run: MissionRun) -> tuple[dict[str, Any], MissionRun | None]:
+        got = _through_bus(run, workdir)
+        with lock:
+            progress.step("error" if got[1] is None else "same" if not got[0]["differences"] else "DIFFERENT")
+        return got
+
+    with ThreadPoolExecutor(max_workers=max(1, jobs), thread_name_prefix="bus-mission") as pool:
+        results = list(pool.map(one, runs[:k]))
+    return [r for r, _ in results], [b for _, b in results if b is not None]
+
+
+def _through_bus(run: MissionRun, workdir: Path) -> tuple[dict[str, Any], MissionRun | None]:
     from services.app.campaign.busrun import BusRunError, run_on_bus
 
-    out: list[dict[str, Any]] = []
-    bus_runs: list[MissionRun] = []
-    progress = Progress(k, "through the bus")
-    for run in runs[:k]:
-        t_all = time.perf_counter()
-        seconds: dict[str, float] = {}
-        vehicles = tuple(sorted(v.name for v in run.truth.believed))
-        try:
-            steps = run_on_bus(run.mission.model_dump_json(), run.clouds, vehicles, workdir / f"mission-{run.index}")
-        except BusRunError as exc:
-            out.append({"index": run.index, "outcome_in_process": run.outcome, "outcome_bus": None,
-                        "differences": [f"the bus run failed: {exc}"]})  # fmt: skip
-            progress.step("error")
-            continue
-        seconds["bus"] = time.perf_counter() - t_all
-        b = finish(run.index, run.seed, run.mission, run.params, run.truth, run.verdict, steps, _configs(),
-                   seconds, t_all, [])  # fmt: skip
-        bus_runs.append(b)
-        diffs = compare(run, b)
-        out.append({"index": run.index, "outcome_in_process": run.outcome, "outcome_bus": b.outcome,
-                    "differences": diffs, "seconds": round(b.seconds["total"], 2),
-                    "arms_bus": b.arms})  # fmt: skip
-        progress.step("same" if not diffs else "DIFFERENT")
-    return out, bus_runs
+    t_all = time.perf_counter()
+    seconds: dict[str, float] = {}
+    vehicles = tuple(sorted(v.name for v in run.truth.believed))
+    try:
+        steps = run_on_bus(run.mission.model_dump_json(), run.clouds, vehicles, workdir / f"mission-{run.index}")
+    except BusRunError as exc:
+        return {"index": run.index, "outcome_in_process": run.outcome, "outcome_bus": None,
+                "differences": [f"the bus run failed: {exc}"]}, None  # fmt: skip
+    seconds["bus"] = time.perf_counter() - t_all
+    b = finish(run.index, run.seed, run.mission, run.params, run.truth, run.verdict, steps, _configs(),
+               seconds, t_all, [])  # fmt: skip
+    return {"index": run.index, "outcome_in_process": run.outcome, "outcome_bus": b.outcome,
+            "differences": compare(run, b), "seconds": round(b.seconds["total"], 2), "arms_bus": b.arms}, b  # fmt: skip
 
 
 def _configs():  # -> runner.Configs
@@ -153,7 +163,7 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.monotonic()
     runs = run_in_process(args.seed, args.missions, args.jobs, set(range(args.through_bus)), out / "missions.jsonl")
     in_process_s = time.monotonic() - t0
-    bus, _ = run_through_bus(runs, args.through_bus, out / "bus") if args.through_bus else ([], [])
+    bus, _ = run_through_bus(runs, args.through_bus, out / "bus", args.jobs) if args.through_bus else ([], [])
     header = {
         "seed": args.seed,
         "missions": args.missions,

@@ -13,7 +13,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--missions", type=int, default=100, metavar="N", help="missions to draw (default 100)")
     p.add_argument("--seed", type=int, default=0, metavar="S", help="campaign seed (default 0)")
-    p.add_argument("--jobs", type=int, default=1, metavar="J", help="processes for the in-process missions")
+    p.add_argument("--jobs", type=int, default=1, metavar="J",
+                   help="processes for the in-process missions; as many missions run through the bus at once")
     p.add_argument(
         "--through-bus", type=int, default=0, metavar="K",
         help="run the first K missions again through the real bus (router, services and agents as processes) "
