@@ -150,7 +150,9 @@ def match(left: np.ndarray, right: np.ndarray, rig: StereoRig, fx: float) -> np.
     grey_r = cv2.cvtColor(right, cv2.COLOR_RGB2GRAY)
     raw = sgbm.compute(grey_l, grey_r)  # int16, 16 x disparity; minDisparity - 1 (x16) where none
     disp = raw.astype(np.float32) / 16.0
-    disp[raw <= 0] = np.nan
+    # a best match on the search's last disparity is saturated (nearer than min_range, its true disparity
+    # beyond the search): SGBM cannot interpolate it and gives that whole region one depth, a plane
+    disp[(raw <= 0) | (raw >= 16 * (rig.num_disparities(fx) - 1))] = np.nan
     return disp
 
 

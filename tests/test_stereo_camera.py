@@ -121,6 +121,25 @@ def test_disparity_is_quantised_with_sub_pixel_bias():
 
 
 @pytest.mark.slow
+def test_a_pipe_nearer_than_the_search_reaches_has_no_depth_rather_than_one_flat_depth():
+    """Found by the campaign (seed 0, mission 72: a vehicle 0.85-0.97 m from the pipe): SGBM's best match on the
+    search's last disparity cannot be interpolated, so every pixel nearer than the rig's min_range came out at
+    that one disparity, the pipe a plane at 0.86 m that the planner refused. Those pixels have no depth now (but
+    for the matcher's scattered wrong matches, as on a real rig)."""
+    rig = StereoRig()
+    last = rig.num_disparities(INTR.fx) - 1
+    sc = scenario_at_range("clean", 0.7)  # the pipe's centre 0.7 m away: nearer than the 0.86 m the search reaches
+    s = render_stereo(build_tank(sc), sc.T_world_camera(), INTR, sc.water, 0, rig=rig)
+    d = s.disparity[np.isfinite(s.disparity)]
+    assert d.size > 0 and d.max() < last, (d.max(), last)
+    near = (s.label_true == Label.PIPE) & (s.z_true < FB / last)
+    z = s.frame.xyz[..., 2][near]
+    assert near.sum() > 1000 and np.isfinite(z).mean() < 0.5  # what is left are the matcher's scattered misses
+    edge = s.disparity[near] >= last - 0.5
+    assert edge.sum() < 0.01 * near.sum(), edge.sum()  # no plane of them at the search's last disparity
+
+
+@pytest.mark.slow
 def test_depth_edges_fatten_and_thin_the_pipe_at_its_silhouette_only():
     """Background pixels just outside the pipe's silhouette take the pipe's depth (fattening), pipe pixels at the
     silhouette take the background's (thinning); inside the pipe neither happens. Both are labelled EDGE."""
