@@ -36,3 +36,20 @@ def plan_clean_stereo_frame(distance: float) -> tuple[Any, GraspCandidates]:
     sc, pc = perceive_clean_stereo_frame(distance)
     assert pc.found, pc.reason
     return sc, plan(pc.points.xyz(), PlannerConfig(), origins=pc.ray_origins(), baselines=pc.ray_baselines())
+
+
+def campaign_clouds(seed: int, index: int, first_only: bool = False) -> tuple[Any, Any, list[Any]]:
+    """(the mission, its truth, the vehicles' camera clouds) of the campaign's mission ``index`` of ``seed``, rendered
+    as the campaign renders them; ``first_only``: only the first vehicle's (by name)."""
+    from agents.process import SimCamera
+    from services.app.campaign.distribution import draw, mission_seed
+    from services.app.campaign.runner import render_clouds
+    from services.app.campaign.truth import truth_of
+
+    mission, _ = draw(mission_seed(seed, index), name=f"campaign-{seed}-{index}")
+    truth = truth_of(mission)
+    if not first_only:
+        return mission, truth, render_clouds(mission, truth, 1)
+    first = min(truth.believed, key=lambda v: v.name)
+    camera = SimCamera(mission.tank_scenario(), mission.resolution, mission.seed, mission.camera)
+    return mission, truth, [camera.frame(first.T_world_vehicle, first.name, 1, 0)]

@@ -9,10 +9,13 @@ arc where no camera can see."""
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 from stereo_frames import perceive_clean_stereo_frame
 
+from schemas.messages import PipeCloud
 from services.planner import PlannerConfig
 from services.planner.planning import plan
 
@@ -95,3 +98,84 @@ def test_a_campaign_stereo_mission_s_radius_comes_from_its_outline():
     res = plan(pc.points.xyz(), PlannerConfig(), origins=pc.ray_origins(), baselines=pc.ray_baselines())
     assert abs(res.pipe.radius - truth.pipe.radius) <= 0.003, (1000 * res.pipe.radius, 1000 * truth.pipe.radius)
     assert "silhouette" in res.pipe.note
+
+
+def _chosen_arc(pc: PipeCloud) -> float:
+    """The visible arc [deg] of the cluster perception took for the pipe, from its shape stage's note."""
+    note = next(s.note for s in pc.stages if s.name == "shape")
+    m = re.match(r"pipe #\d+ \(\d+ pts, cylinder r [\d.]+ mm, [\d.]+ m, arc (\d+) deg", note)
+    assert m, note[:200]
+    return float(m.group(1))
+
+
+@pytest.mark.slow
+def test_a_stereo_pipe_s_points_past_its_silhouettes_are_range_noise_not_a_cloud_of_noise():
+    """The campaign's seed 1 mission 60 (a 52 mm pipe), vehicle alpha's stereo camera 1.1 m from its axis: the
+    matcher's ranges at the limbs err by about the fit's band (22 mm on a 29.5 mm fitted radius), and along the
+    grazing rays there that turns points round the axis past the silhouette while they stay in the band. The
+    arc's 10 deg bins count 240 deg where one camera sees at most 220; but only ~1 % of the points lie beyond
+    the silhouette by more than atan(band / r), so it is a surface. The old rule (any arc over the bound refused;
+    max_hidden_share 0) called it noise."""
+    from stereo_frames import campaign_clouds
+
+    from services.perception.config import PerceptionConfig
+    from services.perception.pipeline import perceive_clouds
+
+    mission, truth, clouds = campaign_clouds(1, 60, first_only=True)
+    assert mission.camera == "stereo" and truth.pipe is not None
+    pc = perceive_clouds(clouds)
+    assert pc.found, pc.reason[:300]
+    assert _chosen_arc(pc) > 220.0
+    xyz = pc.points.xyz()
+    w = xyz - truth.pipe.centre
+    off = np.linalg.norm(w - np.outer(w @ truth.pipe.axis, truth.pipe.axis), axis=1)
+    assert np.median(np.abs(off - truth.pipe.radius)) < 0.01  # the points are the true pipe's
+    old = PerceptionConfig.model_validate({"shape": {"max_hidden_share": 0.0}})  # every arc over the bound refused
+    refused = perceive_clouds(clouds, old)
+    assert not refused.found and "noise, not a surface" in refused.reason, refused.reason[:300]
+
+
+def test_a_ring_of_noise_all_round_the_axis_is_still_refused():
+    """Points filling a 16 mm thick ring round an axis 1.1 m from the camera, all round it (no surface seen from one
+    side): the fit finds a cylinder in the prior with a band under its radius, and about a quarter of the points
+    lie where the camera cannot see them even allowing for that noise; refused as noise."""
+    from services.perception import objects
+    from services.perception.config import PerceptionConfig
+
+    cfg = PerceptionConfig()
+    for seed in range(3):
+        rng = np.random.default_rng(seed)
+        n = 1500
+        phi, t = rng.uniform(0, 2 * np.pi, n), rng.uniform(-0.3, 0.3, n)
+        rad = 0.04 + rng.uniform(-0.008, 0.008, n)
+        p = np.c_[t, rad * np.cos(phi), rad * np.sin(phi)] + np.array([0.0, 0.0, 1.1])
+        o = np.zeros((n, 3))
+        v = objects.judge(0, p, o, None, cfg, objects.fit_config(cfg), np.random.default_rng(0))
+        assert v.model is not None and v.model.inlier_band < v.model.radius, v.describe()
+        assert "noise, not a surface" in v.why, v.describe()
+        assert objects.hidden_share(v.model, p, o) > 2 * cfg.shape.max_hidden_share
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("index", "seen"), [(10, "far piece 1.0009 m past the best"), (57, "axis 1.85 deg off")])
+def test_the_pieces_two_stereo_vehicles_see_of_one_pipe_join_and_the_planner_keeps_them(index: int, seen: str):
+    """The campaign's seed 1 missions 10 and 57: each vehicle sees one end of the pipe (0.6 m of 2.12 m, of 1.59 m).
+    In 10 the far piece lies on the best piece's cylinder (88 % of it in the band) but starts 1.0009 m beyond it,
+    past merge_gap: a piece on the cylinder joins across any gap the length prior allows. In 57 the best piece's
+    axis is 1.85 deg off, so 0.4-0.9 m further only 10 % of the other vehicle's piece lies in its band; the refit
+    on that part alone fell to a 4 mm band and kept one piece: the refit now takes the partly-on piece whole
+    (0.24 deg off the true axis). Both give the whole pipe, and the planner's fit keeps all of it."""
+    from stereo_frames import campaign_clouds
+
+    from services.perception.pipeline import perceive_clouds
+
+    mission, truth, clouds = campaign_clouds(1, index)
+    assert mission.camera == "stereo" and truth.pipe is not None
+    pc = perceive_clouds(clouds)
+    assert pc.found, pc.reason[:300]
+    note = next(s.note for s in pc.stages if s.name == "shape")
+    assert "from 2 piece(s)" in note, (seen, note[:300])
+    res = plan(pc.points.xyz(), PlannerConfig(), origins=pc.ray_origins(), baselines=pc.ray_baselines())
+    assert abs(res.pipe.length - truth.pipe.length) < 0.1, (seen, res.pipe.length, truth.pipe.length)
+    axis = res.pipe.axis_direction.to_numpy()
+    assert abs(float(axis @ truth.pipe.axis)) > np.cos(np.radians(1.0)), seen

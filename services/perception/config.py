@@ -182,7 +182,19 @@ class ShapeConfig(BaseModel):
     radius_tolerance: float = Field(
         default=RADIUS_TOLERANCE, ge=0, description="a fitted radius may miss the prior's range by this share of it"
     )
-    merge_gap: float = Field(default=1.0, ge=0, description="largest gap along the axis between pieces [m]")
+    max_hidden_share: float = Field(
+        default=0.1,
+        ge=0,
+        le=1,
+        description="a cluster whose arc exceeds what its cameras can see is noise when more than this share of its "
+        "points lies beyond every camera's silhouette by more than the angle its noise turns a point round it",
+    )
+    merge_gap: float = Field(
+        default=1.0,
+        ge=0,
+        description="largest gap along the axis to a piece only partly on the cylinder [m]; a piece that lies on it "
+        "(merge_share of its points in the band) joins across any gap the length prior allows",
+    )
     redetect_seconds: float = Field(
         default=10.0,
         ge=0,

@@ -249,22 +249,24 @@ def _collect(
     """(indices of the pipe's points, a note, the model) from the best cluster and the pieces on its axis, or
     ([], why, the model).
 
-    Pieces join when enough of their points lie on the cylinder and within ``merge_gap`` of it along the
-    axis; the cylinder is then fitted again on all of them and the pieces gathered once more, since a short
-    first piece (a far pipe split by its noise) extrapolates its axis poorly."""
+    Pieces join by :func:`_pieces`; the cylinder is then fitted again on all of them and the pieces gathered
+    once more, since a short first piece (a far pipe split by its noise, one vehicle's end of it) extrapolates
+    its axis poorly. The refit (:func:`_refit`) first takes a piece only partly on the first cylinder whole:
+    another vehicle's view of the pipe that the extrapolated axis cuts through at an angle is then fitted with the
+    best piece, where its on-band part alone pulls the refit off both (seed 1 mission 57: 10 % of the far piece
+    in the band, a refit on it 4 deg off with a 4 mm band, the pipe cut to one piece). When that is no cylinder
+    the best piece lies on (a mixed cluster: the pipe lying on its bar), the on-band parts are refitted."""
     model = best.model
     assert model is not None
     floor = 0.002
     group: list[np.ndarray] = []
     lo = hi = 0.0
     for round_ in range(2):
-        group, lo, hi = _pieces(xyz, origins, members, best.label, model, cfg, floor)
+        group, fit_on, lo, hi = _pieces(xyz, origins, members, best.label, model, cfg, floor)
         if round_ == 1 or len(group) == 1:
             break
-        union = np.concatenate(group)
-        pick = union if union.size <= 3000 else np.random.default_rng(cfg.seed).choice(union, 3000, replace=False)
-        refit = fit_pipe(xyz[pick], objects.fit_config(cfg), origins=None if origins is None else origins[pick])
-        if refit.shape != ShapeKind.CYLINDER:
+        refit = _refit(xyz, origins, group[0], model, [fit_on, group], cfg, floor)
+        if refit is None:
             break
         model = refit
     length = hi - lo
@@ -285,32 +287,77 @@ def _collect(
     return cand[on], f"{len(group)} piece(s), {length:.2f} m", model
 
 
+def _refit(
+    xyz: np.ndarray, origins: np.ndarray | None, best: np.ndarray, model: PipeModel, choices: list[list[np.ndarray]],
+    cfg: PerceptionConfig, floor: float,
+) -> PipeModel | None:  # fmt: skip
+    """The cylinder fitted on the first of ``choices`` (lists of point indices) that gives one the pieces can be
+    gathered on, or None: a cylinder on which the best cluster's points on the first ``model`` (indices ``best``)
+    still lie (``merge_share`` of them in its band), with a band at least half the first model's at the same range
+    (the same points are not less noisy together than apart)."""
+    tried: list[np.ndarray] = []
+    for choice in choices:
+        union = np.concatenate(choice)
+        if any(np.array_equal(union, t) for t in tried):
+            continue
+        tried.append(union)
+        pick = union if union.size <= 3000 else np.random.default_rng(cfg.seed).choice(union, 3000, replace=False)
+        refit = fit_pipe(xyz[pick], objects.fit_config(cfg), origins=None if origins is None else origins[pick])
+        if refit.shape != ShapeKind.CYLINDER or refit.inlier_band < 0.5 * _band_at_range(model, refit.noise_range):
+            continue
+        on = on_surface(refit, xyz[best], None if origins is None else origins[best], floor)
+        if on.mean() >= cfg.shape.merge_share:
+            return refit
+    return None
+
+
+def _band_at_range(model: PipeModel, r: float) -> float:
+    """The model's inlier band at range ``r`` from the sensor [m] (its band when it has no noise range)."""
+    return float(objects.band_at(model, np.array([r]), 0.0)[0]) if r > 0 else model.inlier_band
+
+
 def _pieces(
     xyz: np.ndarray, origins: np.ndarray | None, members: dict[int, np.ndarray], best: int, model: PipeModel,
     cfg: PerceptionConfig, floor: float,
-) -> tuple[list[np.ndarray], float, float]:  # fmt: skip
-    """The on-surface points of the best cluster and of each piece that joins it, and their axial span."""
+) -> tuple[list[np.ndarray], list[np.ndarray], float, float]:  # fmt: skip
+    """The on-surface points of the best cluster and of each piece that joins it, the points to refit them on
+    (a partly-on piece whole), and their axial span.
+
+    A piece that lies on the cylinder (``merge_share`` of its points in the band, however far along the axis)
+    is aligned with it: it joins across any gap that keeps the pipe within the prior's longest length, since
+    the extrapolated band it lies in already tests its alignment (two vehicles at a long pipe's ends see pieces
+    over a metre apart). A piece only partly on it (a mixed cluster, or a piece the extrapolated axis cuts
+    through at an angle) joins within ``merge_gap``."""
     first = members[best]
     on_best = on_surface(model, xyz[first], None if origins is None else origins[first], floor)
     parts = [first[on_best]] if on_best.any() else [first]
+    fit_on = [parts[0]]
     lo, hi = objects.axial_span(model, xyz[parts[0]])
-    others = []
+    longest = 1.2 * cfg.prior.length[1]
+    pending: list[tuple[np.ndarray, np.ndarray, bool]] = []  # (on-surface points, refit points, aligned)
     for k, idx in members.items():
         if k == best:
             continue
         on = on_surface(model, xyz[idx], None if origins is None else origins[idx], floor)
-        if on.mean() >= cfg.shape.merge_share or on.sum() >= max(30, 0.02 * first.size):
-            others.append(idx[on])  # the whole piece, or the part of a mixed cluster that lies on the pipe
-    pending = others
+        if on.mean() >= cfg.shape.merge_share:
+            pending.append((idx[on], idx[on], True))
+        elif on.sum() >= max(30, 0.02 * first.size):
+            pending.append((idx[on], idx, False))  # the part of a mixed cluster that lies on the pipe
     while pending:  # nearest along the axis first, so a chain of pieces joins across its gaps
-        spans = [objects.axial_span(model, xyz[piece]) for piece in pending]
+        spans = [objects.axial_span(model, xyz[piece]) for piece, _, _ in pending]
         gaps = [max(a - hi, lo - b, 0.0) for a, b in spans]
-        k = int(np.argmin(gaps))
-        if gaps[k] > cfg.shape.merge_gap:
+        joinable = [
+            k for k, (_, _, aligned) in enumerate(pending)
+            if (max(hi, spans[k][1]) - min(lo, spans[k][0]) <= longest if aligned else gaps[k] <= cfg.shape.merge_gap)
+        ]  # fmt: skip
+        if not joinable:
             break
-        parts.append(pending.pop(k))
+        k = min(joinable, key=lambda j: gaps[j])
+        piece, refit_points, _ = pending.pop(k)
+        parts.append(piece)
+        fit_on.append(refit_points)
         lo, hi = min(lo, spans[k][0]), max(hi, spans[k][1])
-    return parts, lo, hi
+    return parts, fit_on, lo, hi
 
 
 def on_surface(model: PipeModel, p: np.ndarray, o: np.ndarray | None, floor: float) -> np.ndarray:

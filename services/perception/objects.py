@@ -7,6 +7,9 @@ subset of its points, and judged:
 - refused with its numbers when the fit calls it a plane, a box or a sphere, or no model fits; when the radius
   misses the prior's range (with a tolerance); when it shows less than ``min_arc_deg`` of circumference or
   fewer than ``min_inlier_ratio`` of its points lie on the cylinder; when it is longer than the prior allows;
+  when its points go round more of the circumference than its cameras can see and over ``max_hidden_share``
+  of them lie beyond every camera's silhouette by more than its noise can turn them (:func:`hidden_share`:
+  noise, not a surface);
 - otherwise scored: points on the cylinder x min(1, length / the prior's shortest) x the colour factor
   (:func:`colour_factor`: 1 - w when under 20 % of its points lie in the colour window, 1 + w over 80 %; 1
   without colours). Colour moves the score; it never accepts a cluster the geometry refuses.
@@ -26,6 +29,7 @@ from schemas.messages import PipeModel, ShapeKind
 from services.perception.config import PerceptionConfig
 from services.perception.stages import dominant_line, shape_stats
 from services.planner.config import PlannerConfig
+from services.planner.cylinder import basis_perpendicular
 from services.planner.fit import fit_pipe
 from services.planner.silhouette import silhouette
 
@@ -132,10 +136,13 @@ def _judge(
             fails.append(f"arc {arc:.0f} deg < {sc.min_arc_deg:.0f} deg")
         most = _most_visible_arc(model, origins)
         if arc > most and model.inlier_band < model.radius:  # the arc means something only above the noise
-            fails.append(
-                f"points all round ({arc:.0f} deg of arc) where its camera(s) can see at most {most:.0f} deg: "
-                "noise, not a surface"
-            )
+            hidden = hidden_share(model, xyz, origins)
+            if hidden > sc.max_hidden_share:
+                fails.append(
+                    f"points all round ({arc:.0f} deg of arc) where its camera(s) can see at most {most:.0f} deg, "
+                    f"{100 * hidden:.0f}% of them beyond what its noise turns round the silhouettes "
+                    f"(> {100 * sc.max_hidden_share:.0f}%): noise, not a surface"
+                )
         if model.inlier_ratio < sc.min_inlier_ratio:
             fails.append(f"inliers {100 * model.inlier_ratio:.0f}% < {100 * sc.min_inlier_ratio:.0f}%")
         if model.length > 1.2 * pr.length[1]:
@@ -164,6 +171,47 @@ def _most_visible_arc(model: PipeModel, origins: np.ndarray | None, slack_deg: f
     if (radial < model.radius).any():
         return 360.0
     return float(min(360.0, views.shape[0] * 180.0 + slack_deg))
+
+
+def hidden_share(model: PipeModel, xyz: np.ndarray, origins: np.ndarray | None) -> float:
+    """Share of the (K, 3) points inside the model's inlier band that no camera (ray origins (K, 3)) can have
+    seen there: beyond every camera's silhouette by more than the angle its noise turns a point round it.
+
+    A camera at distance D from the axis sees the arc within arccos(r / D) of its line of sight; at the
+    silhouette its rays graze the surface, so an error of e along such a ray moves the point round the axis by
+    atan(e / r) and off the surface by only sqrt(r^2 + e^2) - r, well inside the band. A stereo matcher's
+    ranges at the limb err by about the band, so the points it puts past the silhouette lie within atan(band / r)
+    of it (in the campaign's stereo missions up to 9 % of a pipe's points beyond the silhouette, under 5 % beyond
+    that angle, which its 10 deg bins count as up to 320 deg of arc); a cloud of noise fills the circle (15-54 %
+    beyond it). 0 without origins or from inside the cylinder (a bore)."""
+    if origins is None or origins.shape[0] == 0 or model.radius <= 0:
+        return 0.0
+    c, d, r = model.axis_point.to_numpy(), model.axis_direction.to_numpy(), model.radius
+    w = xyz - c
+    along = w @ d
+    radial = w - np.outer(along, d)
+    on = np.abs(np.linalg.norm(radial, axis=1) - r) < model.inlier_band
+    if not on.any():
+        return 0.0
+    e1, e2 = basis_perpendicular(d)
+    phi = np.arctan2(radial[on] @ e2, radial[on] @ e1)
+    keys = np.round(origins, 1)
+    views, which = np.unique(keys, axis=0, return_inverse=True)
+    which = which.reshape(-1)
+    hidden = np.ones(int(on.sum()), dtype=bool)
+    for k, view in enumerate(views):
+        wv = view - c
+        wv = wv - (wv @ d) * d
+        dist = float(np.linalg.norm(wv))
+        if dist <= r:
+            return 0.0
+        mine = which == k
+        ranges = np.linalg.norm(xyz[mine] - origins[mine], axis=1)
+        band = float(np.median(band_at(model, ranges, 0.0)))
+        limit = np.arccos(r / dist) + np.arctan(band / r)
+        off = np.abs((phi - np.arctan2(wv @ e2, wv @ e1) + np.pi) % (2 * np.pi) - np.pi)
+        hidden &= off > limit
+    return float(hidden.mean())
 
 
 def colour_factor(share: float, weight: float) -> float:

@@ -95,11 +95,12 @@ class PlannerConfig(BaseModel):
     refine_iterations: int = Field(default=10, ge=1, description="Gauss-Newton iterations of the refinement")
     refine_points: int = Field(default=2000, ge=100, description="random points whose inliers the refinement uses")
     extent_gap: float = Field(
-        default=1.0,
+        default=EXPECT_LENGTH[1],
         gt=0,
-        description="axial gap that splits the points into pieces [m]; wide, because two vehicles see the two "
-        "halves of a pipe with its middle unseen, and a post or bar may hide a stretch of it; at least "
-        "perception's merge_gap, so the planner never splits what perception joined",
+        description="axial gap that splits the points into pieces [m]; the longest expected pipe by default, "
+        "because two vehicles see the two ends of a long pipe with over a metre of its middle unseen, a post or "
+        "bar may hide a stretch of it, and perception joins a piece that lies on the cylinder across any gap "
+        "its length prior allows: the planner must not split what perception joined",
     )
     arc_bin_deg: float = Field(default=10.0, gt=0, le=90, description="angular bin of the visible-arc count [deg]")
 
