@@ -114,8 +114,8 @@ def test_a_stereo_pipe_s_points_past_its_silhouettes_are_range_noise_not_a_cloud
     matcher's ranges at the limbs err by about the fit's band (22 mm on a 29.5 mm fitted radius), and along the
     grazing rays there that turns points round the axis past the silhouette while they stay in the band. The
     arc's 10 deg bins count 240 deg where one camera sees at most 220; but only ~1 % of the points lie beyond
-    the silhouette by more than atan(band / r), so it is a surface. The old rule (any arc over the bound refused;
-    max_hidden_share 0) called it noise."""
+    the silhouette by more than atan(band / r), so it is a surface. With max_hidden_share 0 it is refused as the
+    old rule (every arc over the bound noise) refused it."""
     from stereo_frames import campaign_clouds
 
     from services.perception.config import PerceptionConfig
@@ -130,7 +130,7 @@ def test_a_stereo_pipe_s_points_past_its_silhouettes_are_range_noise_not_a_cloud
     w = xyz - truth.pipe.centre
     off = np.linalg.norm(w - np.outer(w @ truth.pipe.axis, truth.pipe.axis), axis=1)
     assert np.median(np.abs(off - truth.pipe.radius)) < 0.01  # the points are the true pipe's
-    old = PerceptionConfig.model_validate({"shape": {"max_hidden_share": 0.0}})  # every arc over the bound refused
+    old = PerceptionConfig.model_validate({"shape": {"max_hidden_share": 0.0}})
     refused = perceive_clouds(clouds, old)
     assert not refused.found and "noise, not a surface" in refused.reason, refused.reason[:300]
 
