@@ -24,7 +24,10 @@ Rig defaults: a 0.12 m baseline, the figure of common compact stereo heads (the 
 Stereolabs ZED both have 120 mm), behind the fast camera's intrinsics (``agents.camera.INTRINSICS``: fx 460 px at
 640x480, about 70 degrees wide); the focal length is the intrinsics' ``fx``. At 640x480 that gives
 ``fx * baseline`` = 55.2 px m: 25 px of disparity at the pipe's 2.2 m, 14 px at 4 m, one pixel of disparity
-error worth 9 cm of depth at 2.2 m. The disparity search covers ranges from ``min_range`` (0.9 m) outwards.
+error worth 9 cm of depth at 2.2 m. The disparity search covers ranges from ``min_range`` (0.75 m: 80 disparities,
+depths from 0.70 m) outwards, which holds a vehicle's camera hovering off its station nearer than planned (with
+0.9 m, 64 disparities, campaign cameras 0.7-0.9 m from the pipe lost it); a match at the search's last disparity is
+saturated (the true one lies beyond) and has no depth.
 """
 
 from __future__ import annotations
@@ -45,7 +48,7 @@ class StereoRig:
     """Geometry of the stereo head and the settings of its matcher (OpenCV StereoSGBM)."""
 
     baseline: float = 0.12  # distance between the optical centres, right camera along +x of the left [m]
-    min_range: float = 0.9  # nearest depth the disparity search reaches [m]; sets numDisparities
+    min_range: float = 0.75  # nearest depth the disparity search reaches [m]; sets numDisparities
     block_size: int = 5  # matching window side [px], odd
     uniqueness_ratio: int = 10  # [%] margin by which the best match must beat the second best
     speckle_window: int = 100  # disparity blobs smaller than this [px] are removed ...

@@ -124,11 +124,12 @@ def test_disparity_is_quantised_with_sub_pixel_bias():
 def test_a_pipe_nearer_than_the_search_reaches_has_no_depth_rather_than_one_flat_depth():
     """Found by the campaign (seed 0, mission 72: a vehicle 0.85-0.97 m from the pipe): SGBM's best match on the
     search's last disparity cannot be interpolated, so every pixel nearer than the rig's min_range came out at
-    that one disparity, the pipe a plane at 0.86 m that the planner refused. Those pixels have no depth now (but
-    for the matcher's scattered wrong matches, as on a real rig)."""
+    that one disparity, the pipe a plane at the search's nearest depth (0.86 m then) that the planner refused.
+    Those pixels have no depth now (but for the matcher's scattered wrong matches, as on a real rig)."""
     rig = StereoRig()
     last = rig.num_disparities(INTR.fx) - 1
-    sc = scenario_at_range("clean", 0.7)  # the pipe's centre 0.7 m away: nearer than the 0.86 m the search reaches
+    assert FB / last > 0.6  # the search reaches 0.70 m: the pipe's centre at 0.55 m is nearer
+    sc = scenario_at_range("clean", 0.55)
     s = render_stereo(build_tank(sc), sc.T_world_camera(), INTR, sc.water, 0, rig=rig)
     d = s.disparity[np.isfinite(s.disparity)]
     assert d.size > 0 and d.max() < last, (d.max(), last)
