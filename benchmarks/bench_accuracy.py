@@ -159,7 +159,8 @@ def _run_task(task: tuple) -> list[Row]:  # type: ignore[type-arg]
 def run(scenarios, seeds, models, resolutions, ranges, fusions, jobs: int = 1, sink: Path | None = None) -> list[Row]:
     """All rows, (scenario, seed) tasks on ``jobs`` processes; each task's rows are appended to ``sink`` (JSON lines)
     as it finishes, so a long run can be read, or its table printed, before it ends."""
-    tasks = [(name, seed, models, resolutions, ranges, fusions) for name in scenarios for seed in seeds]
+    # seed by seed, every scenario each time: a run stopped early still covers every scenario
+    tasks = [(name, seed, models, resolutions, ranges, fusions) for seed in seeds for name in scenarios]
     rows: list[Row] = []
 
     def keep(got: list[Row]) -> None:
