@@ -52,7 +52,7 @@ def test_accuracy(tmp_path):
     assert "| fast | clean | 100 (1) |" in out
     again = subprocess.run([sys.executable, "benchmarks/bench_accuracy.py", "--table-from", str(saved)],
                            capture_output=True, text=True, timeout=120, cwd=ROOT, check=True).stdout  # fmt: skip
-    assert row in again and len(saved.read_text().splitlines()) == 1
+    assert row in again and len(saved.read_text().splitlines()) == out.count(" | 640x480 | 2.2 | single |")
 
 
 def _table(name: str, rows: tuple[str, ...]) -> list[str]:
