@@ -136,9 +136,10 @@ def match(left: np.ndarray, right: np.ndarray, rig: StereoRig, fx: float) -> np.
     import cv2
 
     bs = rig.block_size
+    n = rig.num_disparities(fx)
     sgbm = cv2.StereoSGBM.create(
         minDisparity=0,
-        numDisparities=rig.num_disparities(fx),
+        numDisparities=n,
         blockSize=bs,
         P1=8 * bs * bs,  # the smoothness penalties OpenCV's own stereo sample uses for one channel
         P2=32 * bs * bs,
@@ -155,7 +156,7 @@ def match(left: np.ndarray, right: np.ndarray, rig: StereoRig, fx: float) -> np.
     disp = raw.astype(np.float32) / 16.0
     # a best match on the search's last disparity is saturated (nearer than min_range, its true disparity
     # beyond the search): SGBM cannot interpolate it and gives that whole region one depth, a plane
-    disp[(raw <= 0) | (raw >= 16 * (rig.num_disparities(fx) - 1))] = np.nan
+    disp[(raw <= 0) | (raw >= 16 * (n - 1))] = np.nan
     return disp
 
 

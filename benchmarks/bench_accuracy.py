@@ -264,5 +264,6 @@ def main(argv: list[str] | None = None) -> int:
         args.json.write_text(json.dumps([asdict(r) for r in rows], indent=1))
     return 0
 
+
 if __name__ == "__main__":
     sys.exit(main())

@@ -31,7 +31,7 @@ from services.perception.stages import dominant_line, shape_stats
 from services.planner.config import PlannerConfig
 from services.planner.cylinder import basis_perpendicular
 from services.planner.fit import fit_pipe
-from services.planner.silhouette import silhouette
+from services.planner.silhouette import camera_views, silhouette
 
 
 @dataclass(frozen=True)
@@ -165,7 +165,7 @@ def _most_visible_arc(model: PipeModel, origins: np.ndarray | None, slack_deg: f
     if origins is None or origins.shape[0] == 0:
         return 360.0
     c, d = model.axis_point.to_numpy(), model.axis_direction.to_numpy()
-    views = np.unique(np.round(origins, 1), axis=0)  # camera positions, to 0.1 m
+    views, _ = camera_views(origins, decimals=1)  # camera positions, to 0.1 m
     w = views - c
     radial = np.linalg.norm(w - np.outer(w @ d, d), axis=1)
     if (radial < model.radius).any():
@@ -195,9 +195,7 @@ def hidden_share(model: PipeModel, xyz: np.ndarray, origins: np.ndarray | None) 
         return 0.0
     e1, e2 = basis_perpendicular(d)
     phi = np.arctan2(radial[on] @ e2, radial[on] @ e1)
-    keys = np.round(origins, 1)
-    views, which = np.unique(keys, axis=0, return_inverse=True)
-    which = which.reshape(-1)
+    views, which = camera_views(origins, decimals=1)  # as _most_visible_arc counts them
     hidden = np.ones(int(on.sum()), dtype=bool)
     for k, view in enumerate(views):
         wv = view - c

@@ -32,12 +32,12 @@ class Silhouette:
     offset: float  # [m] mean lateral coordinate from the given axis, pooled: ~0 for a whole silhouette
 
 
-def camera_views(o: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The distinct ray origins of (N, 3) ``o`` to the millimetre, (V, 3), and which of them each row is, (N,)
-    (one camera, the usual case, without sorting the rows)."""
+def camera_views(o: np.ndarray, decimals: int = 3) -> tuple[np.ndarray, np.ndarray]:
+    """The distinct ray origins of (N, 3) ``o`` rounded to ``decimals`` (the millimetre), (V, 3), and which of them
+    each row is, (N,) (one camera, the usual case, without sorting the rows)."""
     if o.shape[0] and bool((o == o[0]).all()):
-        return np.round(o[:1], 3), np.zeros(o.shape[0], dtype=np.int64)
-    views, which = np.unique(np.round(o, 3), axis=0, return_inverse=True)
+        return np.round(o[:1], decimals), np.zeros(o.shape[0], dtype=np.int64)
+    views, which = np.unique(np.round(o, decimals), axis=0, return_inverse=True)
     return views, which.reshape(-1)
 
 

@@ -7,7 +7,7 @@ import json
 import sys
 import threading
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor, as_completed
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Any, TextIO
@@ -97,8 +97,6 @@ def run_through_bus(runs: list[MissionRun], k: int, workdir: Path,
                     jobs: int = 1) -> tuple[list[dict[str, Any]], list[MissionRun]]:  # fmt: skip
     """The first ``k`` missions again through the bus, ``jobs`` at a time (each on its own router and processes:
     nothing is shared between two missions), in mission order in the result."""
-    from concurrent.futures import ThreadPoolExecutor
-
     progress = Progress(k, "through the bus")
     lock = threading.Lock()
 
