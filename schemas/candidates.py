@@ -120,8 +120,9 @@ class CandidateArrays:
     """A candidate set as read-only numpy columns, one row per candidate, every pose in the candidates' frame.
 
     ``ids`` (N,) int64 and ``values`` (N, 22) float64 hold everything; the named columns are views of
-    ``values``: ``grasp_xyz`` (N, 3) grasp origins (tool point, on the axis) [m], ``grasp_q_xyzw`` (N, 4) grasp
-    orientations, ``pregrasp_xyz`` and ``pregrasp_q_xyzw`` the pre-grasp poses, ``axial`` (N,) position along
+    ``values``: ``grasp_xyz`` (N, 3) grasp origins (the tool point: on the axis, or short of it along the
+    approach on a wide pipe) [m], ``grasp_q_xyzw`` (N, 4) grasp orientations, ``pregrasp_xyz`` and
+    ``pregrasp_q_xyzw`` the pre-grasp poses, ``axial`` (N,) position along
     the axis from ends[0] [m], ``angle`` (N,) approach angle about the axis [rad], ``width`` (N,) jaw opening
     needed [m], and the scores in [0, 1] ``support``, ``fit``, ``com``, ``normal``, ``total`` (N,).
 

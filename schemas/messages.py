@@ -246,6 +246,13 @@ class PipeModel(BaseModel):
     axis_point: Vector3 = Field(description="a point on the axis, the middle of the visible extent [m, frame]")
     axis_direction: Vector3 = Field(description="unit axis direction, from ends[0] to ends[1]")
     radius: float = Field(ge=0, description="outer radius [m]")
+    radius_doubt: float = Field(
+        default=0.0,
+        ge=0,
+        description="how far the true radius may be from radius, from what bounded its measurement [m]: for a "
+        "radius read off the outline, the outline's edge error at the pipe's range; for one from the depth "
+        "profile along the rays, three standard errors of the fit; 0: not assessed (no camera positions)",
+    )
     length: float = Field(ge=0, description="visible extent along the axis [m]")
     ends: tuple[Vector3, Vector3] = Field(description="the two ends of the extent on the axis [m, frame]")
     center_of_mass: Vector3 = Field(description="centre of mass on the axis [m, frame]")
@@ -288,7 +295,9 @@ class GraspCandidates(Message):
     )
     pipe_stamp: U63 = Field(default=0, ge=0, description="stamp of the PipeCloud planned on [ns]")
     seconds: float = Field(default=0.0, ge=0, description="planning time [s]")
-    note: str = Field(default="", description="why there are no candidates, with numbers")
+    note: str = Field(
+        default="", description="why there are no candidates, or what to watch on the ones given, with numbers"
+    )
 
     def arrays(self) -> CandidateArrays:
         """The candidates as numpy columns (decoded once)."""

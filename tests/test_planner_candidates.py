@@ -18,7 +18,13 @@ from schemas.codec import decode, encode
 from schemas.messages import GraspCandidates, ShapeKind
 from services.planner import PlannerConfig, PointArrayError, candidate_set, fit_pipe, generate_candidates, plan
 from services.planner import cli as plan_cli
-from services.planner.candidates import ID_OFFSET, contact_points, reference_frame, surface_projection
+from services.planner.candidates import (
+    ID_OFFSET,
+    contact_points,
+    grasp_depth,
+    reference_frame,
+    surface_projection,
+)
 from services.planner.fit import fit_detailed
 from services.testing.scans import half_visible_pipe, table_scan, visible_box, write_organised_pcd
 
@@ -49,7 +55,7 @@ def test_grasp_frame_follows_the_documented_convention(pipe_plan) -> None:
         assert np.allclose(R.T @ R, np.eye(3), atol=1e-9) and np.linalg.det(R) == pytest.approx(1.0)
         assert np.allclose(R[:, 0], d, atol=1e-9)  # x parallel to the axis
         assert np.allclose(cand.approach, R[:, 2]) and np.allclose(cand.closing, R[:, 1])  # the view's columns
-        w = o - c0  # origin on the axis, at ``axial`` from ends[0]
+        w = o + grasp_depth(res.pipe, CONFIG) * R[:, 2] - c0  # the axis ahead of the origin, at ``axial``
         assert np.linalg.norm(w - (w @ d) * d) < 1e-9 and w @ d == pytest.approx(cand.axial)
         P = cand.T_frame_pregrasp.to_matrix()
         assert np.allclose(P[:3, 3], o - CONFIG.standoff * R[:, 2], atol=1e-9)
@@ -111,14 +117,15 @@ def test_every_candidate_touches_the_true_surface(radius: float, length: float) 
     pipe, detail = fit_detailed(truth.points, WIDE_JAW)
     cands, note = candidate_set(truth.points, pipe, WIDE_JAW, truth.camera, detail)
     assert len(cands), note
-    cp = contact_points(cands, pipe.radius)
+    cp = contact_points(cands, pipe.radius, grasp_depth(pipe, WIDE_JAW))
     assert truth.surface_distance(cp.reshape(-1, 3)).max() <= 0.005
     origins = np.array(cands.grasp_xyz)
     s = (origins - truth.ends[0]) @ truth.axis_direction
     assert (s > 0).all() and (s < length).all()
     sides = -cands.approach()
     assert detail is not None
-    projected, *_ = surface_projection(detail.tree, detail.pool, pipe, origins, sides, 30, 0.01)
+    on_axis = origins - grasp_depth(pipe, WIDE_JAW) * sides  # the tool points lie short of the axis
+    projected, *_ = surface_projection(detail.tree, detail.pool, pipe, on_axis, sides, 30, 0.01)
     assert truth.surface_distance(projected).max() <= 0.005
 
 
@@ -130,6 +137,47 @@ def test_pipe_wider_than_the_jaw_gets_no_candidates_and_a_note() -> None:
     assert "exceeds the jaw's maximum opening 90.0 mm" in res.note
     m = re.search(r"pipe diameter ([0-9.]+) mm", res.note)
     assert m is not None and float(m.group(1)) == pytest.approx(100.0, abs=2.0)
+
+
+def test_a_pipe_measured_over_the_jaw_s_limit_within_its_radius_doubt_is_planned_with_a_warning() -> None:
+    """An 87 mm fit (+5 mm clearance = 92 mm, over the 90 mm jaw): with a 3 mm radius doubt it may be 81 mm, so it
+    is planned, the note says why to watch it, and the width asked of the jaw is its widest; with 0.5 mm of doubt
+    even 86 mm is too wide, and it is refused with the doubt named."""
+    truth = half_visible_pipe(0.0435, 1.5, n_points=8000, seed=3)
+    pipe, detail = fit_detailed(truth.points, CONFIG)
+    assert pipe.shape == ShapeKind.CYLINDER and pipe.radius_doubt == 0.0  # no camera positions: not assessed
+    assert 2 * pipe.radius + CONFIG.jaw_clearance > CONFIG.jaw_max_opening
+    doubtful = pipe.model_copy(update={"radius_doubt": 0.003})
+    cands, note = candidate_set(truth.points, doubtful, CONFIG, truth.camera, detail)
+    assert len(cands) > 0 and "the jaw may not take this pipe" in note and "radius doubt (3.0 mm)" in note
+    assert np.allclose(cands.width, CONFIG.jaw_max_opening)
+    sure = pipe.model_copy(update={"radius_doubt": 0.0005})
+    cands, note = candidate_set(truth.points, sure, CONFIG, truth.camera, detail)
+    assert len(cands) == 0 and "radius doubt 0.5 mm taken off" in note and "exceeds the jaw's maximum opening" in note
+
+
+@pytest.mark.parametrize("radius", [0.02, 0.03, 0.042])
+def test_the_tool_point_sits_where_palm_and_finger_tips_have_equal_room(radius: float) -> None:
+    """The axis may sit from palm_distance - r behind the tool point (the pipe at the palm) to finger_reach ahead
+    of it (the tips): on a pipe wide enough that the palm is nearer than the tips' reach the tool point stops
+    short of the axis by half the difference, else it is on the axis; every candidate's origin is that far
+    from the fitted axis, straight back along its approach."""
+    truth = half_visible_pipe(radius, 1.5, n_points=8000, seed=4)
+    pipe, detail = fit_detailed(truth.points, WIDE_JAW)
+    cands, note = candidate_set(truth.points, pipe, WIDE_JAW, truth.camera, detail)
+    assert len(cands), note
+    depth = grasp_depth(pipe, WIDE_JAW)
+    palm_room = WIDE_JAW.palm_distance - pipe.radius + depth  # the axis may come this much nearer
+    tip_room = WIDE_JAW.finger_reach - depth  # or go this much further
+    if WIDE_JAW.palm_distance - pipe.radius < WIDE_JAW.finger_reach:
+        assert depth > 0 and palm_room == pytest.approx(tip_room)
+    else:
+        assert depth == 0.0 and palm_room >= tip_room
+    c, d = pipe.axis_point.to_numpy(), pipe.axis_direction.to_numpy()
+    w = cands.grasp_xyz - c
+    off = w - np.outer(w @ d, d)
+    assert np.allclose(np.linalg.norm(off, axis=1), depth, atol=1e-9)
+    assert np.allclose(off + depth * cands.approach(), 0.0, atol=1e-9)
 
 
 def test_ids_are_stable_across_scans_of_the_same_pipe() -> None:

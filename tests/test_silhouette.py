@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from stereo_frames import plan_clean_stereo_frame
 
+from agents.camera import intrinsics_for
 from schemas.messages import ShapeKind
 from services.planner import PlannerConfig, fit_pipe
 from services.planner.silhouette import silhouette
@@ -67,6 +68,59 @@ def test_a_stereo_frame_at_one_metre_gives_the_radius_its_silhouette_shows():
     sc, res = plan_clean_stereo_frame(1.0)
     assert res.candidates and abs(res.pipe.radius - sc.pipe.outer_diameter / 2) < 0.002, res.pipe.note
     assert "silhouette" in res.pipe.note
+    # a radius read off a stereo outline is in doubt by the matcher's 2 px of edge at the pipe's ~1 m
+    fx = intrinsics_for("640x480").fx
+    assert res.pipe.radius_doubt == pytest.approx(2.0 * 1.0 / fx, rel=0.15)
+
+
+def test_the_pixel_angle_is_read_off_the_rays_of_a_rendered_frame():
+    """The fast camera's frame of the clean tank, 640x480 and 1280x720: the angle from each ray to its nearest
+    neighbour's is the pinhole's angle between neighbouring pixels there (1 / fx at the image centre, less off
+    it), whatever the pipe's slant; two cameras are measured apart."""
+    from agents import camera as cam
+    from agents.scene import SCENARIOS, build_tank
+    from services.perception.pipeline import perceive_clouds
+    from services.planner.fit import pixel_angles
+
+    sc = SCENARIOS["clean"]
+    tank = build_tank(sc)
+    T = sc.T_world_camera()
+    clouds = []
+    for k, res in enumerate(("640x480", "1280x720")):
+        intr = intrinsics_for(res)
+        f = cam.render(tank, T, intr, sc.water, 0, camera="fast")
+        clouds.append(cam.camera_cloud_message(f, f"v{k}", T, intr, stamp=1, seq=0))
+    for c, res in zip(clouds, ("640x480", "1280x720"), strict=True):
+        pc = perceive_clouds([c])
+        assert pc.found, pc.reason
+        p = pc.points.xyz()
+        a = pixel_angles(p, pc.ray_origins())
+        assert np.median(a) == pytest.approx(np.median(_pinhole_angles(p, T, intrinsics_for(res))), rel=0.03)
+    # the same frame again from a camera a metre away: its rays are the first's, so taken as one camera every
+    # ray would have a twin at angle 0; measured apart, each camera's is the frame's own
+    pc = perceive_clouds(clouds[:1])
+    p, o = pc.points.xyz(), pc.ray_origins()
+    shift = np.array([1.0, 0.0, 0.0])
+    a = pixel_angles(np.vstack([p, p + shift]), np.vstack([o, o + shift]))
+    one = float(np.median(pixel_angles(p, o)))
+    assert one > 0
+    assert np.median(a[: p.shape[0]]) == pytest.approx(one) and np.median(a[p.shape[0] :]) == pytest.approx(one)
+
+
+def _pinhole_angles(p: np.ndarray, T_world_camera: np.ndarray, intr) -> np.ndarray:
+    """(N,) the smaller of the angles between the pixel ray through each world point and its horizontal and
+    vertical neighbours' rays, for a pinhole camera of intrinsics ``intr`` at ``T_world_camera``."""
+    R, t = T_world_camera[:3, :3], T_world_camera[:3, 3]
+    q = (p - t) @ R
+    u, v = intr.fx * q[:, 0] / q[:, 2] + intr.cx, intr.fy * q[:, 1] / q[:, 2] + intr.cy
+
+    def ray(uu: np.ndarray, vv: np.ndarray) -> np.ndarray:
+        r = np.column_stack([(uu - intr.cx) / intr.fx, (vv - intr.cy) / intr.fy, np.ones_like(uu)])
+        return r / np.linalg.norm(r, axis=1)[:, None]
+
+    r0 = ray(u, v)
+    ang = [np.arccos(np.clip(np.einsum("ij,ij->i", r0, ray(u + du, v + dv)), -1, 1)) for du, dv in ((1, 0), (0, 1))]
+    return np.minimum(*ang)
 
 
 @pytest.mark.slow

@@ -179,3 +179,21 @@ def test_the_pieces_two_stereo_vehicles_see_of_one_pipe_join_and_the_planner_kee
     assert abs(res.pipe.length - truth.pipe.length) < 0.1, (seen, res.pipe.length, truth.pipe.length)
     axis = res.pipe.axis_direction.to_numpy()
     assert abs(float(axis @ truth.pipe.axis)) > np.cos(np.radians(1.0)), seen
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("seed", "index"), [(0, 57), (0, 87), (1, 5), (1, 56)])
+def test_wide_stereo_pipes_near_the_jaw_s_limit_are_grasped(seed: int, index: int):
+    """The campaigns' 80-84 mm pipes seen by stereo at ~1 m: the matcher widens the outline (radius +0.7 to +3.6
+    mm), which put the fitted diameter over the 85 mm that the 90 mm jaw takes with its 5 mm clearance, and, once
+    planned, put the axis 5-8 mm off along the approach, where the wrist (0.05 m behind the tool point) met the
+    true pipe. Refused only when even the narrowest diameter within the fit's radius doubt is too wide, and with the
+    tool point short of the axis so that palm and finger tips have equal room, each mission is grasped."""
+    from services.app.campaign.campaign import one_mission
+
+    run = one_mission(seed, index, keep_clouds=False)
+    assert run.mission.camera == "stereo" and run.truth.pipe is not None
+    assert run.truth.pipe.radius > 0.040
+    assert run.outcome == "grasped", run.reason
+    fitted = run.steps.candidates[-1].pipe
+    assert fitted.radius_doubt > 0 and abs(fitted.radius - run.truth.pipe.radius) <= fitted.radius_doubt

@@ -1,15 +1,16 @@
 """Grasp candidates on a fitted pipe: stations along the axis, approach directions around it, scores.
 
-Grasp frame (``schemas.candidates``): origin on the axis at the tool point, x along the axis, z the approach
-(towards the axis), y = z x x the jaw's closing direction. Angles about the axis are measured from
-``e_ref``, the part of the configured ``up`` perpendicular to the axis (any perpendicular when the axis is
-vertical): at angle theta the gripper sits on the side u = cos(theta) e_ref + sin(theta) (d x e_ref) and
-approaches along -u. Stations lie on a lattice along the axis, ``axial_spacing`` apart and anchored at the
-foot of the frame's origin on the axis (station k sits at axial coordinate ``k * axial_spacing``, the
+Grasp frame (``schemas.candidates``): origin at the tool point, x along the axis, z the approach (towards the
+axis), y = z x x the jaw's closing direction. The tool point lies on the axis, or short of it along the
+approach on a pipe so wide that the jaw's palm would come near it (:func:`grasp_depth`). Angles about the axis
+are measured from ``e_ref``, the part of the configured ``up`` perpendicular to the axis (any perpendicular
+when the axis is vertical): at angle theta the gripper sits on the side u = cos(theta) e_ref + sin(theta) (d x
+e_ref) and approaches along -u. Stations lie on a lattice along the axis, ``axial_spacing`` apart and anchored
+at the foot of the frame's origin on the axis (station k sits at axial coordinate ``k * axial_spacing``, the
 coordinate of a point x being ``x . d``), at least ``end_margin`` from either end of the visible extent; ids
 are ``(k + 1_000_000) * bins + j`` for angle bin j. So a station and its id stay put from one fit to the next
-while the axis does: they do not follow the ends, which move with what each frame happens to see (in the
-clean tank the ends move ~0.8 mm a frame, the axis ~0.3 mm), and a pipe seen longer or shorter keeps them.
+while the axis does: they do not follow the ends, which move with what each frame happens to see (in the clean
+tank the ends move ~0.8 mm a frame, the axis ~0.3 mm), and a pipe seen longer or shorter keeps them.
 
 Reachable side: a gripper direction u is kept when it lies within ``reach_window_deg / 2`` of the reference
 side: the direction from the axis towards the viewpoint (the camera; an arm mounted under its vehicle comes
@@ -53,8 +54,35 @@ def reference_frame(pipe: PipeModel, config: PlannerConfig) -> tuple[np.ndarray,
 
 
 def jaw_width(pipe: PipeModel, config: PlannerConfig) -> float:
-    """Opening needed on this pipe: its diameter plus the clearance [m]."""
-    return 2.0 * pipe.radius + config.jaw_clearance
+    """Opening needed on this pipe: its diameter plus the clearance [m], at most the jaw's widest."""
+    return min(2.0 * pipe.radius + config.jaw_clearance, config.jaw_max_opening)
+
+
+def grasp_depth(pipe: PipeModel, config: PlannerConfig) -> float:
+    """How far short of the axis, along the approach, the tool point is placed [m]: the axis may sit from
+    ``palm_distance - radius`` behind the tool point (the pipe touches the palm) to ``finger_reach`` ahead of it
+    (the fingers' tips); the middle of that span when it lies ahead of the tool point, else 0 (on the axis)."""
+    return max(0.0, 0.5 * (config.finger_reach - (config.palm_distance - pipe.radius)))
+
+
+def narrowest_width(pipe: PipeModel, config: PlannerConfig) -> float:
+    """Opening the pipe needs if it is as narrow as its fit allows: the diameter less twice its radius doubt,
+    plus the clearance [m]. A pipe is refused only when even this exceeds the jaw's widest opening: a fit's
+    radius is only known to its doubt, and refusing every pipe measured a little wide would refuse pipes that
+    fit (the jaw, opened fully and closing, is the final judge)."""
+    return 2.0 * max(pipe.radius - pipe.radius_doubt, 0.0) + config.jaw_clearance
+
+
+def width_warning(pipe: PipeModel, config: PlannerConfig) -> str:
+    """A note for a pipe planned on although its measured diameter needs more than the jaw opens ('' else)."""
+    need = 2.0 * pipe.radius + config.jaw_clearance
+    if need <= config.jaw_max_opening:
+        return ""
+    return (
+        f"the jaw may not take this pipe: diameter {2000 * pipe.radius:.1f} mm + clearance "
+        f"{1000 * config.jaw_clearance:.1f} mm = {1000 * need:.1f} mm is over its {1000 * config.jaw_max_opening:.1f}"
+        f" mm, within the fit's radius doubt ({1000 * pipe.radius_doubt:.1f} mm)"
+    )
 
 
 def _quat_mul(q: np.ndarray, r: np.ndarray) -> np.ndarray:
@@ -150,11 +178,12 @@ def _why_none(pipe: PipeModel, config: PlannerConfig) -> str:
     """Why no candidate can exist on this pipe at all, or ''."""
     if pipe.shape != ShapeKind.CYLINDER:
         return f"no candidates: the points are not a cylinder (shape {pipe.shape.value})"
-    width = jaw_width(pipe, config)
-    if width > config.jaw_max_opening:
+    least = narrowest_width(pipe, config)
+    if least > config.jaw_max_opening:
+        doubt = f" (radius doubt {1000 * pipe.radius_doubt:.1f} mm taken off)" if pipe.radius_doubt > 0 else ""
         return (
-            f"no candidates: pipe diameter {2000 * pipe.radius:.1f} mm + clearance "
-            f"{1000 * config.jaw_clearance:.1f} mm = {1000 * width:.1f} mm exceeds the jaw's maximum opening "
+            f"no candidates: pipe diameter {2000 * pipe.radius:.1f} mm{doubt} + clearance "
+            f"{1000 * config.jaw_clearance:.1f} mm = {1000 * least:.1f} mm exceeds the jaw's maximum opening "
             f"{1000 * config.jaw_max_opening:.1f} mm"
         )
     if pipe.length / 2 - config.end_margin < 0:
@@ -183,7 +212,8 @@ def candidate_set(
     viewpoint: np.ndarray | None = None,
     detail: FitDetail | None = None,
 ) -> tuple[CandidateArrays, str]:
-    """Candidates and, when there are none, why; ``detail`` (from :func:`fit_detailed`) saves recomputing."""
+    """Candidates and, when there are none, why (with some, what to watch on them, or ''); ``detail`` (from
+    :func:`fit_detailed`) saves recomputing."""
     why = _why_none(pipe, config)
     if why:
         return CandidateArrays.empty(), why
@@ -254,7 +284,8 @@ def candidate_set(
             f"support >= {config.min_support:.2f} (best {support.max(initial=0.0):.2f})"
         )
     return _build(pipe, config, d, e_ref, e2, theta_b, u_b, n_bins, K[keep], J[keep], S[keep],
-                  centres[keep], np.column_stack([scores[keep], total[keep]])), ""  # fmt: skip
+                  centres[keep], np.column_stack([scores[keep], total[keep]])), \
+        width_warning(pipe, config)  # fmt: skip
 
 
 def _build(
@@ -262,13 +293,15 @@ def _build(
     theta_b: np.ndarray, u_b: np.ndarray, n_bins: int, K: np.ndarray, J: np.ndarray, S: np.ndarray,
     centres: np.ndarray, scores: np.ndarray,
 ) -> CandidateArrays:  # fmt: skip
-    """The candidate columns: orientations depend only on the angle bin, pre-grasps back off along -approach."""
+    """The candidate columns: orientations depend only on the angle bin, the tool point :func:`grasp_depth` short
+    of the axis, pre-grasps back off from it along -approach."""
     q = _orientations(d, e_ref, e2, theta_b)[J]
+    tool = centres + grasp_depth(pipe, config) * u_b[J]
     return CandidateArrays.of(
         ids=(K + ID_OFFSET) * n_bins + J,
-        grasp_xyz=centres,
+        grasp_xyz=tool,
         grasp_q_xyzw=q,
-        pregrasp_xyz=centres + config.standoff * u_b[J],
+        pregrasp_xyz=tool + config.standoff * u_b[J],
         pregrasp_q_xyzw=q,
         axial=S,
         angle=theta_b[J],
@@ -292,12 +325,14 @@ def generate_candidates(
     return candidate_set(points, pipe, config, viewpoint)[0]
 
 
-def contact_points(candidates: CandidateArrays, radius: float) -> np.ndarray:
-    """(M, 3, 3) surface points of each grasp on a pipe of ``radius``: [palm, finger +y, finger -y].
+def contact_points(candidates: CandidateArrays, radius: float, depth: float = 0.0) -> np.ndarray:
+    """(M, 3, 3) surface points of each grasp on a pipe of ``radius`` whose tool points lie ``depth`` short of
+    the axis (:func:`grasp_depth`): [palm, finger +y, finger -y].
 
-    The palm point is where the approach meets the surface (origin - radius * z); the fingers close along
-    +-y and touch at origin +- radius * y.
+    The axis point is origin + depth * z; the palm point is where the approach meets the surface (axis point -
+    radius * z); the fingers close along +-y and touch at axis point +- radius * y.
     """
     T = candidates.matrices("grasp")
     o, y, z = T[:, :3, 3], T[:, :3, 1], T[:, :3, 2]
-    return np.stack([o - radius * z, o + radius * y, o - radius * y], axis=1)
+    a = o + depth * z
+    return np.stack([a - radius * z, a + radius * y, a - radius * y], axis=1)

@@ -91,7 +91,9 @@ def _summary(result: GraspCandidates, segment_line: str) -> str:
     p = result.pipe
     lines = [segment_line] if segment_line else []
     lines.append(
-        f"shape {p.shape.value} ({p.method}): radius {1000 * p.radius:.1f} mm, length {p.length:.3f} m, "
+        f"shape {p.shape.value} ({p.method}): radius {1000 * p.radius:.1f} mm"
+        + (f" (doubt {1000 * p.radius_doubt:.1f} mm)" if p.radius_doubt > 0 else "")
+        + f", length {p.length:.3f} m, "
         f"residual {1000 * p.residual:.2f} mm, inliers {100 * p.inlier_ratio:.0f}% of {p.point_count}, "
         f"visible arc {np.degrees(p.visible_arc):.0f} deg"
     )
@@ -101,6 +103,8 @@ def _summary(result: GraspCandidates, segment_line: str) -> str:
         lines.append(f"note: {p.note}")
     if result.candidates:
         c = result.arrays()
+        if result.note:
+            lines.append(f"warning: {result.note}")
         lines.append(f"{len(c)} candidates in {1000 * result.seconds:.1f} ms; best:")
         for i in np.argsort(-c.total, kind="stable")[:5]:
             x = c.grasp_xyz[i]

@@ -72,6 +72,21 @@ class PlannerConfig(BaseModel):
         "than the silhouette's beyond range = baseline / this (0.48 m on a 0.12 m rig), and there the silhouette's "
         "radius is taken whenever it is whole (centred on the axis). None: only silhouette_tolerance decides",
     )
+    outline_edge_error: float = Field(
+        default=1.0,
+        ge=0,
+        description="how far an object's outline may sit from its true edge, per edge [px]: a radius read off the "
+        "outline is in doubt by this many pixels at the object's range (radius_doubt). An image's own edges: "
+        "about a pixel",
+    )
+    stereo_outline_edge_error: float = Field(
+        default=2.0,
+        ge=0,
+        description="the same for a stereo matcher's points (their baseline known) [px]: block matching fattens "
+        "an object's edges on one side and thins them on the other by up to about half its window (OpenCV's "
+        "StereoSGBM with a 5 px block, on the simulator's pipes at 1 m: +2.8 px at the lower edge, -1.2 px at "
+        "the upper)",
+    )
     expect_radius: tuple[float, float] = Field(
         default=EXPECT_RADIUS,
         description="radius the object is expected to have, min and max [m] (perception's prior; the configured "
@@ -147,9 +162,28 @@ class PlannerConfig(BaseModel):
         default=0.09, gt=0, description="widest jaw opening [m] (Bravo 7: objects up to about 80-90 mm across)"
     )
     jaw_clearance: float = Field(
-        default=0.005, ge=0, description="opening needed beyond the pipe diameter [m]; diameter + this <= max"
+        default=0.005,
+        ge=0,
+        description="opening needed beyond the pipe diameter [m]: a pipe is refused when even its narrowest "
+        "diameter within the fit's radius_doubt plus this exceeds jaw_max_opening",
     )
     finger_width: float = Field(default=0.04, gt=0, description="axial width of the jaw's footprint [m]")
+    palm_distance: float = Field(
+        default=0.05,
+        ge=0,
+        description="from the tool point back along the approach to the jaw's palm, the first body behind the "
+        "fingers [m] (Bravo 7: the tool point is 0.10 m ahead of the jaw base, the wrist's body 0.05 m in radius "
+        "about it): a pipe whose axis sits at the tool point clears it by this less the radius",
+    )
+    finger_reach: float = Field(
+        default=0.025,
+        ge=0,
+        description="how far ahead of the tool point along the approach the closing fingers still take the "
+        "pipe's axis [m]. With the palm this bounds where the axis may sit; the tool point is placed short of the "
+        "axis so that the axis sits mid-way between palm and finger tips when that is not at the tool point "
+        "(wide pipes: the palm is near), so an axis fitted off along the approach by up to half that span is "
+        "still grasped and the palm still clear",
+    )
     footprint_half_angle_deg: float = Field(
         default=30.0, gt=0, le=90, description="half angle of the footprint around the approach [deg]"
     )

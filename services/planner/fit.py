@@ -42,10 +42,11 @@ from services.planner.noise import (
     NoiseModel,
     noise_from_ray_residuals,
     noise_from_spread,
+    ray_jacobian,
     ray_residuals,
     refine_along_rays,
 )
-from services.planner.silhouette import silhouette
+from services.planner.silhouette import camera_views, silhouette
 from services.planner.strip import strip_evidence
 
 Method = Literal["fit", "pca"]
@@ -165,6 +166,7 @@ def _model(
     noise: NoiseModel | None = None,
     band: float = 0.0,
     ray_fit: bool = False,
+    doubt: float = 0.0,
 ) -> PipeModel:
     d = _signed(cyl.d / np.linalg.norm(cyl.d), config.axis_reference)
     t0, t1 = (extent[0], extent[1]) if d @ cyl.d > 0 else (-extent[1], -extent[0])
@@ -175,6 +177,7 @@ def _model(
         axis_point=Vector3.of(0.5 * (ends[0] + ends[1])),
         axis_direction=Vector3.of(d),
         radius=float(cyl.r),
+        radius_doubt=float(doubt),
         length=float(t1 - t0),
         ends=(Vector3.of(ends[0]), Vector3.of(ends[1])),
         center_of_mass=Vector3.of(ends[0] + config.com_fraction * (ends[1] - ends[0])),
@@ -227,10 +230,10 @@ class FitDetail:
 def _surface_model(
     kind: ShapeKind, method: Method, p: np.ndarray, along: np.ndarray, e: np.ndarray, cyl: Cylinder,
     arc_points: np.ndarray, config: PlannerConfig, note: str, band: np.ndarray | float, noise: NoiseModel | None,
-    ray_fit: bool,
+    ray_fit: bool, doubt: float = 0.0,
 ) -> PipeModel:  # fmt: skip
     """The PipeModel of cylinder ``cyl`` on all points ``p`` (axial coordinates ``along``, residuals ``e``,
-    inlier band per point or one for all): inliers, extent, arc."""
+    inlier band per point or one for all): inliers, extent, arc; ``doubt``: its radius_doubt."""
     inl = np.abs(e) < band
     extent = axial_extent(along[inl] if inl.sum() >= 2 else along, config.extent_gap)
     rms = float(np.sqrt(np.mean(e[inl] ** 2))) if inl.any() else float(np.sqrt(np.mean(e**2)))
@@ -240,7 +243,7 @@ def _surface_model(
     arc = visible_arc(arc_pts if arc_pts.shape[0] >= 2 else arc_points, cyl, config.arc_bin_deg)
     return _model(
         kind, method, cyl, extent, config, arc=arc, residual=rms, inlier_ratio=float(inl.mean()),
-        count=p.shape[0], note=note, noise=noise, band=band_ref, ray_fit=ray_fit,
+        count=p.shape[0], note=note, noise=noise, band=band_ref, ray_fit=ray_fit, doubt=doubt,
     )  # fmt: skip
 
 
@@ -333,6 +336,63 @@ def _away_from_cameras(p: np.ndarray, o: np.ndarray, d: np.ndarray) -> np.ndarra
 
 _SILHOUETTE_SLACK = 0.002  # [m] added to the silhouette tolerance
 _SILHOUETTE_OFFSET = 0.25  # a silhouette centred further than this share of its radius from the axis is not used
+_PIXEL_RAYS = 2000  # rays per camera whose nearest neighbours measure its pixel angle
+
+
+def pixel_angles(p: np.ndarray, o: np.ndarray) -> np.ndarray:
+    """(N,) the angle between neighbouring pixels' rays [rad] of the camera that saw each of (N, 3) points from
+    (N, 3) origins ``o``, read off the rays themselves: an image's rays sit on a grid whatever the surface's
+    slant, so the median angle from a ray to its nearest neighbour among its camera's rays is one pixel
+    (through holes in the depth too: most rays keep an adjacent one). 0 for a camera with fewer than 3 rays."""
+    views, which = camera_views(o)
+    out = np.zeros(p.shape[0])
+    for k in range(views.shape[0]):
+        idx = np.flatnonzero(which == k)
+        if idx.size < 3:
+            continue
+        v = p[idx] - o[idx]
+        u = v / np.maximum(np.linalg.norm(v, axis=1), 1e-12)[:, None]
+        dist, _ = cKDTree(u).query(u[:: max(1, idx.size // _PIXEL_RAYS)], k=2)
+        out[idx] = float(np.median(dist[:, 1]))
+    return out
+
+
+def outline_doubt(p: np.ndarray, o: np.ndarray, b: np.ndarray | None, config: PlannerConfig) -> float:
+    """How far a radius read off the outline of (N, 3) points seen from ``o`` may be from the true one [m]: the
+    outline's edge error (``outline_edge_error`` pixels, ``stereo_outline_edge_error`` when most points are a
+    stereo matcher's, baselines ``b`` > 0) times one pixel's width at the points' range, their median."""
+    stereo = b is not None and bool((b > 0).mean() >= _STEREO_SHARE)
+    edge = config.stereo_outline_edge_error if stereo else config.outline_edge_error
+    width = pixel_angles(p, o) * np.linalg.norm(p - o, axis=1)
+    return edge * float(np.median(width))
+
+
+def depth_radius_doubt(cyl: Cylinder, p: np.ndarray, o: np.ndarray, noise: NoiseModel) -> float:
+    """Three standard errors of the radius of a fit along the rays to (N, 3) points seen from ``o`` [m]: from the
+    Gauss-Newton normal matrix of the range residuals of the points within 3 sigmas (``noise``), as if their
+    errors were independent (a stereo matcher's are correlated over its window, so it is too small there;
+    beyond ``baseline / stereo_relief_error`` the outline gives such a pipe's radius). 0 when it cannot be
+    computed."""
+    v = p - o
+    t = np.linalg.norm(v, axis=1)
+    keep = t > 1e-6
+    if keep.sum() < 10:
+        return 0.0
+    p, o, t = p[keep], o[keep], t[keep]
+    res, J = ray_jacobian(cyl, o, v[keep] / t[:, None], t)
+    sig = np.maximum(noise.sigma(t, t.size), 1e-6)
+    inl = np.abs(res) < 3.0 * sig
+    if inl.sum() < 10:
+        return 0.0
+    Jw = J[inl] / sig[inl, None]
+    try:
+        cov = np.linalg.inv(Jw.T @ Jw)
+    except np.linalg.LinAlgError:
+        return 0.0
+    var = float(cov[4, 4])
+    return 3.0 * float(np.sqrt(var)) if np.isfinite(var) and var > 0 else 0.0
+
+
 _AGREED_STEPS = 3  # Gauss-Newton steps of the refit with a silhouette radius inside the check's tolerance
 _STEREO_SHARE = 0.5  # the outline decides when at least this share of the points are a stereo matcher's
 
@@ -474,7 +534,7 @@ def fit_detailed(
     spread_knn, normals = knn_pca(pool[:m], config.normal_neighbours, pool, tree)
     noise = noise_from_spread(spread_knn[: sample.shape[0]], ranges_sample, config.noise_floor)
     band = inlier_band(noise, config)
-    rayed, radius_note = False, ""
+    rayed, radius_note, outlined = False, "", False
     if method == "pca":
         d = vecs[:, 0]
         cyl: Cylinder | None = Cylinder(centroid, d, float(radial_distance(p, centroid, d).mean()))
@@ -514,7 +574,7 @@ def fit_detailed(
             axis = None if shape_cyl is None else shape_cyl.d
             outline, why = _pipe_by_outline(pool[sub], o_pool[sub], shape_noise, config, axis)
             if outline is not None:
-                cyl, kind, rayed = outline, ShapeKind.CYLINDER, True
+                cyl, kind, rayed, outlined = outline, ShapeKind.CYLINDER, True, True
                 note = f"a pipe by its outline, where depth alone cannot say so: {why}; the depth's verdict: {note}"
             elif why:
                 note = f"{note}; {why}"
@@ -525,7 +585,14 @@ def fit_detailed(
     if o_all is not None and noise.r_ref > 0 and config.inlier_threshold is None:
         ranges = np.linalg.norm(p - o_all, axis=1)
         per_point = np.minimum(config.max_inlier_threshold, config.inlier_sigmas * noise.sigma(ranges, n))
-    pipe = _surface_model(kind, method, p, along, e, cyl, sample, config, note, per_point, noise, rayed)
+    doubt = 0.0
+    if rayed and o_all is not None and o_pool is not None and kind == ShapeKind.CYLINDER:
+        if outlined or radius_note:
+            doubt = outline_doubt(p, o_all, b_all, config)
+        else:
+            sub = slice(0, config.refine_points)
+            doubt = depth_radius_doubt(cyl, pool[sub], o_pool[sub], noise)
+    pipe = _surface_model(kind, method, p, along, e, cyl, sample, config, note, per_point, noise, rayed, doubt)
     return pipe, FitDetail(p, e, pool, tree, band)
 
 
