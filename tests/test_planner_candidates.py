@@ -19,6 +19,7 @@ from schemas.messages import GraspCandidates, ShapeKind
 from services.planner import PlannerConfig, PointArrayError, candidate_set, fit_pipe, generate_candidates, plan
 from services.planner import cli as plan_cli
 from services.planner.candidates import (
+    END_OFFSET,
     ID_OFFSET,
     contact_points,
     grasp_depth,
@@ -67,18 +68,32 @@ def test_grasp_frame_follows_the_documented_convention(pipe_plan) -> None:
 
 
 def test_stations_are_on_the_axial_lattice_and_clear_of_the_ends(pipe_plan) -> None:
+    """Lattice stations every axial_spacing, plus one at end_margin from each end where the lattice stops short
+    of it (on a millimetre lattice of its own): the stations use the whole extent, to the millimetre."""
     _, res = pipe_plan
-    axial = np.unique(np.round(res.arrays().axial, 9))
-    assert np.allclose(np.diff(axial), CONFIG.axial_spacing)
-    assert axial.min() >= CONFIG.end_margin - 1e-9 and axial.max() <= res.pipe.length - CONFIG.end_margin + 1e-9
-    d = res.pipe.axis_direction.to_numpy()
-    k = (axial + res.pipe.ends[0].to_numpy() @ d) / CONFIG.axial_spacing  # lattice index of each station
-    assert np.allclose(k, np.round(k), atol=1e-6)
     n_bins = round(360 / CONFIG.angle_step_deg)
-    for c in views(res):  # the id names the lattice station and the angle bin
-        k_c = (c.axial + res.pipe.ends[0].to_numpy() @ d) / CONFIG.axial_spacing
-        assert c.id // n_bins - ID_OFFSET == round(k_c)
-        assert np.allclose(c.T_frame_grasp.position.to_numpy() @ d, round(k_c) * CONFIG.axial_spacing, atol=1e-6)
+    slot = res.arrays().ids // n_bins
+    axial = res.arrays().axial
+    lattice = slot <= 2 * ID_OFFSET  # end stations' slots lie above the lattice's
+    on = np.unique(np.round(axial[lattice], 9))
+    assert np.allclose(np.diff(on), CONFIG.axial_spacing)
+    assert axial.min() >= CONFIG.end_margin - 1e-9 and axial.max() <= res.pipe.length - CONFIG.end_margin + 1e-9
+    assert axial.min() < CONFIG.end_margin + 0.001 and axial.max() > res.pipe.length - CONFIG.end_margin - 0.001
+    d = res.pipe.axis_direction.to_numpy()
+    x0 = res.pipe.ends[0].to_numpy() @ d
+    k = (on + x0) / CONFIG.axial_spacing  # lattice index of each station
+    assert np.allclose(k, np.round(k), atol=1e-6)
+    assert 1 <= np.unique(slot[~lattice]).size <= 2  # this pipe's lattice stops short at one end or both
+    for c in views(res):  # the id names the station and the angle bin
+        if c.id // n_bins <= 2 * ID_OFFSET:
+            k_c = (c.axial + x0) / CONFIG.axial_spacing
+            assert c.id // n_bins - ID_OFFSET == round(k_c)
+            want = round(k_c) * CONFIG.axial_spacing
+        else:
+            mm = (c.axial + x0) / 0.001
+            assert c.id // n_bins - END_OFFSET == round(mm) and abs(mm - round(mm)) < 1e-6
+            want = round(mm) * 0.001
+        assert np.allclose(c.T_frame_grasp.position.to_numpy() @ d, want, atol=1e-6)
     angles = np.unique(np.round(np.degrees(res.arrays().angle), 6))
     assert np.allclose(np.diff(angles) % CONFIG.angle_step_deg, 0, atol=1e-6)
 

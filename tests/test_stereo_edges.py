@@ -197,3 +197,18 @@ def test_wide_stereo_pipes_near_the_jaw_s_limit_are_grasped(seed: int, index: in
     assert run.outcome == "grasped", run.reason
     fitted = run.steps.candidates[-1].pipe
     assert fitted.radius_doubt > 0 and abs(fitted.radius - run.truth.pipe.radius) <= fitted.radius_doubt
+
+
+@pytest.mark.slow
+def test_a_pipe_little_longer_than_two_grasps_separation_uses_its_whole_extent():
+    """The campaign's seed 0 mission 10: a 1.26 m pipe seen 1.27 m long by stereo. The 5 cm station lattice
+    stopped 3.5 cm short of the end margin at one end, so the candidates spanned 1.00 m where two arms need the
+    1.00 m separation + 0.03 m margin; with a station at the margin at each end they span 1.07 m and it is
+    grasped."""
+    from services.app.campaign.campaign import one_mission
+
+    run = one_mission(0, 10, keep_clouds=False)
+    assert run.mission.camera == "stereo" and run.truth.pipe is not None and run.truth.pipe.length < 1.3
+    assert run.outcome == "grasped", run.reason
+    axial = run.steps.candidates[-1].arrays().axial
+    assert axial.max() - axial.min() >= run.steps.candidates[-1].pipe.length - 2 * PlannerConfig().end_margin - 0.002

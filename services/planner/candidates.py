@@ -8,7 +8,9 @@ when the axis is vertical): at angle theta the gripper sits on the side u = cos(
 e_ref) and approaches along -u. Stations lie on a lattice along the axis, ``axial_spacing`` apart and anchored
 at the foot of the frame's origin on the axis (station k sits at axial coordinate ``k * axial_spacing``, the
 coordinate of a point x being ``x . d``), at least ``end_margin`` from either end of the visible extent; ids
-are ``(k + 1_000_000) * bins + j`` for angle bin j. So a station and its id stay put from one fit to the next
+are ``(k + 1_000_000) * bins + j`` for angle bin j. Where the lattice stops more than a millimetre short of
+``end_margin`` from an end, one more station sits there, on a millimetre lattice with ids of its own
+(``END_OFFSET``), so that the whole extent is used. So a station and its id stay put from one fit to the next
 while the axis does: they do not follow the ends, which move with what each frame happens to see (in the clean
 tank the ends move ~0.8 mm a frame, the axis ~0.3 mm), and a pipe seen longer or shorter keeps them.
 
@@ -39,6 +41,8 @@ from services.planner.errors import PlannerError
 from services.planner.fit import FitDetail, clean_points, draw_pool
 
 ID_OFFSET = 1_000_000  # added to the signed lattice index so that ids are >= 0 (50 km either side at 5 cm)
+_END_STEP = 0.001  # [m] the lattice of the end stations
+END_OFFSET = 2 * ID_OFFSET + 1 + 50_000_000  # slots of the end stations: this + their millimetre (50 km either side)
 _AXIAL_CELL = 0.01  # [m] footprint cell along the axis
 _ANGLE_CELL = np.radians(7.5)  # [rad] footprint cell around the axis
 
@@ -251,9 +255,16 @@ def candidate_set(
             f"candidate ids of {n_bins} angle bins at station {k_hi} exceed {MAX_ID} (uint32): "
             f"angle_step_deg {config.angle_step_deg} is too fine"
         )
-    K2, J2 = np.meshgrid(np.arange(k_lo, k_hi + 1), bins, indexing="ij")
-    K, J = K2.ravel(), J2.ravel()
-    S = K * config.axial_spacing - a0  # (M,) axial position from ends[0]
+    slots, at = _stations(a0, pipe.length, k_lo, k_hi, config)
+    if slots.max() * n_bins + n_bins - 1 > MAX_ID:
+        raise PlannerError(
+            f"candidate ids of {n_bins} angle bins at the pipe's stations exceed {MAX_ID} (uint32): the pipe is "
+            f"{abs(a0):.0f} m along its axis from the frame origin, or angle_step_deg {config.angle_step_deg} is "
+            "too fine"
+        )
+    K2, J2 = np.meshgrid(np.arange(slots.size), bins, indexing="ij")
+    K, J = slots[K2.ravel()], J2.ravel()
+    S = at[K2.ravel()] - a0  # (M,) axial position from ends[0]
     centres = end0 + np.outer(S, d)  # (M, 3) grasp origins on the axis
     u = u_b[J]
     # Scores.
@@ -288,6 +299,26 @@ def candidate_set(
         width_warning(pipe, config)  # fmt: skip
 
 
+def _stations(a0: float, length: float, k_lo: int, k_hi: int, config: PlannerConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(id slots, axial coordinates x . d [m]) of the stations: the lattice k_lo..k_hi (slot k + ID_OFFSET) and,
+    where the lattice stops short of ``end_margin`` from an end by more than a millimetre, one more station there,
+    on a millimetre lattice with slots of their own (from END_OFFSET): without them up to two lattice spacings of
+    the pipe would go unused, and on a pipe little longer than two grasps' separation that decides whether a pair
+    fits. An end station's slot names its position to the millimetre, so a slot means one pose from a fit to the
+    next, as a lattice station's does."""
+    k = np.arange(k_lo, k_hi + 1)
+    slots, at = list(k + ID_OFFSET), list(k * config.axial_spacing)
+    lo_mm = int(np.ceil((a0 + config.end_margin) / _END_STEP - 1e-9))
+    hi_mm = int(np.floor((a0 + length - config.end_margin) / _END_STEP + 1e-9))
+    if lo_mm * _END_STEP < k_lo * config.axial_spacing - _END_STEP:
+        slots.insert(0, END_OFFSET + lo_mm)
+        at.insert(0, lo_mm * _END_STEP)
+    if hi_mm * _END_STEP > k_hi * config.axial_spacing + _END_STEP:
+        slots.append(END_OFFSET + hi_mm)
+        at.append(hi_mm * _END_STEP)
+    return np.asarray(slots, dtype=np.int64), np.asarray(at)
+
+
 def _build(
     pipe: PipeModel, config: PlannerConfig, d: np.ndarray, e_ref: np.ndarray, e2: np.ndarray,
     theta_b: np.ndarray, u_b: np.ndarray, n_bins: int, K: np.ndarray, J: np.ndarray, S: np.ndarray,
@@ -298,7 +329,7 @@ def _build(
     q = _orientations(d, e_ref, e2, theta_b)[J]
     tool = centres + grasp_depth(pipe, config) * u_b[J]
     return CandidateArrays.of(
-        ids=(K + ID_OFFSET) * n_bins + J,
+        ids=K * n_bins + J,
         grasp_xyz=tool,
         grasp_q_xyzw=q,
         pregrasp_xyz=tool + config.standoff * u_b[J],
