@@ -307,7 +307,8 @@ def _stations(a0: float, length: float, k_lo: int, k_hi: int, config: PlannerCon
     fits. An end station's slot names its position to the millimetre, so a slot means one pose from a fit to the
     next, as a lattice station's does."""
     k = np.arange(k_lo, k_hi + 1)
-    slots, at = list(k + ID_OFFSET), list(k * config.axial_spacing)
+    slots: list[int] = [int(x) for x in k + ID_OFFSET]
+    at: list[float] = [float(x) for x in k * config.axial_spacing]
     lo_mm = int(np.ceil((a0 + config.end_margin) / _END_STEP - 1e-9))
     hi_mm = int(np.floor((a0 + length - config.end_margin) / _END_STEP + 1e-9))
     if lo_mm * _END_STEP < k_lo * config.axial_spacing - _END_STEP:
