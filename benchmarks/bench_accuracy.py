@@ -15,7 +15,7 @@ ground truth:
 - axis angle [deg] and axis offset [mm] (the true axis' distance from the fitted axis point),
 - radius error [mm] (fitted - true),
 - ends [mm]: each fitted end's distance to the true end it belongs to, when that end is in view,
-- jaw contact [mm]: for the best candidate, how far its two jaw contacts (grasp point +- closing x fitted
+- jaw contact [mm]: for the best candidate, how far its two jaw contacts (the axis point it aims at +- closing x fitted
   radius) lie from the true surface, on average,
 - whether a plan came out (a cylinder with candidates).
 
@@ -41,6 +41,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from agents import camera as cam
 from agents.scene import SCENARIOS, Scenario, build_tank, camera_pose
 from services.perception.pipeline import perceive_clouds
+from services.planner.candidates import grasp_depth
 from services.planner.config import PlannerConfig
 from services.planner.planning import plan
 
@@ -127,7 +128,8 @@ def measure(sc: Scenario, seed: int, model: str, resolution: str, r: float, fuse
     if res.candidates:
         a = res.arrays()
         best = int(np.argmax(a.total))
-        g, k = a.grasp_xyz[best], a.closing()[best]
+        k = a.closing()[best]
+        g = a.grasp_xyz[best] + grasp_depth(p, PlannerConfig()) * a.approach()[best]  # the axis point aimed at
         errs = []
         for s in (1.0, -1.0):
             x = g + s * p.radius * k / max(np.linalg.norm(k), 1e-12) - c_true

@@ -19,7 +19,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from services.planner import PlannerConfig, fit_pipe, plan
-from services.planner.candidates import candidate_set, contact_points
+from services.planner.candidates import candidate_set, contact_points, grasp_depth
 from services.planner.fit import fit_detailed
 from services.testing.scans import half_visible_pipe, table_scan
 
@@ -49,7 +49,8 @@ def accuracy(seeds: int) -> None:
                     res = plan(truth.points, wide, method=method, viewpoint=truth.camera)  # type: ignore[arg-type]
                     rows[method].append(list(_errors(res.pipe, truth)))
                     if res.candidates:
-                        cp = contact_points(res.arrays(), res.pipe.radius).reshape(-1, 3)
+                        depth = grasp_depth(res.pipe, wide)
+                        cp = contact_points(res.arrays(), res.pipe.radius, depth).reshape(-1, 3)
                         surf[method].append(1000 * float(truth.surface_distance(cp).max()))
     n = len(rows["fit"])
     print(f"accuracy on {n} simulated pipes (R 0.03-0.06 m, L 1-3 m, sigma 3 mm, 5% outliers): median / p95 / max")
