@@ -232,12 +232,13 @@ def test_the_prefix_layout_is_what_the_module_says():
 
 
 def test_an_old_json_recording_still_decodes():
-    """recordings/clean.mcap was written when the clouds travelled as JSON: its clouds decode by their encoding."""
+    """recordings/short_pipe.mcap was written when the clouds travelled as JSON (clean.mcap was made again since,
+    with packed clouds): its clouds decode by their encoding."""
     from pathlib import Path
 
     from services import mcapfile
 
-    path = Path(__file__).resolve().parents[1] / "recordings" / "clean.mcap"
+    path = Path(__file__).resolve().parents[1] / "recordings" / "short_pipe.mcap"
     clouds = [m for m in mcapfile.read_messages(path) if m.schema == "CameraCloud" and not m.rejected]
     assert clouds and all(m.zenoh_encoding == JSON for m in clouds)
     first = codec.decode(clouds[0].data, CameraCloud, encoding=clouds[0].zenoh_encoding)

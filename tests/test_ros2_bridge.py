@@ -49,8 +49,8 @@ def recorded_samples() -> dict[type, tuple[str, Message]]:
     want = (CameraCloud, AgentState, PipeCloud, GraspCandidates, GraspAssignment)
     out: dict[type, tuple[str, Message]] = {}
     for m in mcapfile.read_messages(ROOT / "recordings" / "clean.mcap"):
-        if m.rejected or not m.zenoh_encoding.startswith("application/json"):
-            continue
+        if m.rejected or m.shed or not m.zenoh_encoding.startswith(("application/json", "application/x-twingrasp")):
+            continue  # (the Foxglove views have no Zenoh encoding)
         msg = codec.decode(m.data, m.zenoh_encoding)
         if isinstance(msg, want) and type(msg) not in out:
             if isinstance(msg, GraspAssignment) and msg.status != AssignmentStatus.OPTIMAL:
