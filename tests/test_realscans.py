@@ -134,6 +134,19 @@ def test_real_scan_picks_the_same_object_without_colour(case: Case):
     assert np.linalg.norm(c1 - c2) < 0.02
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["uois0004", "uois0008", "pcl_jug"])
+def test_the_radius_doubt_covers_the_error_on_real_scans_seen_from_outside(name: str):
+    """A depth-fitted radius is in doubt by at least the silhouette's disagreement with it: on the real RGB-D and
+    Kinect frames the fit's standard error alone (about 0.3 mm) is smaller than the error against the reference
+    (0.4-1.5 mm); the doubt covers it, and stays within a few millimetres."""
+    case = next(c for c in CASES if c.name == name)
+    _, points, found = _segmented(name, True)
+    assert found
+    m = fit_pipe(points, PlannerConfig(min_radius=0.01, max_radius=0.5), origins=np.zeros(3))
+    assert abs(m.radius - case.radius) <= m.radius_doubt <= 0.01, (m.radius, m.radius_doubt)
+
+
 def test_depth_image_failures_are_dropped_and_counted():
     scan = load_scan(REAL / "pyransac3d_1_depth.png", intrinsics=Intrinsics.parse(PRIMESENSE))
     assert scan.sensor_frame and scan.xyz.shape == (640 * 480, 3)

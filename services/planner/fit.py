@@ -367,30 +367,38 @@ def outline_doubt(p: np.ndarray, o: np.ndarray, b: np.ndarray | None, config: Pl
     return edge * float(np.median(width))
 
 
-def depth_radius_doubt(cyl: Cylinder, p: np.ndarray, o: np.ndarray, noise: NoiseModel) -> float:
-    """Three standard errors of the radius of a fit along the rays to (N, 3) points seen from ``o`` [m]: from the
-    Gauss-Newton normal matrix of the range residuals of the points within 3 sigmas (``noise``), as if their
-    errors were independent (a stereo matcher's are correlated over its window, so it is too small there;
-    beyond ``baseline / stereo_relief_error`` the outline gives such a pipe's radius). 0 when it cannot be
-    computed."""
+def depth_radius_doubt(
+    cyl: Cylinder, p: np.ndarray, o: np.ndarray, noise: NoiseModel, silhouette_radius: float | None = None
+) -> float:
+    """How far the radius of a fit along the rays to (N, 3) points seen from ``o`` may be off [m]: three standard
+    errors from the Gauss-Newton normal matrix of the range residuals of the points within 3 sigmas (``noise``),
+    as if their errors were independent, and at least how far the silhouette's radius, measured whole, lies from
+    it. Real depth errs in steps and in patches (quantised, correlated over a matcher's window), which the
+    standard error does not see: on the RGB-D and Kinect real scans it is about 0.3 mm where the radius is off
+    by 0.4-1.5 mm, and the silhouette's disagreement, 2.2-6.8 mm, covers that (not on the pyRANSAC-3D tube:
+    1.5 mm where the fit is 8.3 mm off a reference of 6 mm spread itself). A camera inside the bore sees no
+    silhouette: only the standard error is left (0.2 mm in the sewer scans, off by 0.3 and 1.5 mm). 0 when
+    neither can be computed."""
+    gap = abs(cyl.r - silhouette_radius) if silhouette_radius is not None else 0.0
     v = p - o
     t = np.linalg.norm(v, axis=1)
     keep = t > 1e-6
     if keep.sum() < 10:
-        return 0.0
+        return gap
     p, o, t = p[keep], o[keep], t[keep]
     res, J = ray_jacobian(cyl, o, v[keep] / t[:, None], t)
     sig = np.maximum(noise.sigma(t, t.size), 1e-6)
     inl = np.abs(res) < 3.0 * sig
     if inl.sum() < 10:
-        return 0.0
+        return gap
     Jw = J[inl] / sig[inl, None]
     try:
         cov = np.linalg.inv(Jw.T @ Jw)
     except np.linalg.LinAlgError:
-        return 0.0
+        return gap
     var = float(cov[4, 4])
-    return 3.0 * float(np.sqrt(var)) if np.isfinite(var) and var > 0 else 0.0
+    standard = 3.0 * float(np.sqrt(var)) if np.isfinite(var) and var > 0 else 0.0
+    return max(standard, gap)
 
 
 _AGREED_STEPS = 3  # Gauss-Newton steps of the refit with a silhouette radius inside the check's tolerance
@@ -423,33 +431,35 @@ def _outline_first(p: np.ndarray, o: np.ndarray, b: np.ndarray | None, config: P
 def _silhouette_check(
     cyl: Cylinder, p: np.ndarray, o: np.ndarray, noise: NoiseModel, band: float, config: PlannerConfig,
     b: np.ndarray | None = None,
-) -> tuple[Cylinder, NoiseModel, str]:  # fmt: skip
+) -> tuple[Cylinder, NoiseModel, str, float | None]:  # fmt: skip
     """The ray fit ``cyl`` checked against the radius its points (M, 3) near the surface show across the lines
     of sight from ``o`` (:mod:`.silhouette`): kept when they agree, else the axis fitted again along the rays
     with the silhouette's radius (a stereo matcher's depth profile flattened across a pipe, or depth noise
     as large as the radius, makes the ray fit's radius wrong while the silhouette stays). Stereo points
     (baselines ``b`` (M,) > 0) beyond the range where their relief is surer than their outline
     (:func:`_outline_first`) take the silhouette's radius whenever it is whole, agreeing or not. Returns the
-    cylinder, its noise model and a note ('' when the fit was kept)."""
+    cylinder, its noise model, a note ('' when the fit was kept) and the silhouette's radius when it was measured
+    whole (centred on the axis; else None): a second measure of the radius for :func:`depth_radius_doubt`."""
     near = np.abs(cyl.residuals(p)) < 2.0 * band
     if config.silhouette_tolerance is None or near.sum() < 30:
-        return cyl, noise, ""
+        return cyl, noise, "", None
     p, o = p[near], o[near]
     outline = _outline_first(p, o, None if b is None else b[near], config)
     sil = silhouette(cyl.c, cyl.d, cyl.r, p, o)
     agree = sil is not None and abs(cyl.r - sil.radius) <= config.silhouette_tolerance * sil.radius + _SILHOUETTE_SLACK
+    whole = None if sil is None or sil.offset > _SILHOUETTE_OFFSET * sil.radius else sil.radius
     if sil is None or (agree and not outline):
-        return cyl, noise, ""
+        return cyl, noise, "", whole
     r_sil = sil.radius
     # off-centre: part of the pipe's width is hidden (or the points are not one cylinder): the depth fit stays
     if sil.offset > _SILHOUETTE_OFFSET * r_sil or not config.min_radius <= r_sil <= config.max_radius:
-        return cyl, noise, ""
+        return cyl, noise, "", whole
     # start with the near surface where the depth fit put it: the axis moved towards the cameras by the change
     start = Cylinder(cyl.c - (cyl.r - r_sil) * _away_from_cameras(p, o, cyl.d), cyl.d, r_sil)
     # a radius that agrees needs only a few steps from there (the fit is over its time budget already)
     new, res = refine_along_rays(p, o, start, noise, iterations=_AGREED_STEPS if agree else 12, fixed_radius=True)
     if _strays(new, cyl, config) or res.size < 30:
-        return cyl, noise, ""
+        return cyl, noise, "", whole
     ranges = np.linalg.norm(p - o, axis=1)[: res.size]
     inl = _ray_inliers(res, ranges, noise, config)
     if inl.sum() >= 20:
@@ -459,7 +469,7 @@ def _silhouette_check(
         f"radius {1000 * r_sil:.1f} mm from the silhouette{why}: the depth profile along the rays gave "
         f"{1000 * cyl.r:.1f} mm"
     )
-    return new, noise, note
+    return new, noise, note, whole
 
 
 _ELONGATION = 4.0  # a strip promoted to a pipe is at least this many of its silhouette's diameters long
@@ -534,7 +544,7 @@ def fit_detailed(
     spread_knn, normals = knn_pca(pool[:m], config.normal_neighbours, pool, tree)
     noise = noise_from_spread(spread_knn[: sample.shape[0]], ranges_sample, config.noise_floor)
     band = inlier_band(noise, config)
-    rayed, radius_note, outlined = False, "", False
+    rayed, radius_note, outlined, sil_radius = False, "", False, None
     if method == "pca":
         d = vecs[:, 0]
         cyl: Cylinder | None = Cylinder(centroid, d, float(radial_distance(p, centroid, d).mean()))
@@ -554,7 +564,9 @@ def fit_detailed(
                 shape_cyl, shape_noise = cyl, noise
                 # the depth profile says whether the points curve; the silhouette may say by how much
                 b_sub = None if b_pool is None else b_pool[sub]
-                cyl, noise, radius_note = _silhouette_check(cyl, pool[sub], o_pool[sub], noise, band, config, b_sub)
+                cyl, noise, radius_note, sil_radius = _silhouette_check(
+                    cyl, pool[sub], o_pool[sub], noise, band, config, b_sub
+                )
                 band = inlier_band(noise, config)
         shape_band = inlier_band(shape_noise, config)
         sigma = shape_band / config.inlier_sigmas if config.inlier_threshold is None else shape_noise.sigma_ref
@@ -591,7 +603,7 @@ def fit_detailed(
             doubt = outline_doubt(p, o_all, b_all, config)
         else:
             sub = slice(0, config.refine_points)
-            doubt = depth_radius_doubt(cyl, pool[sub], o_pool[sub], noise)
+            doubt = depth_radius_doubt(cyl, pool[sub], o_pool[sub], noise, sil_radius)
     pipe = _surface_model(kind, method, p, along, e, cyl, sample, config, note, per_point, noise, rayed, doubt)
     return pipe, FitDetail(p, e, pool, tree, band)
 
