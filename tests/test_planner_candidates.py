@@ -169,6 +169,10 @@ def test_a_pipe_measured_over_the_jaw_s_limit_within_its_radius_doubt_is_planned
     sure = pipe.model_copy(update={"radius_doubt": 0.0005})
     cands, note = candidate_set(truth.points, sure, CONFIG, truth.camera, detail)
     assert len(cands) == 0 and "radius doubt 0.5 mm taken off" in note and "exceeds the jaw's maximum opening" in note
+    # measured wider than the open jaw itself, no doubt makes it a plan (a fit that unsure is no plan)
+    wide = pipe.model_copy(update={"radius": 0.047, "radius_doubt": 0.02})
+    cands, note = candidate_set(truth.points, wide, CONFIG, truth.camera, detail)
+    assert len(cands) == 0 and "pipe diameter 94.0 mm exceeds the jaw's maximum opening 90.0 mm" in note
 
 
 @pytest.mark.parametrize("radius", [0.02, 0.03, 0.042])

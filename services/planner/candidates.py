@@ -71,9 +71,10 @@ def grasp_depth(pipe: PipeModel, config: PlannerConfig) -> float:
 
 def narrowest_width(pipe: PipeModel, config: PlannerConfig) -> float:
     """Opening the pipe needs if it is as narrow as its fit allows: the diameter less twice its radius doubt,
-    plus the clearance [m]. A pipe is refused only when even this exceeds the jaw's widest opening: a fit's
-    radius is only known to its doubt, and refusing every pipe measured a little wide would refuse pipes that
-    fit (the jaw, opened fully and closing, is the final judge)."""
+    plus the clearance [m]. A pipe measured no wider than the open jaw is refused only when even this exceeds
+    the jaw's widest opening: a fit's radius is only known to its doubt, and refusing every pipe measured a
+    little wide would refuse pipes that fit (the jaw, opened fully and closing, is the final judge). A pipe
+    measured wider than the open jaw is refused whatever its doubt (a fit that unsure is no plan)."""
     return 2.0 * max(pipe.radius - pipe.radius_doubt, 0.0) + config.jaw_clearance
 
 
@@ -182,6 +183,11 @@ def _why_none(pipe: PipeModel, config: PlannerConfig) -> str:
     """Why no candidate can exist on this pipe at all, or ''."""
     if pipe.shape != ShapeKind.CYLINDER:
         return f"no candidates: the points are not a cylinder (shape {pipe.shape.value})"
+    if 2.0 * pipe.radius > config.jaw_max_opening:  # wider than the open jaw as measured: no doubt helps
+        return (
+            f"no candidates: pipe diameter {2000 * pipe.radius:.1f} mm exceeds the jaw's maximum opening "
+            f"{1000 * config.jaw_max_opening:.1f} mm"
+        )
     least = narrowest_width(pipe, config)
     if least > config.jaw_max_opening:
         doubt = f" (radius doubt {1000 * pipe.radius_doubt:.1f} mm taken off)" if pipe.radius_doubt > 0 else ""
