@@ -9,7 +9,7 @@ from stereo_frames import plan_clean_stereo_frame
 from agents.camera import intrinsics_for
 from schemas.messages import ShapeKind
 from services.planner import PlannerConfig, fit_pipe
-from services.planner.silhouette import silhouette
+from services.planner.silhouette import camera_views, silhouette
 
 R = 0.0375
 
@@ -147,3 +147,15 @@ def test_a_thick_post_whose_noisy_depth_fit_passes_the_prior_is_refused_by_its_s
     assert pc.found, pc.reason
     on_pipe = np.abs(radial_distance(pc.points.xyz(), c, d) - sc.pipe.outer_diameter / 2) < 0.06  # 2 sigma at 4 m
     assert on_pipe.mean() > 0.9, f"{100 * on_pipe.mean():.0f}% of the points on the pipe"
+
+
+@pytest.mark.parametrize("cameras", [1, 2, 3, 8, 9, 40])
+def test_camera_views_are_numpy_s_unique_rows(cameras: int):
+    """A few cameras are found by comparison and many by sorting: the same views, order and rows either way."""
+    rng = np.random.default_rng(cameras)
+    views = rng.uniform(-5, 5, (cameras, 3))
+    views[: cameras // 2, 0] = 1.25  # ties in the first column: the second decides the order
+    o = views[rng.integers(0, cameras, 3000)] + rng.uniform(-4e-4, 4e-4, (3000, 3))  # within the rounding
+    got_views, got_which = camera_views(o)
+    want_views, want_which = np.unique(np.round(o, 3), axis=0, return_inverse=True)
+    assert np.array_equal(got_views, want_views) and np.array_equal(got_which, want_which.reshape(-1))

@@ -32,13 +32,33 @@ class Silhouette:
     offset: float  # [m] mean lateral coordinate from the given axis, pooled: ~0 for a whole silhouette
 
 
+_FEW_VIEWS = 8  # up to this many cameras their rows are found by comparison, not by sorting every row
+
+
 def camera_views(o: np.ndarray, decimals: int = 3) -> tuple[np.ndarray, np.ndarray]:
-    """The distinct ray origins of (N, 3) ``o`` rounded to ``decimals`` (the millimetre), (V, 3), and which of them
-    each row is, (N,) (one camera, the usual case, without sorting the rows)."""
-    if o.shape[0] and bool((o == o[0]).all()):
-        return np.round(o[:1], decimals), np.zeros(o.shape[0], dtype=np.int64)
-    views, which = np.unique(np.round(o, decimals), axis=0, return_inverse=True)
-    return views, which.reshape(-1)
+    """The distinct ray origins of (N, 3) ``o`` rounded to ``decimals`` (the millimetre), (V, 3) in
+    lexicographic order, and which of them each row is, (N,). A few cameras (the usual case: one, or two
+    vehicles fused) are found one at a time, each by one comparison over the rows left, without sorting them."""
+    n = o.shape[0]
+    if n and bool((o == o[0]).all()):
+        return np.round(o[:1], decimals), np.zeros(n, dtype=np.int64)
+    r = np.round(o, decimals)
+    which = np.full(n, -1, dtype=np.int64)
+    found: list[np.ndarray] = []
+    left = np.arange(n)
+    while left.size and len(found) < _FEW_VIEWS:
+        same = (r[left] == r[left[0]]).all(axis=1)
+        which[left[same]] = len(found)
+        found.append(r[left[0]])
+        left = left[~same]
+    if left.size:  # many cameras: sort them all
+        views, inverse = np.unique(r, axis=0, return_inverse=True)
+        return views, inverse.reshape(-1)
+    V = np.array(found).reshape(-1, 3)
+    order = np.lexsort(V.T[::-1])  # the first column decides first, as np.unique orders rows
+    rank = np.empty_like(order)
+    rank[order] = np.arange(order.size)
+    return V[order], rank[which]
 
 
 def lateral_coordinates(c: np.ndarray, d: np.ndarray, p: np.ndarray, o: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
