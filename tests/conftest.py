@@ -7,8 +7,6 @@ that ``pytest -m "not service and not slow"`` is the quick loop: an unmarked one
 from __future__ import annotations
 
 import contextlib
-import os
-import signal
 import subprocess
 import uuid
 from collections.abc import Iterator
@@ -46,43 +44,10 @@ def pytest_runtest_setup(item: pytest.Item) -> Iterator[None]:
         yield
 
 
-def _children() -> set[int]:
-    """Pids of this process's live children (zombies left out), from /proc."""
-    me, out = os.getpid(), set()
-    for entry in os.listdir("/proc"):
-        if not entry.isdigit():
-            continue
-        try:
-            with open(f"/proc/{entry}/stat") as f:
-                state, ppid = f.read().rsplit(")", 1)[1].split()[:2]
-        except OSError:
-            continue
-        if int(ppid) == me and state != "Z":
-            out.add(int(entry))
-    return out
-
-
-_SPAWNED = pytest.StashKey[set[int]]()
-
-
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_call(item: pytest.Item) -> Iterator[None]:
-    service = item.get_closest_marker("service") is not None
-    before = _children() if service else set()
     with _refusing_processes_and_sessions(item):
         yield
-    if service:
-        item.stash[_SPAWNED] = _children() - before
-
-
-@pytest.hookimpl(hookwrapper=True)
-def pytest_runtest_teardown(item: pytest.Item) -> Iterator[None]:
-    """A process the test's own body started and nothing stopped (a failed assert before its stop, say) is
-    killed once the test's fixtures are torn down, so it cannot hold ports and cores for the tests after it."""
-    yield
-    for pid in item.stash.get(_SPAWNED, set()) & _children():
-        with contextlib.suppress(ProcessLookupError):
-            os.kill(pid, signal.SIGKILL)
 
 
 @pytest.fixture
