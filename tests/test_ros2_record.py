@@ -20,11 +20,13 @@ from services.ros2 import rostypes
 pytestmark = [pytest.mark.service]
 
 
-def test_record_writes_the_ros2_copy_as_it_goes(router: str, session: object, prefix: str, tmp_path: Path):
+def test_record_writes_the_ros2_copy_as_it_goes(router: str, session: object, prefix: str, tmp_path: Path,
+                                                procs: list[Process]):  # fmt: skip
     out, ros_out = tmp_path / "mission.mcap", tmp_path / "mission_ros2.mcap"
     rec = Process(
         ["record", str(out), "--ros2", str(ros_out), "--connect", router, "--prefix", prefix], tmp_path, "rec"
     )
+    procs.append(rec)  # killed at the end if an assert below fails before its stop
     wait_alive(session, prefix, "recorder")
     cond = threading.Condition()
     recorded = [0]
