@@ -414,7 +414,18 @@ def one_hop(tmp: Path, secure: bool, payload: bytes, n: int) -> list[float]:
 
         sub = sub_session.declare_subscriber(key, on_frame)
         pub = pub_session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
-        for i in range(n + 1):
+        # a frame put before the subscriber's declaration has reached the publisher goes nowhere: put until one
+        # arrives (the route is set up then), and time only the frames after it
+        deadline = time.monotonic() + 30
+        while True:
+            pub.put(payload)
+            with got:
+                if got.wait_for(lambda: bool(arrived), 0.5):
+                    break
+            if time.monotonic() > deadline:
+                raise TimeoutError("no frame from the publisher reached the subscriber within 30 s")
+        time.sleep(0.6)  # a second warm-up frame in flight arrives now, before the timed ones
+        for _ in range(n):
             with got:
                 k = len(arrived)
             t0 = time.perf_counter_ns()
@@ -422,8 +433,7 @@ def one_hop(tmp: Path, secure: bool, payload: bytes, n: int) -> list[float]:
             with got:
                 if not got.wait_for(lambda k=k: len(arrived) > k, 30):
                     raise TimeoutError("a frame did not arrive within 30 s")
-                if i:  # the first one also sets up the route
-                    out.append((arrived[k] - t0) / 1e9)
+                out.append((arrived[k] - t0) / 1e9)
         pub.undeclare()
         sub.undeclare()
     router.stop()

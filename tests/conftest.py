@@ -50,6 +50,15 @@ def pytest_runtest_call(item: pytest.Item) -> Iterator[None]:
         yield
 
 
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """The tests that start processes or sessions run one after another on one worker (``--dist loadgroup``),
+    beside the in-process tests on the others: two missions of seven processes at once on two cores would
+    judge the machine, not the code (their timing bounds were set for one at a time)."""
+    for item in items:
+        if item.get_closest_marker("service") is not None:
+            item.add_marker(pytest.mark.xdist_group("service"))
+
+
 @pytest.fixture
 def prefix() -> str:
     return f"tgtest-{uuid.uuid4().hex[:8]}"
