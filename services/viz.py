@@ -349,14 +349,26 @@ def _above(p: V3, height: float) -> V3:
 
 
 def _q_from_to(a: V3, b: V3) -> Q4:
-    """The shortest rotation taking unit ``a`` onto unit ``b``."""
+    """The shortest rotation taking unit ``a`` onto unit ``b`` (for nearly opposite ones, a rotation that does)."""
     d = _dot(a, b)
-    if d < -1.0 + 1e-9:  # opposite: half a turn about any axis perpendicular to a
+    if d < -0.5:  # nearly opposite, where 1 + d cancels: half a turn about an axis across a, then -a onto b
         x, y, z = _unit(_cross(a, _X if abs(a[0]) < 0.9 else _Z), _Z)
-        return (x, y, z, 0.0)
+        return _q_mul(_q_from_to((-a[0], -a[1], -a[2]), b), (x, y, z, 0.0))
     x, y, z = _cross(a, b)
     n = math.sqrt(x * x + y * y + z * z + (1.0 + d) ** 2)
     return (x / n, y / n, z / n, (1.0 + d) / n)
+
+
+def _q_mul(p: Q4, q: Q4) -> Q4:
+    """Hamilton product p q of xyzw quaternions (q first, then p)."""
+    px, py, pz, pw = p
+    qx, qy, qz, qw = q
+    return (
+        pw * qx + px * qw + py * qz - pz * qy,
+        pw * qy - px * qz + py * qw + pz * qx,
+        pw * qz + px * qy - py * qx + pz * qw,
+        pw * qw - px * qx - py * qy - pz * qz,
+    )
 
 
 def _time(ns: int) -> dict[str, int]:

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from factories import camera_cloud, service_status
 from helpers_candidates import pipe_candidates, views, with_rows
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from schemas import topics
@@ -275,6 +275,7 @@ point = st.tuples(coord, coord, coord)
 
 @settings(max_examples=30, deadline=None)
 @given(a=point, b=point, r=st.floats(0.01, 0.3), yaw=st.floats(-3.1, 3.1))
+@example(a=(0.0, 6.103515625e-05, 2.0), b=(0.0, 0.0, 0.0), r=0.25, yaw=0.0)  # 2 m down, 3e-5 rad off: was a flip
 def test_vehicle_capsules_and_frames(a: tuple[float, ...], b: tuple[float, ...], r: float, yaw: float) -> None:
     pa, pb = np.array(a), np.array(b)
     hull = (Capsule(name="hull", a=Vector3.of(pa), b=Vector3.of(pb), radius=r),)
