@@ -363,3 +363,15 @@ def test_cli_segment_without_a_pipe_in_view_exits_1(tmp_path, capsys) -> None:
     doc = json.loads(out)
     assert code == 1 and doc["pipe"] is None and doc["candidates"] == []
     assert not doc["segment"]["found"] and doc["segment"]["reason"]
+
+
+def test_cli_summary_shows_the_radius_doubt_and_the_jaw_warning() -> None:
+    """A pipe planned within its radius doubt although its measured diameter needs more than the jaw opens: the
+    text summary gives the doubt with the radius and the warning above the candidates."""
+    truth = half_visible_pipe(0.0435, 1.5, n_points=8000, seed=3)
+    pipe, detail = fit_detailed(truth.points, CONFIG)
+    pipe = pipe.model_copy(update={"radius_doubt": 0.003})
+    cands, note = candidate_set(truth.points, pipe, CONFIG, truth.camera, detail)
+    text = plan_cli._summary(GraspCandidates(pipe=pipe, candidates=PackedCandidates.of(cands), note=note), "")
+    assert "(doubt 3.0 mm)" in text and "warning: the jaw may not take this pipe" in text, text
+    assert text.index("warning:") < text.index("candidates in")
