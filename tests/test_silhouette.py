@@ -74,9 +74,10 @@ def test_a_stereo_frame_at_one_metre_gives_the_radius_its_silhouette_shows():
 
 
 def test_the_pixel_angle_is_read_off_the_rays_of_a_rendered_frame():
-    """The fast camera's frame of the clean tank, 640x480 and 1280x720: the angle from each ray to its nearest
-    neighbour's is the pinhole's angle between neighbouring pixels there (1 / fx at the image centre, less off
-    it), whatever the pipe's slant; two cameras are measured apart."""
+    """The fast camera's frame of the clean tank, 640x480 and 1280x720: the angle from a ray to its nearest
+    neighbour's, on the patch of rays round the camera's mean ray, is the pinhole's angle between neighbouring
+    pixels there (1 / fx at the image centre, less off it), whatever the pipe's slant; two cameras are measured
+    apart."""
     from agents import camera as cam
     from agents.scene import SCENARIOS, build_tank
     from services.perception.pipeline import perceive_clouds
@@ -95,7 +96,11 @@ def test_the_pixel_angle_is_read_off_the_rays_of_a_rendered_frame():
         assert pc.found, pc.reason
         p = pc.points.xyz()
         a = pixel_angles(p, pc.ray_origins())
-        assert np.median(a) == pytest.approx(np.median(_pinhole_angles(p, T, intrinsics_for(res))), rel=0.03)
+        u = p - T[:3, 3]
+        u /= np.linalg.norm(u, axis=1)[:, None]
+        mean = u.mean(axis=0)
+        centre = T[:3, 3] + mean / np.linalg.norm(mean)  # a point on the mean ray, where the patch is
+        assert np.median(a) == pytest.approx(_pinhole_angles(centre[None], T, intrinsics_for(res))[0], rel=0.03)
     # the same frame again from a camera a metre away: its rays are the first's, so taken as one camera every
     # ray would have a twin at angle 0; measured apart, each camera's is the frame's own
     pc = perceive_clouds(clouds[:1])

@@ -343,7 +343,9 @@ def pixel_angles(p: np.ndarray, o: np.ndarray) -> np.ndarray:
     """(N,) the angle between neighbouring pixels' rays [rad] of the camera that saw each of (N, 3) points from
     (N, 3) origins ``o``, read off the rays themselves: an image's rays sit on a grid whatever the surface's
     slant, so the median angle from a ray to its nearest neighbour among its camera's rays is one pixel
-    (through holes in the depth too: most rays keep an adjacent one). 0 for a camera with fewer than 3 rays."""
+    (through holes in the depth too: most rays keep an adjacent one). Measured on one patch per camera, the
+    ``_PIXEL_RAYS`` rays nearest its mean ray (every ray in the patch keeps its neighbours, unlike a random
+    subset's). 0 for a camera with fewer than 3 rays."""
     views, which = camera_views(o)
     out = np.zeros(p.shape[0])
     for k in range(views.shape[0]):
@@ -352,7 +354,10 @@ def pixel_angles(p: np.ndarray, o: np.ndarray) -> np.ndarray:
             continue
         v = p[idx] - o[idx]
         u = v / np.maximum(np.linalg.norm(v, axis=1), 1e-12)[:, None]
-        dist, _ = cKDTree(u).query(u[:: max(1, idx.size // _PIXEL_RAYS)], k=2)
+        if u.shape[0] > _PIXEL_RAYS:
+            mean = u.mean(axis=0)
+            u = u[np.argpartition(-(u @ mean), _PIXEL_RAYS - 1)[:_PIXEL_RAYS]]
+        dist, _ = cKDTree(u).query(u, k=2)
         out[idx] = float(np.median(dist[:, 1]))
     return out
 
