@@ -4,15 +4,17 @@
 centroid, radius the mean distance of the points from that axis. On a pipe seen from one side the centroid
 lies 0.64-0.79 R off the true axis towards the camera (``reference/vehicle_facts.md``): a biased axis.
 
-``method="fit"``: PCA, then RANSAC hypotheses from point-normal pairs (kNN-PCA normals) on a random subset,
-plus a circle fit about the PCA axis; a short local refinement of the best few (LO-RANSAC); geometric least
-squares (Gauss-Newton, Huber weights) on the inliers of a larger random subset; then a comparison with plane,
-sphere and box models (:mod:`services.planner.shapes`). With the rays' origins the fit is made along them and its
-radius checked against the silhouette (:mod:`services.planner.silhouette`); with each point's stereo baseline
-too, a stereo matcher's pipe beyond ``baseline / stereo_relief_error`` takes the silhouette's radius (its depth
-relief, a fraction of a pixel of disparity, says less about the radius than its outline). Only ``shape ==
-cylinder`` is planned on. Extent, residual and inlier ratio are measured on every point. Subsets are prefixes
-of one seeded random draw (:func:`draw_pool`), so the same input always gives the same model.
+``method="fit"``: PCA, then RANSAC hypotheses from point-normal pairs (kNN-PCA normals) on a random subset, plus
+a circle fit about the PCA axis; a short local refinement of the best few (LO-RANSAC); geometric least squares
+(Gauss-Newton, Huber weights) on the inliers of a larger random subset; then a comparison with plane, sphere and
+box models (:mod:`services.planner.shapes`). With the rays' origins the fit is made along them and its radius
+checked against the silhouette (:mod:`services.planner.silhouette`); with each point's stereo baseline too, a
+stereo matcher's pipe beyond ``baseline / stereo_relief_error`` takes the silhouette's radius (its depth relief,
+a fraction of a pixel of disparity, says less about the radius than its outline). Each model says how far its
+radius may be off (``radius_doubt``: :func:`outline_doubt` for a radius read off the outline,
+:func:`depth_radius_doubt` for one from the depth). Only ``shape == cylinder`` is planned on. Extent, residual
+and inlier ratio are measured on every point. Subsets are prefixes of one seeded random draw
+(:func:`draw_pool`), so the same input always gives the same model.
 """
 
 from __future__ import annotations
