@@ -220,3 +220,14 @@ def test_campaign_json_has_the_documented_shape(campaign_dir: Path) -> None:
     md = (campaign_dir / "campaign.md").read_text()
     assert "Wilson" in md and "## Failures" in md and "## Accuracy" in md
     assert (campaign_dir / "failures.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_the_report_says_how_often_the_radius_lay_within_its_doubt() -> None:
+    rec = [
+        {"params": {"camera": "fast"}, "accuracy": {"radius_error_mm": 0.2, "radius_doubt_mm": 0.5}},
+        {"params": {"camera": "fast"}, "accuracy": {"radius_error_mm": -0.9, "radius_doubt_mm": 0.5}},
+        {"params": {"camera": "stereo"}, "accuracy": {"radius_error_mm": 3.0, "radius_doubt_mm": 4.4}},
+        {"params": {"camera": "stereo"}, "accuracy": {}},  # no cylinder fitted
+    ]
+    line = report._doubt_coverage(rec)
+    assert "fast camera 1 of 2, median doubt 0.50 mm" in line and "stereo camera 1 of 1, median doubt 4.40 mm" in line

@@ -147,6 +147,7 @@ def write_md(path: Path, header: dict[str, Any], records: list[dict[str, Any]], 
     for label, key, ab in quantities:
         v = col(key, ab)
         lines.append(f"| {label} | {len(v)} | {_pct(v)} |")
+    lines += ["", _doubt_coverage(records)]
     stages = sorted({k for r in records for k in r["seconds"]})
     lines += ["", "## Seconds per stage", "", "| stage | p50 | p90 | p95 | max |", "|---|---|---|---|---|"]
     for st in stages:
@@ -154,6 +155,18 @@ def write_md(path: Path, header: dict[str, Any], records: list[dict[str, Any]], 
     text = "\n".join(lines) + "\n"
     path.write_text(text)
     return text
+
+
+def _doubt_coverage(records: list[dict[str, Any]]) -> str:
+    """How often the fitted radius lay within its own radius_doubt of the true one, per camera model."""
+    parts = []
+    for cam in sorted({r["params"]["camera"] for r in records}):
+        acc = [r["accuracy"] for r in records if r["params"]["camera"] == cam and "radius_doubt_mm" in r["accuracy"]]
+        inside = sum(1 for a in acc if abs(a["radius_error_mm"]) <= a["radius_doubt_mm"])
+        doubts = sorted(a["radius_doubt_mm"] for a in acc)
+        median = f", median doubt {doubts[len(doubts) // 2]:.2f} mm" if doubts else ""
+        parts.append(f"{cam} camera {inside} of {len(acc)}{median}")
+    return "Fitted radius within its own doubt of the true radius: " + ("; ".join(parts) or "no fits") + "."
 
 
 def draw_failures(path: Path, runs: list[Any], max_panels: int = 30) -> int:

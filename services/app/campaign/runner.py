@@ -173,6 +173,7 @@ def accuracy(truth: Truth, steps: Steps, judged: Any) -> dict[str, float]:
         m = fits[-1].pipe
         offset, angle = _axis_error(m, truth)
         out["radius_error_mm"] = (m.radius - truth.pipe.radius) * 1e3
+        out["radius_doubt_mm"] = m.radius_doubt * 1e3
         out["axis_angle_deg"] = angle
         out["axis_offset_mm"] = offset * 1e3
         out["visible_length_m"] = m.length
