@@ -251,7 +251,8 @@ class PipeModel(BaseModel):
         ge=0,
         description="how far the true radius may be from radius, from what bounded its measurement [m]: for a "
         "radius read off the outline, the outline's edge error at the pipe's range; for one from the depth "
-        "profile along the rays, three standard errors of the fit; 0: not assessed (no camera positions)",
+        "profile along the rays, three standard errors of the fit and at least the silhouette's disagreement "
+        "with it; 0: not assessed (no camera positions)",
     )
     length: float = Field(ge=0, description="visible extent along the axis [m]")
     ends: tuple[Vector3, Vector3] = Field(description="the two ends of the extent on the axis [m, frame]")

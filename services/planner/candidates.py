@@ -57,9 +57,14 @@ def reference_frame(pipe: PipeModel, config: PlannerConfig) -> tuple[np.ndarray,
     return d, e_ref, np.cross(d, e_ref)
 
 
+def _needed_width(pipe: PipeModel, config: PlannerConfig) -> float:
+    """Opening the pipe needs as measured: its diameter plus the clearance [m]."""
+    return 2.0 * pipe.radius + config.jaw_clearance
+
+
 def jaw_width(pipe: PipeModel, config: PlannerConfig) -> float:
     """Opening needed on this pipe: its diameter plus the clearance [m], at most the jaw's widest."""
-    return min(2.0 * pipe.radius + config.jaw_clearance, config.jaw_max_opening)
+    return min(_needed_width(pipe, config), config.jaw_max_opening)
 
 
 def grasp_depth(pipe: PipeModel, config: PlannerConfig) -> float:
@@ -80,7 +85,7 @@ def narrowest_width(pipe: PipeModel, config: PlannerConfig) -> float:
 
 def width_warning(pipe: PipeModel, config: PlannerConfig) -> str:
     """A note for a pipe planned on although its measured diameter needs more than the jaw opens ('' else)."""
-    need = 2.0 * pipe.radius + config.jaw_clearance
+    need = _needed_width(pipe, config)
     if need <= config.jaw_max_opening:
         return ""
     return (
@@ -256,13 +261,8 @@ def candidate_set(
         raise PlannerError(
             f"the pipe is {abs(a0):.0f} m along its axis from the frame origin: too far for candidate ids"
         )
-    if (k_hi + ID_OFFSET + 1) * n_bins > MAX_ID:
-        raise PlannerError(
-            f"candidate ids of {n_bins} angle bins at station {k_hi} exceed {MAX_ID} (uint32): "
-            f"angle_step_deg {config.angle_step_deg} is too fine"
-        )
     slots, at = _stations(a0, pipe.length, k_lo, k_hi, config)
-    if slots.max() * n_bins + n_bins - 1 > MAX_ID:
+    if (int(slots.max()) + 1) * n_bins > MAX_ID:
         raise PlannerError(
             f"candidate ids of {n_bins} angle bins at the pipe's stations exceed {MAX_ID} (uint32): the pipe is "
             f"{abs(a0):.0f} m along its axis from the frame origin, or angle_step_deg {config.angle_step_deg} is "

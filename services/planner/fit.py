@@ -459,7 +459,7 @@ def _silhouette_check(
         return cyl, noise, "", whole
     r_sil = sil.radius
     # off-centre: part of the pipe's width is hidden (or the points are not one cylinder): the depth fit stays
-    if sil.offset > _SILHOUETTE_OFFSET * r_sil or not config.min_radius <= r_sil <= config.max_radius:
+    if whole is None or not config.min_radius <= r_sil <= config.max_radius:
         return cyl, noise, "", whole
     # start with the near surface where the depth fit put it: the axis moved towards the cameras by the change
     start = Cylinder(cyl.c - (cyl.r - r_sil) * _away_from_cameras(p, o, cyl.d), cyl.d, r_sil)
