@@ -400,43 +400,45 @@ def one_hop(tmp: Path, secure: bool, payload: bytes, n: int) -> list[float]:
     else:
         router = Process(["router", "--listen", f"tcp/127.0.0.1:{port}"], tmp, "hop-router")
         pub_s = sub_s = BusSettings(connect=(f"tcp/127.0.0.1:{port}",), prefix=PREFIX)
-    wait_port(port, timeout=90)
-    key = topics.CAMERA.key(PREFIX, vehicle="alpha")
-    got = threading.Condition()
-    arrived: list[int] = []
-    out: list[float] = []
-    with bus.open_session(pub_s) as pub_session, bus.open_session(sub_s) as sub_session:
+    try:
+        wait_port(port, timeout=90)
+        key = topics.CAMERA.key(PREFIX, vehicle="alpha")
+        got = threading.Condition()
+        arrived: list[int] = []
+        out: list[float] = []
+        with bus.open_session(pub_s) as pub_session, bus.open_session(sub_s) as sub_session:
 
-        def on_frame(_sample: zenoh.Sample) -> None:
-            with got:
-                arrived.append(time.perf_counter_ns())
-                got.notify_all()
+            def on_frame(_sample: zenoh.Sample) -> None:
+                with got:
+                    arrived.append(time.perf_counter_ns())
+                    got.notify_all()
 
-        sub = sub_session.declare_subscriber(key, on_frame)
-        pub = pub_session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
-        # a frame put before the subscriber's declaration has reached the publisher goes nowhere: put until one
-        # arrives (the route is set up then), and time only the frames after it
-        deadline = time.monotonic() + 30
-        while True:
-            pub.put(payload)
-            with got:
-                if got.wait_for(lambda: bool(arrived), 0.5):
-                    break
-            if time.monotonic() > deadline:
-                raise TimeoutError("no frame from the publisher reached the subscriber within 30 s")
-        time.sleep(0.6)  # a second warm-up frame in flight arrives now, before the timed ones
-        for _ in range(n):
-            with got:
-                k = len(arrived)
-            t0 = time.perf_counter_ns()
-            pub.put(payload)
-            with got:
-                if not got.wait_for(lambda k=k: len(arrived) > k, 30):
-                    raise TimeoutError("a frame did not arrive within 30 s")
-                out.append((arrived[k] - t0) / 1e9)
-        pub.undeclare()
-        sub.undeclare()
-    router.stop()
+            sub = sub_session.declare_subscriber(key, on_frame)
+            pub = pub_session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+            # a frame put before the subscriber's declaration has reached the publisher goes nowhere: put until one
+            # arrives (the route is set up then), and time only the frames after it
+            deadline = time.monotonic() + 30
+            while True:
+                pub.put(payload)
+                with got:
+                    if got.wait_for(lambda: bool(arrived), 0.5):
+                        break
+                if time.monotonic() > deadline:
+                    raise TimeoutError("no frame from the publisher reached the subscriber within 30 s")
+            time.sleep(0.6)  # a second warm-up frame in flight arrives now, before the timed ones
+            for _ in range(n):
+                with got:
+                    k = len(arrived)
+                t0 = time.perf_counter_ns()
+                pub.put(payload)
+                with got:
+                    if not got.wait_for(lambda k=k: len(arrived) > k, 30):
+                        raise TimeoutError("a frame did not arrive within 30 s")
+                    out.append((arrived[k] - t0) / 1e9)
+            pub.undeclare()
+            sub.undeclare()
+    finally:  # a frame that never arrives raises: the router goes all the same
+        router.stop()
     return out
 
 
