@@ -20,11 +20,14 @@ from services.planner import PlannerConfig
 from services.planner.planning import plan
 
 
-@pytest.mark.xfail(strict=True, reason="known defect: the matcher's fattened and thinned edges set the outline")
-@pytest.mark.parametrize("radius", [0.0375, 0.0417])
+_EDGES = "known defect: the matcher's fattened and thinned edges set the outline"
+
+
+@pytest.mark.parametrize("radius", [pytest.param(0.0375, marks=pytest.mark.xfail(strict=True, reason=_EDGES)), 0.0417])
 def test_a_stereo_frame_at_two_metres_gives_the_radius_within_two_millimetres(radius: float):
-    """The 75 mm pipe's fit comes out 3.6 mm wide (its silhouette agrees); the 83.4 mm pipe's cluster is refused
-    by perception, 230 deg of arc where one camera sees at most 220 deg (fit radius 46.8 mm)."""
+    """The 75 mm pipe's fit comes out 3.1 mm wide, from its silhouette (the matcher's edges); the 83.4 mm pipe's
+    within 1.4 mm since perception's judge measures a cluster's silhouette on its points near the cylinder, as
+    the planner does (before, the matcher's fattened edges in the cluster made it wider than the prior)."""
     _, pc = perceive_clean_stereo_frame(2.0, radius=radius)
     assert pc.found, pc.reason[:300]
     res = plan(pc.points.xyz(), PlannerConfig(), origins=pc.ray_origins(), baselines=pc.ray_baselines())

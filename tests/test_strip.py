@@ -74,16 +74,42 @@ def test_the_outline_decides_only_where_the_depth_cannot_and_the_priors_agree():
     assert cyl is None, why
 
 
-@pytest.mark.xfail(strict=True, reason="known defect: at 2 m this frame's pipe sits on the 3-sigma line of the outline "
-                   "rule's curvature test (+4.9 +- 1.7 /m), and with the 80-disparity search it falls just under it")
+def _pixel_strip(z: float, fx: float = 460.0, width: float = R, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """(points, origins) of a flat strip 1.2 m long along x and ``width`` (half) across, ``z`` in front of a
+    camera at the origin, one point per pixel of a pinhole of focal length ``fx`` [px], 1 mm range noise."""
+    cols = np.arange(-0.6 * fx / z, 0.6 * fx / z)
+    rows = np.arange(-width * fx / z, width * fx / z)
+    u, v = np.meshgrid(cols, rows)
+    rays = np.column_stack([u.ravel() / fx, v.ravel() / fx, np.ones(u.size)])
+    p = rays * z + np.random.default_rng(seed).normal(0.0, 0.001, (u.size, 1)) * rays
+    return p, np.zeros_like(p)
+
+
+@pytest.mark.parametrize(("z", "baseline", "profile"), [(2.0, None, "flat"), (2.0, 0.12, "unresolved"),
+                                                       (1.0, 0.12, "flat"), (2.0, 0.5, "flat")])  # fmt: skip
+def test_a_stereo_strip_is_flat_only_where_its_matcher_could_show_the_relief(z, baseline, profile):
+    """The same flat strip of pixels: without a baseline its flatness is shown (1 mm noise). A matcher's on a
+    0.12 m rig at 2 m: a 37.5 mm pipe's relief would span 0.12 x 0.0375 / (4 x 1/460) = 0.52 px of disparity, less
+    than the pixel a matcher resolves, so the strip's flatness says nothing; at 1 m (2.1 px), or on a 0.5 m rig
+    (2.2 px), it does."""
+    p, o = _pixel_strip(z)
+    b = None if baseline is None else np.full(p.shape[0], baseline)
+    ev = strip_evidence(p, o, baselines=b, resolvable=PlannerConfig().stereo_resolvable_relief)
+    assert ev is not None and ev.profile == profile, ev.text()
+    if baseline is not None:
+        assert ev.relief_px is not None
+        rng = float(np.median(np.linalg.norm(p - o, axis=1)))  # the relief is taken at the points' median range
+        expected = baseline * ev.radius * 460.0 / (rng * rng)
+        assert abs(ev.relief_px - expected) < 0.03 * expected, ev.text()  # the focal length read off the rays
+        assert "px of stereo disparity" in ev.text()
+
+
 def test_a_stereo_frame_at_two_metres_plans_by_its_outline():
     """The simulator's stereo camera (SGBM) at 2 m, end to end (render -> perception -> plan): the matcher pulls
-    the pipe's half-pixel relief towards whole pixels, so that its depth alone is a plane strip (before the
-    outline rule perception refused every cluster: 'none is the pipe'); its ranges still curve away from the
-    camera beyond the cells' noise only just (+4.9 +- 1.7 /m, where its silhouette predicts 17 /m: close to the
-    3-sigma line). It passed with the 64-disparity search, whose matches judged its first piece a cylinder by
-    depth alone (r 42.2 mm, 4.7 mm wide); with 80 disparities (the rig reaching 0.70 m, which a campaign's near
-    vehicles need) both pieces are flat strips by 2.9 and 0.9 sigma and perception finds no pipe."""
+    the pipe's half-pixel relief towards whole pixels, so that its depth alone is a plane strip, flat by up to 3
+    sigma (with the 80-disparity search: +4.9 +- 1.7 /m where its silhouette predicts 17 /m). Perception
+    refused it as flat until the strip rule weighed the relief a matcher can show (0.5 px of disparity here,
+    stereo_resolvable_relief 1 px): the outline now decides."""
     sc, res = plan_clean_stereo_frame(2.0)
     assert res.candidates, res.note
     p = res.pipe

@@ -71,11 +71,12 @@ def _grid_mask(width: int, height: int, s: int) -> np.ndarray:
 
 def detect(
     xyz: np.ndarray, origins: np.ndarray | None, colour: np.ndarray | None, cfg: PerceptionConfig, log: StageLog,
-    thin: np.ndarray | None = None,
+    thin: np.ndarray | None = None, baselines: np.ndarray | None = None,
 ) -> tuple[np.ndarray, str]:  # fmt: skip
     """Indices (into xyz, (N, 3)) of the pipe, and a reason when there is none. ``origins`` (N, 3): the
     sensor position of each point (None: unknown, a map frame); ``colour`` (N,) bool: in the colour window;
-    ``thin`` (N,) bool: the points the plane and cluster stages use (None: an even random subsample)."""
+    ``thin`` (N,) bool: the points the plane and cluster stages use (None: an even random subsample);
+    ``baselines`` (N,): the stereo baseline of each point's camera [m] (0 or None: not a stereo matcher's)."""
     none = np.zeros(0, dtype=np.int64)
     n = xyz.shape[0]
     log.start()
@@ -122,7 +123,7 @@ def detect(
         if note != "check":
             notes.append(note)
             continue
-        outcome = _attempt(xyz, origins, colour, sub, vox, inverse, alive_k, list(planes), cfg)
+        outcome = _attempt(xyz, origins, colour, sub, vox, inverse, alive_k, list(planes), cfg, baselines)
         if not outcome[1]:
             break
     if cfg.planes.apply == "always":
@@ -137,6 +138,7 @@ def detect(
 def _attempt(
     xyz: np.ndarray, origins: np.ndarray | None, colour: np.ndarray | None, sub: np.ndarray, vox: np.ndarray,
     inverse: np.ndarray, alive: np.ndarray, planes: list[_Background], cfg: PerceptionConfig,
+    baselines: np.ndarray | None = None,
 ) -> tuple[np.ndarray, str, list[StageReport], PipeModel | None]:  # fmt: skip
     """Outliers, clusters and the choice on the voxels still ``alive``: (indices, reason, stage reports)."""
     log = StageLog()
@@ -170,13 +172,15 @@ def _attempt(
         note = f"kept all {big.size} clusters (shape.select='all')"
         log.done("shape", int(sizes[big].sum()), int(keep_vox.sum()), note)
         return sel, "", log.stages, None
-    sel, why = _choose(xyz, origins, colour, sub, point_label, big[: cfg.shape.max_clusters], planes, cfg, log)
+    clusters = big[: cfg.shape.max_clusters]
+    sel, why = _choose(xyz, origins, colour, sub, point_label, clusters, planes, cfg, log, baselines)
     return sel, why, log.stages, log.model
 
 
 def _choose(
     xyz: np.ndarray, origins: np.ndarray | None, colour: np.ndarray | None, sub: np.ndarray,
     point_label: np.ndarray, clusters: np.ndarray, planes: list[_Background], cfg: PerceptionConfig, log: StageLog,
+    baselines: np.ndarray | None = None,
 ) -> tuple[np.ndarray, str]:  # fmt: skip
     """The pipe among ``clusters`` (labels of the subsampled points ``sub``), by :func:`objects.judge`; then
     the pieces on its axis, and the input points inside its band."""
@@ -194,7 +198,7 @@ def _choose(
         ceiling = bound[pending[0]] if pending else -np.inf
         if accepted and accepted[0].score >= ceiling:
             best = accepted.pop(0)
-            sel, why, model = _collect(xyz, origins, members, best, cfg)
+            sel, why, model = _collect(xyz, origins, members, best, cfg, baselines)
             if sel.size:
                 log.model = model
                 note = f"pipe {best.describe()} from {why}; clusters: {_summary(verdicts, pending, bound)}"
@@ -206,7 +210,7 @@ def _choose(
         if not pending:
             break
         k = pending.pop(0)
-        verdict = _verdict(k, xyz, origins, members[k], shares[k], planes, cfg, pcfg)
+        verdict = _verdict(k, xyz, origins, members[k], shares[k], planes, cfg, pcfg, baselines)
         verdicts.append(verdict)
         if not verdict.why:
             accepted.append(verdict)
@@ -222,7 +226,7 @@ def _choose(
 
 def _verdict(
     k: int, xyz: np.ndarray, origins: np.ndarray | None, idx: np.ndarray, share: float | None,
-    planes: list[_Background], cfg: PerceptionConfig, pcfg: PlannerConfig,
+    planes: list[_Background], cfg: PerceptionConfig, pcfg: PlannerConfig, baselines: np.ndarray | None = None,
 ) -> objects.ClusterVerdict:  # fmt: skip
     """One cluster's verdict; its own random stream, so it does not depend on which others were judged."""
     o = None if origins is None else origins[idx]
@@ -231,7 +235,8 @@ def _verdict(
     if residue >= 0.5:
         why = f"{100 * residue:.0f}% of its points lie within twice the band of a removed plane: its residue"
         return objects.ClusterVerdict(k, idx.size, None, 0.0, why)
-    return objects.judge(k, p, o, share, cfg, pcfg, np.random.default_rng([cfg.seed, k]))
+    b = None if baselines is None else baselines[idx]
+    return objects.judge(k, p, o, share, cfg, pcfg, np.random.default_rng([cfg.seed, k]), b)
 
 
 def _summary(verdicts: list[objects.ClusterVerdict], pending: list[int], bound: dict[int, float]) -> str:
@@ -244,7 +249,7 @@ def _summary(verdicts: list[objects.ClusterVerdict], pending: list[int], bound: 
 
 def _collect(
     xyz: np.ndarray, origins: np.ndarray | None, members: dict[int, np.ndarray], best: objects.ClusterVerdict,
-    cfg: PerceptionConfig,
+    cfg: PerceptionConfig, baselines: np.ndarray | None = None,
 ) -> tuple[np.ndarray, str, PipeModel]:  # fmt: skip
     """(indices of the pipe's points, a note, the model) from the best cluster and the pieces on its axis, or
     ([], why, the model).
@@ -265,7 +270,7 @@ def _collect(
         group, fit_on, lo, hi = _pieces(xyz, origins, members, best.label, model, cfg, floor)
         if round_ == 1 or len(group) == 1:
             break
-        refit = _refit(xyz, origins, group[0], model, [fit_on, group], cfg, floor)
+        refit = _refit(xyz, origins, group[0], model, [fit_on, group], cfg, floor, baselines)
         if refit is None:
             break
         model = refit
@@ -289,7 +294,7 @@ def _collect(
 
 def _refit(
     xyz: np.ndarray, origins: np.ndarray | None, best: np.ndarray, model: PipeModel, choices: list[list[np.ndarray]],
-    cfg: PerceptionConfig, floor: float,
+    cfg: PerceptionConfig, floor: float, baselines: np.ndarray | None = None,
 ) -> PipeModel | None:  # fmt: skip
     """The cylinder fitted on the first of ``choices`` (lists of point indices) that gives one the pieces can be
     gathered on, or None: a cylinder on which the best cluster's points on the first ``model`` (indices ``best``)
@@ -302,7 +307,10 @@ def _refit(
             continue
         tried.append(union)
         pick = union if union.size <= 3000 else np.random.default_rng(cfg.seed).choice(union, 3000, replace=False)
-        refit = fit_pipe(xyz[pick], objects.fit_config(cfg), origins=None if origins is None else origins[pick])
+        refit = fit_pipe(
+            xyz[pick], objects.fit_config(cfg), origins=None if origins is None else origins[pick],
+            baselines=None if baselines is None or origins is None else baselines[pick],
+        )  # fmt: skip
         if refit.shape != ShapeKind.CYLINDER or refit.inlier_band < 0.5 * _band_at_range(model, refit.noise_range):
             continue
         on = on_surface(refit, xyz[best], None if origins is None else origins[best], floor)

@@ -29,7 +29,7 @@ from schemas.messages import PipeModel, ShapeKind
 from services.perception.config import PerceptionConfig
 from services.perception.stages import dominant_line, shape_stats
 from services.planner.config import PlannerConfig
-from services.planner.cylinder import basis_perpendicular
+from services.planner.cylinder import Cylinder, basis_perpendicular
 from services.planner.fit import fit_pipe
 from services.planner.silhouette import camera_views, silhouette
 
@@ -82,9 +82,10 @@ def fit_config(cfg: PerceptionConfig) -> PlannerConfig:
 
 def judge(
     label: int, xyz: np.ndarray, origins: np.ndarray | None, colour_share: float | None, cfg: PerceptionConfig,
-    pcfg: PlannerConfig, rng: np.random.Generator,
+    pcfg: PlannerConfig, rng: np.random.Generator, baselines: np.ndarray | None = None,
 ) -> ClusterVerdict:  # fmt: skip
-    """The verdict on one cluster of (K, 3) points (ray origins (K, 3) or None; colour share or None).
+    """The verdict on one cluster of (K, 3) points (ray origins (K, 3) or None; colour share or None; stereo
+    baselines (K,) or None).
 
     A refused cluster wider than the object may hold it together with what it touches (a pipe lying on its
     bar, ropes): its dominant straight line (RANSAC) is judged again on its own."""
@@ -95,7 +96,7 @@ def judge(
             f"{spread[0]:.2f} x {1000 * spread[1]:.0f} mm across: thinner than the smallest expected radius "
             f"{1000 * r0:.0f} mm"
         ))  # fmt: skip
-    first = _judge(label, xyz, origins, colour_share, cfg, pcfg, rng)
+    first = _judge(label, xyz, origins, colour_share, cfg, pcfg, rng, baselines)
     if not first.why or xyz.shape[0] < 60:
         return first
     if spread[1] <= 4.0 * cfg.prior.radius[1]:
@@ -103,17 +104,23 @@ def judge(
     line = dominant_line(xyz, 1.5 * cfg.prior.radius[1], cfg.cluster.tolerance, rng)
     if line.size < 60:
         return first
-    second = _judge(label, xyz[line], None if origins is None else origins[line], colour_share, cfg, pcfg, rng)
+    second = _judge(
+        label, xyz[line], None if origins is None else origins[line], colour_share, cfg, pcfg, rng,
+        None if baselines is None else baselines[line],
+    )  # fmt: skip
     return second if not second.why else first
 
 
 def _judge(
     label: int, xyz: np.ndarray, origins: np.ndarray | None, colour_share: float | None, cfg: PerceptionConfig,
-    pcfg: PlannerConfig, rng: np.random.Generator,
+    pcfg: PlannerConfig, rng: np.random.Generator, baselines: np.ndarray | None = None,
 ) -> ClusterVerdict:  # fmt: skip
     k = xyz.shape[0]
     pick = rng.choice(k, size=cfg.shape.score_points, replace=False) if k > cfg.shape.score_points else slice(None)
-    model = fit_pipe(xyz[pick], pcfg, origins=None if origins is None else origins[pick])
+    model = fit_pipe(
+        xyz[pick], pcfg, origins=None if origins is None else origins[pick],
+        baselines=None if baselines is None or origins is None else baselines[pick],
+    )  # fmt: skip
     sc, pr = cfg.shape, cfg.prior
     r0, r1 = pr.radius
     tol = sc.radius_tolerance
@@ -125,7 +132,12 @@ def _judge(
             fails.append(f"radius {1000 * model.radius:.1f} mm outside the prior {1000 * r0:.0f}-{1000 * r1:.0f} mm")
         elif origins is not None:  # depth noise can bring a thicker post's fit into the prior; its outline cannot
             c, d = model.axis_point.to_numpy(), model.axis_direction.to_numpy()
-            sil = silhouette(c, d, model.radius, xyz, origins)  # narrower can be a partly hidden pipe: only wider
+            # of the points near its surface, as the planner measures it: a stereo matcher's fattened edges, and
+            # what the cluster holds beside the object (the bar it lies on), are no part of its outline
+            near = np.abs(Cylinder(c, d, model.radius).residuals(xyz)) < 2.0 * max(model.inlier_band, _NEAR_FLOOR)
+            sil = None  # narrower can be a partly hidden pipe: only wider
+            if near.sum() >= 30:
+                sil = silhouette(c, d, model.radius, xyz[near], origins[near])
             if sil is not None and sil.radius > r1 * (1 + tol):
                 fails.append(
                     f"its silhouette shows a radius of {1000 * sil.radius:.1f} mm (the depth fit "
@@ -151,6 +163,9 @@ def _judge(
         return ClusterVerdict(label, k, model, 0.0, "; ".join(fails))
     score = model.inlier_ratio * k * min(1.0, model.length / pr.length[0]) * score_factor(colour_share, cfg)
     return ClusterVerdict(label, k, model, float(score), "")
+
+
+_NEAR_FLOOR = 0.002  # [m] the least half-width of the band whose points measure a cluster's silhouette
 
 
 def score_factor(colour_share: float | None, cfg: PerceptionConfig) -> float:

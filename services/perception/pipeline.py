@@ -286,7 +286,12 @@ def perceive_clouds(
         fused = np.concatenate(parts_xyz)
         origins = np.concatenate(parts_origin)
         colour = _colour_stage(np.concatenate(parts_rgb) if colour_used else None, cfg, log)
-        sel, why = detect(fused, origins, colour, cfg, log, np.concatenate(parts_thin))
+        baselines = None
+        if any(c.stereo_baseline for c in used_clouds):
+            baselines = np.concatenate(
+                [np.full(x.shape[0], c.stereo_baseline or 0.0) for x, c in zip(parts_xyz, used_clouds, strict=True)]
+            )
+        sel, why = detect(fused, origins, colour, cfg, log, np.concatenate(parts_thin), baselines)
         part_of = part_index(parts_xyz)
         if memo is not None:
             memo.track = log.model if not why else None

@@ -72,6 +72,14 @@ class PlannerConfig(BaseModel):
         "than the silhouette's beyond range = baseline / this (0.48 m on a 0.12 m rig), and there the silhouette's "
         "radius is taken whenever it is whole (centred on the axis). None: only silhouette_tolerance decides",
     )
+    stereo_resolvable_relief: float = Field(
+        default=1.0,
+        ge=0,
+        description="the least depth relief a stereo matcher shows [px of disparity]: a strip of a matcher's "
+        "points whose cylinder (of the silhouette's radius) would span less disparity from its near side to its "
+        "silhouette is judged by its outline, not by its flatness (a matcher's sub-pixel estimate locks towards "
+        "whole pixels and its smoothing flattens less than one: 0.5 px for a 37.5 mm pipe at 2 m on a 0.12 m rig)",
+    )
     outline_edge_error: float = Field(
         default=1.0,
         ge=0,

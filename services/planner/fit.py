@@ -483,15 +483,17 @@ _ELONGATION = 4.0  # a strip promoted to a pipe is at least this many of its sil
 
 
 def _pipe_by_outline(
-    p: np.ndarray, o: np.ndarray, noise: NoiseModel, config: PlannerConfig, axis: np.ndarray | None
-) -> tuple[Cylinder | None, str]:
+    p: np.ndarray, o: np.ndarray, noise: NoiseModel, config: PlannerConfig, axis: np.ndarray | None,
+    b: np.ndarray | None = None,
+) -> tuple[Cylinder | None, str]:  # fmt: skip
     """A strip of (M, 3) points seen from ``o`` (M, 3) that the depth calls a plane, judged by what depth noise
     does not enter (:mod:`.strip`): when its ranges curve away from the cameras across the lines of sight, or
     their noise at the object's scale cannot show whether they do, and its silhouette is as wide as the
     expected radius and it is elongated, it is the pipe: the cylinder of the silhouette's radius fitted along
-    the rays; ``axis``: the depth fit's axis direction (None: the strip's own). Returns (that cylinder or
-    None, what was found)."""
-    ev = strip_evidence(p, o, axis)
+    the rays; ``axis``: the depth fit's axis direction (None: the strip's own); ``b`` (M,): stereo baselines,
+    whose matcher cannot show a relief under ``stereo_resolvable_relief``. Returns (that cylinder or None, what
+    was found)."""
+    ev = strip_evidence(p, o, axis, baselines=b, resolvable=config.stereo_resolvable_relief)
     if ev is None:
         return None, ""
     r0, r1 = config.expect_radius
@@ -591,7 +593,8 @@ def fit_detailed(
         if kind in (ShapeKind.PLANE, ShapeKind.UNKNOWN) and o_pool is not None:
             sub = slice(0, config.refine_points)
             axis = None if shape_cyl is None else shape_cyl.d
-            outline, why = _pipe_by_outline(pool[sub], o_pool[sub], shape_noise, config, axis)
+            b_sub = None if b_pool is None else b_pool[sub]
+            outline, why = _pipe_by_outline(pool[sub], o_pool[sub], shape_noise, config, axis, b_sub)
             if outline is not None:
                 cyl, kind, rayed, outlined = outline, ShapeKind.CYLINDER, True, True
                 note = f"a pipe by its outline, where depth alone cannot say so: {why}; the depth's verdict: {note}"

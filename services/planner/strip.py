@@ -16,7 +16,10 @@ and the cells' spread of c measures the noise of the curvature on the data's own
   convex surface does (perhaps less than its silhouette says, as a matcher's flattened relief does);
 - ``flat``: a cylinder of the silhouette's radius would have shown c beyond 3 standard errors above what the
   data show: the strip is flat, whatever its outline;
-- ``unresolved``: the curvature's noise is as large as a cylinder of that width would show: the depth cannot
+- ``unresolved``: the curvature's noise is as large as a cylinder of that width would show, or the points are a
+  stereo matcher's and a cylinder of that width would span less than ``resolvable`` pixels of disparity from
+  its near side to its silhouette (``fx B r / z^2``: a matcher's sub-pixel estimate locks towards whole
+  pixels and its smoothing flattens what is less, so such a strip's flatness says nothing): the depth cannot
   tell a pipe from a plane strip, and only the outline against the priors can.
 
 The outline (:mod:`.silhouette`: the width across the lines of sight, which depth noise does not enter) and the
@@ -51,20 +54,28 @@ class StripEvidence:
     cells: int
     direction: np.ndarray  # (3,) the main axis
     centre: np.ndarray  # (3,) the points' centroid
+    relief_px: float | None = None  # a stereo matcher's points: the relief of such a cylinder [px of disparity]
+    resolvable: float = 0.0  # the least relief [px of disparity] a matcher shows (0: any)
 
     @property
     def profile(self) -> Profile:
         if _SIGNIFICANT * self.error >= self.expected:
+            return "unresolved"
+        if self.relief_px is not None and self.relief_px < self.resolvable:
             return "unresolved"
         if self.curvature > _SIGNIFICANT * self.error:
             return "curved"
         return "flat"
 
     def text(self) -> str:
+        relief = "" if self.relief_px is None else (
+            f", {self.relief_px:.2f} px of stereo disparity from its near side to its silhouette"
+            f"{' (a matcher shows ' + format(self.resolvable, '.2f') + ' px)' if self.relief_px < self.resolvable else ''}"
+        )  # fmt: skip
         return (
             f"across the lines of sight its ranges curve by {self.curvature:+.1f} +- {self.error:.1f} /m over "
             f"{self.cells} cells where a cylinder of its silhouette's radius {1000 * self.radius:.1f} mm shows "
-            f"{self.expected:.1f} /m ({self.profile}); {self.length:.2f} m long"
+            f"{self.expected:.1f} /m{relief} ({self.profile}); {self.length:.2f} m long"
         )
 
 
@@ -131,11 +142,14 @@ def _quadratics(cell: np.ndarray, s: np.ndarray, e: np.ndarray, min_span: float)
 
 
 def strip_evidence(
-    p: np.ndarray, o: np.ndarray, d: np.ndarray | None = None, cell_radii: float = 4.0
-) -> StripEvidence | None:
+    p: np.ndarray, o: np.ndarray, d: np.ndarray | None = None, cell_radii: float = 4.0,
+    baselines: np.ndarray | None = None, resolvable: float = 0.0,
+) -> StripEvidence | None:  # fmt: skip
     """The curvature evidence of (M, 3) points seen from ray origins ``o`` (M, 3) about the main axis ``d``
     (None: the points' own); None when they show no silhouette (a camera in a bore, too few points) or fill
-    fewer than four cells."""
+    fewer than four cells. ``baselines`` (M,): the stereo baseline of each point's camera [m] (0: not a
+    matcher's); when most points are a matcher's, the relief a cylinder of the silhouette's radius would span
+    in disparity is measured (the focal length read off the rays) and weighed against ``resolvable`` px."""
     centre, main = _main_axis(p, o)
     d = main if d is None else d / np.linalg.norm(d)
     q = p - centre
@@ -169,4 +183,27 @@ def strip_evidence(
     return StripEvidence(
         radius=r, length=float(hi - lo), curvature=float(c.mean()), error=float(c.std(ddof=1) / np.sqrt(c.size)),
         expected=_QUADRATIC / r, cells=int(c.size), direction=d, centre=centre,
+        relief_px=_disparity_relief(p, o, baselines, r), resolvable=resolvable,
     )  # fmt: skip
+
+
+_STEREO_SHARE = 0.5  # a strip is a matcher's when at least this share of its points are
+
+
+def _disparity_relief(p: np.ndarray, o: np.ndarray, baselines: np.ndarray | None, r: float) -> float | None:
+    """The disparity [px] between a cylinder of radius ``r``'s near side and its silhouette, seen from the
+    stereo cameras of (M, 3) points ``p`` (origins ``o``, baselines (M,)): B r / (z^2 a), a the pixel angle
+    (1 / fx) read off the rays, at the points' median range. None when most points are not a matcher's."""
+    from services.planner.fit import pixel_angles  # fit imports this module
+
+    if baselines is None:
+        return None
+    stereo = baselines > 0
+    if stereo.mean() < _STEREO_SHARE:
+        return None
+    ps, os_ = p[stereo], o[stereo]
+    z = float(np.median(np.linalg.norm(ps - os_, axis=1)))
+    angle = float(np.median(pixel_angles(ps, os_)))
+    if z <= 0 or angle <= 0:
+        return None
+    return float(np.median(baselines[stereo])) * r / (z * z * angle)
