@@ -19,7 +19,6 @@ from schemas.messages import PipeCloud
 from services.planner import PlannerConfig
 from services.planner.planning import plan
 
-
 _EDGES = "known defect: the matcher's fattened and thinned edges set the outline"
 
 

@@ -68,10 +68,11 @@ class StripEvidence:
         return "flat"
 
     def text(self) -> str:
-        relief = "" if self.relief_px is None else (
-            f", {self.relief_px:.2f} px of stereo disparity from its near side to its silhouette"
-            f"{' (a matcher shows ' + format(self.resolvable, '.2f') + ' px)' if self.relief_px < self.resolvable else ''}"
-        )  # fmt: skip
+        relief = ""
+        if self.relief_px is not None:
+            relief = f", {self.relief_px:.2f} px of stereo disparity from its near side to its silhouette"
+            if self.relief_px < self.resolvable:
+                relief += f" (a matcher shows {self.resolvable:.2f} px)"
         return (
             f"across the lines of sight its ranges curve by {self.curvature:+.1f} +- {self.error:.1f} /m over "
             f"{self.cells} cells where a cylinder of its silhouette's radius {1000 * self.radius:.1f} mm shows "
