@@ -300,6 +300,10 @@ def main() -> None:
     ap.add_argument("--stream-seconds", type=float, default=60.0)
     ap.add_argument("--rate", type=float, default=10.0)
     ap.add_argument("--secure", action="store_true", help="frame -> plan on a plain and on a secured bus, one run")
+    ap.add_argument(
+        "--fuse-rate", type=float, default=None,
+        help="perception's --max-rate [Hz] (default: its own, 10 Hz; a stream faster than that is fused at it)",
+    )  # fmt: skip
     a = ap.parse_args()
     n_frames, seconds = (6, 3.0) if a.quick else (a.frames, a.stream_seconds)
     clouds = frames(2 if a.quick else 4)
@@ -307,7 +311,8 @@ def main() -> None:
         secure_vs_plain(clouds, 2 if a.quick else n_frames, ("plain", "secured") if a.quick else None)
         return
     with tempfile.TemporaryDirectory() as tmp:
-        rig = Rig(Path(tmp))
+        fuse = {} if a.fuse_rate is None else {"perception": ["--max-rate", f"{a.fuse_rate:g}"]}
+        rig = Rig(Path(tmp), service_args=fuse)
         try:
             warm = warm_up(rig, clouds)
             start = len(rig.plans)
@@ -324,7 +329,8 @@ def main() -> None:
         f"their plans {dict(lat_plans)}"
     )
     print(
-        f"stream {a.rate:g} Hz x 2 vehicles for {seconds:g} s: {st['frames']} frames, {st['plans']} plans; "
+        f"stream {a.rate:g} Hz x 2 vehicles for {seconds:g} s (perception fusing at most "
+        f"{10.0 if a.fuse_rate is None else a.fuse_rate:g} Hz): {st['frames']} frames, {st['plans']} plans; "
         f"plan lag median first quarter {st['lag_first_quarter_median'] * 1e3:.0f} ms, "
         f"last quarter {st['lag_last_quarter_median'] * 1e3:.0f} ms"
     )

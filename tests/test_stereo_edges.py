@@ -19,14 +19,12 @@ from schemas.messages import PipeCloud
 from services.planner import PlannerConfig
 from services.planner.planning import plan
 
-_EDGES = "known defect: the matcher's fattened and thinned edges set the outline"
 
-
-@pytest.mark.parametrize("radius", [pytest.param(0.0375, marks=pytest.mark.xfail(strict=True, reason=_EDGES)), 0.0417])
+@pytest.mark.parametrize("radius", [0.0375, 0.0417])
 def test_a_stereo_frame_at_two_metres_gives_the_radius_within_two_millimetres(radius: float):
-    """The 75 mm pipe's fit comes out 3.1 mm wide, from its silhouette (the matcher's edges); the 83.4 mm pipe's
-    within 1.4 mm since perception's judge measures a cluster's silhouette on its points near the cylinder, as
-    the planner does (before, the matcher's fattened edges in the cluster made it wider than the prior)."""
+    """Both were known defects (strict xfails) until the matcher's unresolvable relief was weighed: the 75 mm pipe's
+    fit came out 3.6 mm wide, and the 83.4 mm pipe's cluster was refused by perception (its silhouette, measured
+    on every point of the cluster, the matcher's fattened edges with them, wider than the prior)."""
     _, pc = perceive_clean_stereo_frame(2.0, radius=radius)
     assert pc.found, pc.reason[:300]
     res = plan(pc.points.xyz(), PlannerConfig(), origins=pc.ray_origins(), baselines=pc.ray_baselines())
@@ -78,8 +76,11 @@ def test_stereo_depth_beyond_its_baseline_s_range_takes_the_silhouette_radius():
     assert plain.radius > R + 0.0025 and plain.note == "", (1000 * plain.radius, plain.note)
     assert abs(stereo.radius - R) < 0.001 and "0.12 m baseline" in stereo.note, (1000 * stereo.radius, stereo.note)
     assert wide.radius == plain.radius and wide.note == ""
-    off = fit_pipe(p, PlannerConfig(stereo_relief_error=None), origins=cam, baselines=0.12)
+    neither = PlannerConfig(stereo_relief_error=None, outline_when_flattened=False)
+    off = fit_pipe(p, neither, origins=cam, baselines=0.12)
     assert off.radius == plain.radius
+    # its relief, 0.55 px of disparity, is below what a matcher shows: by default the outline decides the shape too
+    assert "a pipe by its outline" in stereo.note and "(unresolved)" in stereo.note, stereo.note
 
 
 @pytest.mark.slow

@@ -116,3 +116,17 @@ def test_a_stereo_frame_at_two_metres_plans_by_its_outline():
     assert abs(p.radius - sc.pipe.outer_diameter / 2) < 0.005, 1000 * p.radius
     d = np.asarray(sc.pipe.axis) / np.linalg.norm(sc.pipe.axis)
     assert abs(float(p.axis_direction.to_numpy() @ d)) > np.cos(np.radians(0.5))
+
+
+def test_a_stereo_frame_at_two_and_a_half_metres_is_judged_by_its_outline_not_by_an_arc_the_depth_made_up():
+    """At 2.5 m a 37.5 mm pipe spans 0.4 px of disparity: the ray fit through the matcher's flattened, noisy depth
+    wrapped the pipe's cluster in 310 deg of arc, and perception refused the pipe as noise ('points all round
+    where its camera can see at most 220 deg'). Where the relief is below what the matcher shows, the depth's
+    cylinder is no better evidence than its plane: the outline decides, and the pipe is planned."""
+    sc, res = plan_clean_stereo_frame(2.5)
+    assert res.candidates, res.pipe.note
+    p = res.pipe
+    assert "a pipe by its outline" in p.note and "px of stereo disparity" in p.note, p.note
+    assert abs(p.radius - sc.pipe.outer_diameter / 2) <= p.radius_doubt, (1000 * p.radius, 1000 * p.radius_doubt)
+    d = np.asarray(sc.pipe.axis) / np.linalg.norm(sc.pipe.axis)
+    assert abs(float(p.axis_direction.to_numpy() @ d)) > np.cos(np.radians(0.5))

@@ -59,6 +59,11 @@ def image_thinning(pixels: np.ndarray, width: int, n_total: int) -> np.ndarray:
     return _grid_mask(width, int(pixels.max()) // width + 1, s)[pixels]
 
 
+Stereo = tuple[np.ndarray, float]
+"""(the stereo baseline of each input point's camera (N,) [m], 0: not a matcher's; how many pixels apart the
+rays of the points the clusters are made of lie: the thinning's step)"""
+
+
 @lru_cache(maxsize=8)
 def _grid_mask(width: int, height: int, s: int) -> np.ndarray:
     """(height * width,) bool: pixels on every s-th row and column (cached: one per image size)."""
@@ -173,14 +178,16 @@ def _attempt(
         log.done("shape", int(sizes[big].sum()), int(keep_vox.sum()), note)
         return sel, "", log.stages, None
     clusters = big[: cfg.shape.max_clusters]
-    sel, why = _choose(xyz, origins, colour, sub, point_label, clusters, planes, cfg, log, baselines)
+    # the clusters' points are the thinned grid: neighbouring rays about this many pixels apart
+    stereo = None if baselines is None else (baselines, float(np.sqrt(xyz.shape[0] / max(sub.size, 1))))
+    sel, why = _choose(xyz, origins, colour, sub, point_label, clusters, planes, cfg, log, stereo)
     return sel, why, log.stages, log.model
 
 
 def _choose(
     xyz: np.ndarray, origins: np.ndarray | None, colour: np.ndarray | None, sub: np.ndarray,
     point_label: np.ndarray, clusters: np.ndarray, planes: list[_Background], cfg: PerceptionConfig, log: StageLog,
-    baselines: np.ndarray | None = None,
+    stereo: Stereo | None = None,
 ) -> tuple[np.ndarray, str]:  # fmt: skip
     """The pipe among ``clusters`` (labels of the subsampled points ``sub``), by :func:`objects.judge`; then
     the pieces on its axis, and the input points inside its band."""
@@ -198,7 +205,7 @@ def _choose(
         ceiling = bound[pending[0]] if pending else -np.inf
         if accepted and accepted[0].score >= ceiling:
             best = accepted.pop(0)
-            sel, why, model = _collect(xyz, origins, members, best, cfg, baselines)
+            sel, why, model = _collect(xyz, origins, members, best, cfg, stereo)
             if sel.size:
                 log.model = model
                 note = f"pipe {best.describe()} from {why}; clusters: {_summary(verdicts, pending, bound)}"
@@ -210,7 +217,7 @@ def _choose(
         if not pending:
             break
         k = pending.pop(0)
-        verdict = _verdict(k, xyz, origins, members[k], shares[k], planes, cfg, pcfg, baselines)
+        verdict = _verdict(k, xyz, origins, members[k], shares[k], planes, cfg, pcfg, stereo)
         verdicts.append(verdict)
         if not verdict.why:
             accepted.append(verdict)
@@ -226,7 +233,7 @@ def _choose(
 
 def _verdict(
     k: int, xyz: np.ndarray, origins: np.ndarray | None, idx: np.ndarray, share: float | None,
-    planes: list[_Background], cfg: PerceptionConfig, pcfg: PlannerConfig, baselines: np.ndarray | None = None,
+    planes: list[_Background], cfg: PerceptionConfig, pcfg: PlannerConfig, stereo: Stereo | None = None,
 ) -> objects.ClusterVerdict:  # fmt: skip
     """One cluster's verdict; its own random stream, so it does not depend on which others were judged."""
     o = None if origins is None else origins[idx]
@@ -235,8 +242,8 @@ def _verdict(
     if residue >= 0.5:
         why = f"{100 * residue:.0f}% of its points lie within twice the band of a removed plane: its residue"
         return objects.ClusterVerdict(k, idx.size, None, 0.0, why)
-    b = None if baselines is None else baselines[idx]
-    return objects.judge(k, p, o, share, cfg, pcfg, np.random.default_rng([cfg.seed, k]), b)
+    rays = None if stereo is None else (stereo[0][idx], stereo[1])
+    return objects.judge(k, p, o, share, cfg, pcfg, np.random.default_rng([cfg.seed, k]), rays)
 
 
 def _summary(verdicts: list[objects.ClusterVerdict], pending: list[int], bound: dict[int, float]) -> str:
@@ -249,7 +256,7 @@ def _summary(verdicts: list[objects.ClusterVerdict], pending: list[int], bound: 
 
 def _collect(
     xyz: np.ndarray, origins: np.ndarray | None, members: dict[int, np.ndarray], best: objects.ClusterVerdict,
-    cfg: PerceptionConfig, baselines: np.ndarray | None = None,
+    cfg: PerceptionConfig, stereo: Stereo | None = None,
 ) -> tuple[np.ndarray, str, PipeModel]:  # fmt: skip
     """(indices of the pipe's points, a note, the model) from the best cluster and the pieces on its axis, or
     ([], why, the model).
@@ -270,7 +277,7 @@ def _collect(
         group, fit_on, lo, hi = _pieces(xyz, origins, members, best.label, model, cfg, floor)
         if round_ == 1 or len(group) == 1:
             break
-        refit = _refit(xyz, origins, group[0], model, [fit_on, group], cfg, floor, baselines)
+        refit = _refit(xyz, origins, group[0], model, [fit_on, group], cfg, floor, stereo)
         if refit is None:
             break
         model = refit
@@ -294,7 +301,7 @@ def _collect(
 
 def _refit(
     xyz: np.ndarray, origins: np.ndarray | None, best: np.ndarray, model: PipeModel, choices: list[list[np.ndarray]],
-    cfg: PerceptionConfig, floor: float, baselines: np.ndarray | None = None,
+    cfg: PerceptionConfig, floor: float, stereo: Stereo | None = None,
 ) -> PipeModel | None:  # fmt: skip
     """The cylinder fitted on the first of ``choices`` (lists of point indices) that gives one the pieces can be
     gathered on, or None: a cylinder on which the best cluster's points on the first ``model`` (indices ``best``)
@@ -309,7 +316,8 @@ def _refit(
         pick = union if union.size <= 3000 else np.random.default_rng(cfg.seed).choice(union, 3000, replace=False)
         refit = fit_pipe(
             xyz[pick], objects.fit_config(cfg), origins=None if origins is None else origins[pick],
-            baselines=None if baselines is None or origins is None else baselines[pick],
+            baselines=None if stereo is None or origins is None else stereo[0][pick],
+            ray_step=1.0 if stereo is None else stereo[1],
         )  # fmt: skip
         if refit.shape != ShapeKind.CYLINDER or refit.inlier_band < 0.5 * _band_at_range(model, refit.noise_range):
             continue

@@ -30,7 +30,7 @@ from services.perception.config import PerceptionConfig
 from services.perception.stages import dominant_line, shape_stats
 from services.planner.config import PlannerConfig
 from services.planner.cylinder import Cylinder, basis_perpendicular
-from services.planner.fit import fit_pipe
+from services.planner.fit import fit_pipe, relief_hidden
 from services.planner.silhouette import camera_views, silhouette
 
 
@@ -77,15 +77,16 @@ def fit_config(cfg: PerceptionConfig) -> PlannerConfig:
         expect_radius=cfg.prior.radius,
         expect_length=cfg.prior.length,
         radius_tolerance=tol,
+        outline_when_flattened=False,
     )
 
 
 def judge(
     label: int, xyz: np.ndarray, origins: np.ndarray | None, colour_share: float | None, cfg: PerceptionConfig,
-    pcfg: PlannerConfig, rng: np.random.Generator, baselines: np.ndarray | None = None,
+    pcfg: PlannerConfig, rng: np.random.Generator, stereo: tuple[np.ndarray, float] | None = None,
 ) -> ClusterVerdict:  # fmt: skip
-    """The verdict on one cluster of (K, 3) points (ray origins (K, 3) or None; colour share or None; stereo
-    baselines (K,) or None).
+    """The verdict on one cluster of (K, 3) points (ray origins (K, 3) or None; colour share or None; ``stereo``:
+    the stereo baselines (K,) and how many pixels apart the points' rays lie, or None).
 
     A refused cluster wider than the object may hold it together with what it touches (a pipe lying on its
     bar, ropes): its dominant straight line (RANSAC) is judged again on its own."""
@@ -96,7 +97,7 @@ def judge(
             f"{spread[0]:.2f} x {1000 * spread[1]:.0f} mm across: thinner than the smallest expected radius "
             f"{1000 * r0:.0f} mm"
         ))  # fmt: skip
-    first = _judge(label, xyz, origins, colour_share, cfg, pcfg, rng, baselines)
+    first = _judge(label, xyz, origins, colour_share, cfg, pcfg, rng, stereo)
     if not first.why or xyz.shape[0] < 60:
         return first
     if spread[1] <= 4.0 * cfg.prior.radius[1]:
@@ -106,20 +107,21 @@ def judge(
         return first
     second = _judge(
         label, xyz[line], None if origins is None else origins[line], colour_share, cfg, pcfg, rng,
-        None if baselines is None else baselines[line],
+        None if stereo is None else (stereo[0][line], stereo[1]),
     )  # fmt: skip
     return second if not second.why else first
 
 
 def _judge(
     label: int, xyz: np.ndarray, origins: np.ndarray | None, colour_share: float | None, cfg: PerceptionConfig,
-    pcfg: PlannerConfig, rng: np.random.Generator, baselines: np.ndarray | None = None,
+    pcfg: PlannerConfig, rng: np.random.Generator, stereo: tuple[np.ndarray, float] | None = None,
 ) -> ClusterVerdict:  # fmt: skip
     k = xyz.shape[0]
+    baselines, step = (None, 1.0) if stereo is None else stereo
     pick = rng.choice(k, size=cfg.shape.score_points, replace=False) if k > cfg.shape.score_points else slice(None)
     model = fit_pipe(
         xyz[pick], pcfg, origins=None if origins is None else origins[pick],
-        baselines=None if baselines is None or origins is None else baselines[pick],
+        baselines=None if baselines is None or origins is None else baselines[pick], ray_step=step,
     )  # fmt: skip
     sc, pr = cfg.shape, cfg.prior
     r0, r1 = pr.radius
@@ -144,10 +146,12 @@ def _judge(
                     f"{1000 * model.radius:.1f} mm), wider than the prior's {1000 * r1:.0f} mm"
                 )
         arc = float(np.degrees(model.visible_arc))
-        if arc < sc.min_arc_deg:
+        # a stereo matcher's depth that cannot show the relief of a cylinder this wide shows no arc either
+        flattened = origins is not None and relief_hidden(xyz, origins, baselines, min(model.radius, r1), pcfg, step)
+        if arc < sc.min_arc_deg and not flattened:
             fails.append(f"arc {arc:.0f} deg < {sc.min_arc_deg:.0f} deg")
         most = _most_visible_arc(model, origins)
-        if arc > most and model.inlier_band < model.radius:  # the arc means something only above the noise
+        if arc > most and model.inlier_band < model.radius and not flattened:  # only above the noise
             hidden = hidden_share(model, xyz, origins)
             if hidden > sc.max_hidden_share:
                 fails.append(

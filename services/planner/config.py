@@ -80,6 +80,13 @@ class PlannerConfig(BaseModel):
         "silhouette is judged by its outline, not by its flatness (a matcher's sub-pixel estimate locks towards "
         "whole pixels and its smoothing flattens less than one: 0.5 px for a 37.5 mm pipe at 2 m on a 0.12 m rig)",
     )
+    outline_when_flattened: bool = Field(
+        default=True,
+        description="a stereo matcher's points whose relief a cylinder of the depth fit's radius (at most the "
+        "largest expected) would span less than stereo_resolvable_relief are judged by their outline even when the "
+        "depth fit calls them a cylinder (its arc is then the matcher's noise). Perception's cluster judge keeps "
+        "the depth's cylinder (its band gathers the pipe's points) and only stops reading an arc off it",
+    )
     outline_edge_error: float = Field(
         default=1.0,
         ge=0,

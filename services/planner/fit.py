@@ -48,8 +48,8 @@ from services.planner.noise import (
     ray_residuals,
     refine_along_rays,
 )
-from services.planner.silhouette import camera_views, silhouette
-from services.planner.strip import strip_evidence
+from services.planner.silhouette import pixel_angles, silhouette
+from services.planner.strip import disparity_relief, strip_evidence
 
 Method = Literal["fit", "pca"]
 _DEGENERATE = 1e-4  # [m] spread below which a direction of the cloud counts as absent
@@ -338,39 +338,16 @@ def _away_from_cameras(p: np.ndarray, o: np.ndarray, d: np.ndarray) -> np.ndarra
 
 _SILHOUETTE_SLACK = 0.002  # [m] added to the silhouette tolerance
 _SILHOUETTE_OFFSET = 0.25  # a silhouette centred further than this share of its radius from the axis is not used
-_PIXEL_RAYS = 2000  # rays per camera whose nearest neighbours measure its pixel angle
-
-
-def pixel_angles(p: np.ndarray, o: np.ndarray) -> np.ndarray:
-    """(N,) the angle between neighbouring pixels' rays [rad] of the camera that saw each of (N, 3) points from
-    (N, 3) origins ``o``, read off the rays themselves: an image's rays sit on a grid whatever the surface's
-    slant, so the median angle from a ray to its nearest neighbour among its camera's rays is one pixel
-    (through holes in the depth too: most rays keep an adjacent one). Measured on one patch per camera, the
-    ``_PIXEL_RAYS`` rays nearest its mean ray (every ray in the patch keeps its neighbours, unlike a random
-    subset's). 0 for a camera with fewer than 3 rays."""
-    views, which = camera_views(o)
-    out = np.zeros(p.shape[0])
-    for k in range(views.shape[0]):
-        idx = np.flatnonzero(which == k)
-        if idx.size < 3:
-            continue
-        v = p[idx] - o[idx]
-        u = v / np.maximum(np.linalg.norm(v, axis=1), 1e-12)[:, None]
-        if u.shape[0] > _PIXEL_RAYS:
-            mean = u.mean(axis=0)
-            u = u[np.argpartition(-(u @ mean), _PIXEL_RAYS - 1)[:_PIXEL_RAYS]]
-        dist, _ = cKDTree(u).query(u, k=2)
-        out[idx] = float(np.median(dist[:, 1]))
-    return out
-
-
-def outline_doubt(p: np.ndarray, o: np.ndarray, b: np.ndarray | None, config: PlannerConfig) -> float:
+def outline_doubt(
+    p: np.ndarray, o: np.ndarray, b: np.ndarray | None, config: PlannerConfig, ray_step: float = 1.0
+) -> float:
     """How far a radius read off the outline of (N, 3) points seen from ``o`` may be from the true one [m]: the
     outline's edge error (``outline_edge_error`` pixels, ``stereo_outline_edge_error`` when most points are a
-    stereo matcher's, baselines ``b`` > 0) times one pixel's width at the points' range, their median."""
+    stereo matcher's, baselines ``b`` > 0) times one pixel's width at the points' range, their median (the
+    points every ``ray_step``-th pixel of their images: see :func:`~services.planner.silhouette.pixel_angles`)."""
     stereo = b is not None and bool((b > 0).mean() >= _STEREO_SHARE)
     edge = config.stereo_outline_edge_error if stereo else config.outline_edge_error
-    width = pixel_angles(p, o) * np.linalg.norm(p - o, axis=1)
+    width = pixel_angles(p, o, ray_step) * np.linalg.norm(p - o, axis=1)
     return edge * float(np.median(width))
 
 
@@ -484,7 +461,7 @@ _ELONGATION = 4.0  # a strip promoted to a pipe is at least this many of its sil
 
 def _pipe_by_outline(
     p: np.ndarray, o: np.ndarray, noise: NoiseModel, config: PlannerConfig, axis: np.ndarray | None,
-    b: np.ndarray | None = None,
+    b: np.ndarray | None = None, ray_step: float = 1.0,
 ) -> tuple[Cylinder | None, str]:  # fmt: skip
     """A strip of (M, 3) points seen from ``o`` (M, 3) that the depth calls a plane, judged by what depth noise
     does not enter (:mod:`.strip`): when its ranges curve away from the cameras across the lines of sight, or
@@ -492,8 +469,8 @@ def _pipe_by_outline(
     expected radius and it is elongated, it is the pipe: the cylinder of the silhouette's radius fitted along
     the rays; ``axis``: the depth fit's axis direction (None: the strip's own); ``b`` (M,): stereo baselines,
     whose matcher cannot show a relief under ``stereo_resolvable_relief``. Returns (that cylinder or None, what
-    was found)."""
-    ev = strip_evidence(p, o, axis, baselines=b, resolvable=config.stereo_resolvable_relief)
+    was found); ``ray_step``: the points are every ray_step-th pixel of their images."""
+    ev = strip_evidence(p, o, axis, baselines=b, resolvable=config.stereo_resolvable_relief, ray_step=ray_step)
     if ev is None:
         return None, ""
     r0, r1 = config.expect_radius
@@ -517,9 +494,19 @@ def _pipe_by_outline(
     return new, text
 
 
+def relief_hidden(
+    p: np.ndarray, o: np.ndarray, b: np.ndarray | None, r: float, config: PlannerConfig, ray_step: float = 1.0
+) -> bool:
+    """Most of (M, 3) points seen from ``o`` are a stereo matcher's (baselines ``b``) and a cylinder of radius ``r``
+    would span less disparity than the matcher shows (``stereo_resolvable_relief``); the points are every
+    ``ray_step``-th pixel of their images."""
+    relief = disparity_relief(p, o, b, r, ray_step)
+    return relief is not None and relief < config.stereo_resolvable_relief
+
+
 def fit_detailed(
     points: np.ndarray, config: PlannerConfig, method: Method = "fit", origins: np.ndarray | None = None,
-    baselines: np.ndarray | float | None = None,
+    baselines: np.ndarray | float | None = None, ray_step: float = 1.0,
 ) -> tuple[PipeModel, FitDetail | None]:  # fmt: skip
     """:func:`fit_pipe` plus the intermediate arrays (None when the cloud is empty or degenerate)."""
     if method not in ("fit", "pca"):
@@ -590,11 +577,18 @@ def fit_detailed(
             config.box_plane_share, rays,
         )  # fmt: skip
         note = radius_note if kind == ShapeKind.CYLINDER else note
-        if kind in (ShapeKind.PLANE, ShapeKind.UNKNOWN) and o_pool is not None:
-            sub = slice(0, config.refine_points)
+        sub = slice(0, config.refine_points)
+        b_sub = None if b_pool is None else b_pool[sub]
+        # a matcher's depth that cannot show a pipe's relief cannot show its arc either: the outline decides
+        flattened = (
+            config.outline_when_flattened and kind == ShapeKind.CYLINDER and o_pool is not None
+            and shape_cyl is not None and relief_hidden(
+                pool[sub], o_pool[sub], b_sub, min(shape_cyl.r, config.expect_radius[1]), config, ray_step
+            )
+        )  # fmt: skip
+        if (kind in (ShapeKind.PLANE, ShapeKind.UNKNOWN) or flattened) and o_pool is not None:
             axis = None if shape_cyl is None else shape_cyl.d
-            b_sub = None if b_pool is None else b_pool[sub]
-            outline, why = _pipe_by_outline(pool[sub], o_pool[sub], shape_noise, config, axis, b_sub)
+            outline, why = _pipe_by_outline(pool[sub], o_pool[sub], shape_noise, config, axis, b_sub, ray_step)
             if outline is not None:
                 cyl, kind, rayed, outlined = outline, ShapeKind.CYLINDER, True, True
                 note = f"a pipe by its outline, where depth alone cannot say so: {why}; the depth's verdict: {note}"
@@ -610,7 +604,7 @@ def fit_detailed(
     doubt = 0.0
     if rayed and o_all is not None and o_pool is not None and kind == ShapeKind.CYLINDER:
         if outlined or radius_note:
-            doubt = outline_doubt(p, o_all, b_all, config)
+            doubt = outline_doubt(p, o_all, b_all, config, ray_step)
         else:
             sub = slice(0, config.refine_points)
             doubt = depth_radius_doubt(cyl, pool[sub], o_pool[sub], noise, sil_radius)
@@ -620,7 +614,7 @@ def fit_detailed(
 
 def fit_pipe(
     points: np.ndarray, config: PlannerConfig, method: Method = "fit", origins: np.ndarray | None = None,
-    baselines: np.ndarray | float | None = None,
+    baselines: np.ndarray | float | None = None, ray_step: float = 1.0,
 ) -> PipeModel:  # fmt: skip
     """Fit the pipe to (N, 3) points [m, any frame]; raises only for a malformed array, not for bad geometry.
 
@@ -629,7 +623,9 @@ def fit_pipe(
     ``origins``: where each point's ray started (the camera position, one (3,) or (N, 3)); the fit is then
     made along the rays with range-dependent noise (see :mod:`services.planner.noise`). ``baselines``: the
     stereo baseline of the camera that saw each point [m] (one for all or (N,); 0: not a stereo matcher's), used
-    with ``origins`` to weigh the depth relief against the outline (:func:`_outline_first`).
+    with ``origins`` to weigh the depth relief against the outline (:func:`_outline_first`). ``ray_step``: the
+    points are every ray_step-th pixel of their images along each axis (a thinned cloud: perception judges its
+    clusters on a grid of every few pixels), so that one pixel read off the rays is that many times smaller.
     Raises :class:`~services.planner.errors.PointArrayError` for an array that is not (N, 3) numbers.
     """
-    return fit_detailed(points, config, method, origins, baselines)[0]
+    return fit_detailed(points, config, method, origins, baselines, ray_step)[0]

@@ -21,6 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 _MIN_POINTS = 30  # per camera
 _OUTSIDE = 3.0  # a camera counts when its distance from the axis is at least this many radii
@@ -91,3 +92,30 @@ def silhouette(c: np.ndarray, d: np.ndarray, r: float, p: np.ndarray, o: np.ndar
     if count == 0:
         return None
     return Silhouette(float(np.sqrt(3.0 * spread / count)), abs(shift) / count)
+
+
+_PIXEL_RAYS = 2000  # rays per camera whose nearest neighbours measure its pixel angle
+
+
+def pixel_angles(p: np.ndarray, o: np.ndarray, ray_step: float = 1.0) -> np.ndarray:
+    """(N,) the angle between neighbouring pixels' rays [rad] of the camera that saw each of (N, 3) points from
+    (N, 3) origins ``o``, read off the rays themselves: an image's rays sit on a grid whatever the surface's
+    slant, so the median angle from a ray to its nearest neighbour among its camera's rays is one pixel
+    (through holes in the depth too: most rays keep an adjacent one). Measured on one patch per camera, the
+    ``_PIXEL_RAYS`` rays nearest its mean ray (every ray in the patch keeps its neighbours, unlike a random
+    subset's). 0 for a camera with fewer than 3 rays. ``ray_step``: the points are every ray_step-th pixel of
+    their images (a thinned cloud), so the angle between neighbouring rays is divided by it."""
+    views, which = camera_views(o)
+    out = np.zeros(p.shape[0])
+    for k in range(views.shape[0]):
+        idx = np.flatnonzero(which == k)
+        if idx.size < 3:
+            continue
+        v = p[idx] - o[idx]
+        u = v / np.maximum(np.linalg.norm(v, axis=1), 1e-12)[:, None]
+        if u.shape[0] > _PIXEL_RAYS:
+            mean = u.mean(axis=0)
+            u = u[np.argpartition(-(u @ mean), _PIXEL_RAYS - 1)[:_PIXEL_RAYS]]
+        dist, _ = cKDTree(u).query(u, k=2)
+        out[idx] = float(np.median(dist[:, 1])) / ray_step
+    return out

@@ -33,7 +33,7 @@ from typing import Literal
 
 import numpy as np
 
-from services.planner.silhouette import camera_views, lateral_coordinates, silhouette
+from services.planner.silhouette import camera_views, lateral_coordinates, pixel_angles, silhouette
 
 Profile = Literal["curved", "flat", "unresolved"]
 _QUADRATIC = 45.0 * np.pi / 192.0  # c x r of -sqrt(r^2 - s^2) fitted with a + c s^2 over uniform s in [-r, r]
@@ -144,13 +144,14 @@ def _quadratics(cell: np.ndarray, s: np.ndarray, e: np.ndarray, min_span: float)
 
 def strip_evidence(
     p: np.ndarray, o: np.ndarray, d: np.ndarray | None = None, cell_radii: float = 4.0,
-    baselines: np.ndarray | None = None, resolvable: float = 0.0,
+    baselines: np.ndarray | None = None, resolvable: float = 0.0, ray_step: float = 1.0,
 ) -> StripEvidence | None:  # fmt: skip
     """The curvature evidence of (M, 3) points seen from ray origins ``o`` (M, 3) about the main axis ``d``
     (None: the points' own); None when they show no silhouette (a camera in a bore, too few points) or fill
     fewer than four cells. ``baselines`` (M,): the stereo baseline of each point's camera [m] (0: not a
     matcher's); when most points are a matcher's, the relief a cylinder of the silhouette's radius would span
-    in disparity is measured (the focal length read off the rays) and weighed against ``resolvable`` px."""
+    in disparity is measured (the focal length read off the rays, which are every ``ray_step``-th pixel of their
+    images) and weighed against ``resolvable`` px."""
     centre, main = _main_axis(p, o)
     d = main if d is None else d / np.linalg.norm(d)
     q = p - centre
@@ -184,19 +185,20 @@ def strip_evidence(
     return StripEvidence(
         radius=r, length=float(hi - lo), curvature=float(c.mean()), error=float(c.std(ddof=1) / np.sqrt(c.size)),
         expected=_QUADRATIC / r, cells=int(c.size), direction=d, centre=centre,
-        relief_px=_disparity_relief(p, o, baselines, r), resolvable=resolvable,
+        relief_px=disparity_relief(p, o, baselines, r, ray_step), resolvable=resolvable,
     )  # fmt: skip
 
 
 _STEREO_SHARE = 0.5  # a strip is a matcher's when at least this share of its points are
 
 
-def _disparity_relief(p: np.ndarray, o: np.ndarray, baselines: np.ndarray | None, r: float) -> float | None:
+def disparity_relief(
+    p: np.ndarray, o: np.ndarray, baselines: np.ndarray | None, r: float, ray_step: float = 1.0
+) -> float | None:
     """The disparity [px] between a cylinder of radius ``r``'s near side and its silhouette, seen from the
     stereo cameras of (M, 3) points ``p`` (origins ``o``, baselines (M,)): B r / (z^2 a), a the pixel angle
-    (1 / fx) read off the rays, at the points' median range. None when most points are not a matcher's."""
-    from services.planner.fit import pixel_angles  # fit imports this module
-
+    (1 / fx) read off the rays (every ``ray_step``-th pixel of their images), at the points' median range. None
+    when most points are not a matcher's."""
     if baselines is None:
         return None
     stereo = baselines > 0
@@ -204,7 +206,7 @@ def _disparity_relief(p: np.ndarray, o: np.ndarray, baselines: np.ndarray | None
         return None
     ps, os_ = p[stereo], o[stereo]
     z = float(np.median(np.linalg.norm(ps - os_, axis=1)))
-    angle = float(np.median(pixel_angles(ps, os_)))
+    angle = float(np.median(pixel_angles(ps, os_, ray_step)))
     if z <= 0 or angle <= 0:
         return None
     return float(np.median(baselines[stereo])) * r / (z * z * angle)
