@@ -112,6 +112,22 @@ def test_the_pixel_angle_is_read_off_the_rays_of_a_rendered_frame():
     assert np.median(a[: p.shape[0]]) == pytest.approx(one) and np.median(a[p.shape[0] :]) == pytest.approx(one)
 
 
+def test_a_thinned_cloud_s_pixel_angle_is_its_rays_spacing_over_the_thinning_step():
+    """Perception judges clusters on every s-th row and column of the image: their rays are s pixels apart, and
+    ``ray_step`` gives the pixel back (the stereo relief in disparity, the outline doubt depend on it)."""
+    from services.planner.silhouette import pixel_angles
+
+    fx = 460.0
+    u, v = np.meshgrid(np.arange(-120.0, 120.0), np.arange(-40.0, 40.0))
+    rays = np.column_stack([u.ravel() / fx, v.ravel() / fx, np.ones(u.size)])
+    p, o = 2.0 * rays, np.zeros((u.size, 3))
+    grid = ((u.ravel() % 3 == 0) & (v.ravel() % 3 == 0))
+    full = float(np.median(pixel_angles(p, o)))
+    assert full == pytest.approx(1.0 / fx, rel=0.01)
+    assert float(np.median(pixel_angles(p[grid], o[grid]))) == pytest.approx(3.0 / fx, rel=0.01)
+    assert float(np.median(pixel_angles(p[grid], o[grid], ray_step=3.0))) == pytest.approx(full, rel=0.01)
+
+
 def _pinhole_angles(p: np.ndarray, T_world_camera: np.ndarray, intr) -> np.ndarray:
     """(N,) the smaller of the angles between the pixel ray through each world point and its horizontal and
     vertical neighbours' rays, for a pinhole camera of intrinsics ``intr`` at ``T_world_camera``."""
