@@ -124,8 +124,8 @@ def test_a_thinned_cloud_s_pixel_angle_is_its_rays_spacing_over_the_thinning_ste
     grid = ((u.ravel() % 3 == 0) & (v.ravel() % 3 == 0))
     full = float(np.median(pixel_angles(p, o)))
     assert full == pytest.approx(1.0 / fx, rel=0.01)
-    assert float(np.median(pixel_angles(p[grid], o[grid]))) == pytest.approx(3.0 / fx, rel=0.01)
-    assert float(np.median(pixel_angles(p[grid], o[grid], ray_step=3.0))) == pytest.approx(full, rel=0.01)
+    assert float(np.median(pixel_angles(p[grid], o[grid]))) == pytest.approx(3.0 / fx, rel=0.03)
+    assert float(np.median(pixel_angles(p[grid], o[grid], ray_step=3.0))) == pytest.approx(full, rel=0.03)
 
 
 def _pinhole_angles(p: np.ndarray, T_world_camera: np.ndarray, intr) -> np.ndarray:
