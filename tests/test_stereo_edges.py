@@ -215,3 +215,19 @@ def test_a_pipe_little_longer_than_two_grasps_separation_uses_its_whole_extent()
     assert run.outcome == "grasped", run.reason
     axial = run.steps.candidates[-1].arrays().axial
     assert axial.max() - axial.min() >= run.steps.candidates[-1].pipe.length - 2 * PlannerConfig().end_margin - 0.002
+
+
+def test_perception_weighs_a_stereo_cluster_s_radius_by_its_outline_as_the_planner_does():
+    """The clean tank's stereo frame 1 m from the pipe (seed 9): the ray fit of the pipe's cluster is 58.8 mm for the
+    true 37.5 (the matcher's flattened relief), outside the 22-50 mm prior, and perception refused it and took a
+    strip of the bar (no plan). Beyond the range where a matcher's relief says more than its outline (0.48 m on
+    the 12 cm rig), perception now checks the centred silhouette's radius against the prior, as the planner takes
+    it; the pipe is found and planned within its doubt."""
+    sc, pc = perceive_clean_stereo_frame(1.0, seed=9)
+    assert pc.found, pc.reason[:300]
+    note = next(s.note for s in pc.stages if s.name == "shape")
+    m = re.match(r"pipe #\d+ \(\d+ pts, cylinder r ([\d.]+) mm", note)
+    assert m and float(m.group(1)) > 50.0, note[:200]  # its depth radius alone is outside the prior
+    res = plan(pc.points.xyz(), PlannerConfig(), origins=pc.ray_origins(), baselines=pc.ray_baselines())
+    assert res.candidates, res.pipe.note
+    assert abs(res.pipe.radius - sc.pipe.outer_diameter / 2) <= res.pipe.radius_doubt, 1000 * res.pipe.radius

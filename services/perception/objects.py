@@ -30,7 +30,7 @@ from services.perception.config import PerceptionConfig
 from services.perception.stages import dominant_line, shape_stats
 from services.planner.config import PlannerConfig
 from services.planner.cylinder import Cylinder, basis_perpendicular
-from services.planner.fit import fit_pipe, relief_hidden
+from services.planner.fit import SILHOUETTE_OFFSET, fit_pipe, outline_first, relief_hidden
 from services.planner.silhouette import camera_views, silhouette
 
 
@@ -130,21 +130,29 @@ def _judge(
     if model.shape != ShapeKind.CYLINDER:
         fails.append(f"{model.shape.value}: {model.note}")
     else:
-        if not r0 * (1 - tol) <= model.radius <= r1 * (1 + tol):
-            fails.append(f"radius {1000 * model.radius:.1f} mm outside the prior {1000 * r0:.0f}-{1000 * r1:.0f} mm")
-        elif origins is not None:  # depth noise can bring a thicker post's fit into the prior; its outline cannot
+        sil, outline = None, ""
+        if origins is not None:
             c, d = model.axis_point.to_numpy(), model.axis_direction.to_numpy()
             # of the points near its surface, as the planner measures it: a stereo matcher's fattened edges, and
             # what the cluster holds beside the object (the bar it lies on), are no part of its outline
             near = np.abs(Cylinder(c, d, model.radius).residuals(xyz)) < 2.0 * max(model.inlier_band, _NEAR_FLOOR)
-            sil = None  # narrower can be a partly hidden pipe: only wider
             if near.sum() >= 30:
                 sil = silhouette(c, d, model.radius, xyz[near], origins[near])
-            if sil is not None and sil.radius > r1 * (1 + tol):
-                fails.append(
-                    f"its silhouette shows a radius of {1000 * sil.radius:.1f} mm (the depth fit "
-                    f"{1000 * model.radius:.1f} mm), wider than the prior's {1000 * r1:.0f} mm"
-                )
+                b_near = None if baselines is None else baselines[near]
+                outline = outline_first(xyz[near], origins[near], b_near, pcfg)
+        radius, which = model.radius, "radius"
+        if outline and sil is not None and sil.offset <= SILHOUETTE_OFFSET * sil.radius:
+            # a stereo matcher's depth relief says less about the radius than its outline (as in the planner)
+            radius, which = sil.radius, f"silhouette radius ({outline})"
+        if not r0 * (1 - tol) <= radius <= r1 * (1 + tol):
+            fails.append(f"{which} {1000 * radius:.1f} mm outside the prior {1000 * r0:.0f}-{1000 * r1:.0f} mm")
+        elif sil is not None and sil.radius > r1 * (1 + tol):
+            # depth noise can bring a thicker post's fit into the prior; its outline cannot (narrower can be a
+            # partly hidden pipe: only wider)
+            fails.append(
+                f"its silhouette shows a radius of {1000 * sil.radius:.1f} mm (the depth fit "
+                f"{1000 * model.radius:.1f} mm), wider than the prior's {1000 * r1:.0f} mm"
+            )
         arc = float(np.degrees(model.visible_arc))
         # a stereo matcher's depth that cannot show the relief of a cylinder this wide shows no arc either
         flattened = origins is not None and relief_hidden(xyz, origins, baselines, min(model.radius, r1), pcfg, step)

@@ -337,7 +337,7 @@ def _away_from_cameras(p: np.ndarray, o: np.ndarray, d: np.ndarray) -> np.ndarra
 
 
 _SILHOUETTE_SLACK = 0.002  # [m] added to the silhouette tolerance
-_SILHOUETTE_OFFSET = 0.25  # a silhouette centred further than this share of its radius from the axis is not used
+SILHOUETTE_OFFSET = 0.25  # a silhouette centred further than this share of its radius from the axis is not used
 def outline_doubt(
     p: np.ndarray, o: np.ndarray, b: np.ndarray | None, config: PlannerConfig, ray_step: float = 1.0
 ) -> float:
@@ -389,7 +389,7 @@ _AGREED_STEPS = 3  # Gauss-Newton steps of the refit with a silhouette radius in
 _STEREO_SHARE = 0.5  # the outline decides when at least this share of the points are a stereo matcher's
 
 
-def _outline_first(p: np.ndarray, o: np.ndarray, b: np.ndarray | None, config: PlannerConfig) -> str:
+def outline_first(p: np.ndarray, o: np.ndarray, b: np.ndarray | None, config: PlannerConfig) -> str:
     """Why the outline of (M, 3) points seen from ``o`` (M, 3) says more about the radius than their depth relief
     ('' when it does not): most of them are a stereo matcher's (baselines ``b`` (M,) > 0) beyond the range where
     its relief is the surer. A matcher errs in depth by some share of a pixel of disparity, z^2 / (fx B) each,
@@ -421,17 +421,17 @@ def _silhouette_check(
     with the silhouette's radius (a stereo matcher's depth profile flattened across a pipe, or depth noise
     as large as the radius, makes the ray fit's radius wrong while the silhouette stays). Stereo points
     (baselines ``b`` (M,) > 0) beyond the range where their relief is surer than their outline
-    (:func:`_outline_first`) take the silhouette's radius whenever it is whole, agreeing or not. Returns the
+    (:func:`outline_first`) take the silhouette's radius whenever it is whole, agreeing or not. Returns the
     cylinder, its noise model, a note ('' when the fit was kept) and the silhouette's radius when it was measured
     whole (centred on the axis; else None): a second measure of the radius for :func:`depth_radius_doubt`."""
     near = np.abs(cyl.residuals(p)) < 2.0 * band
     if config.silhouette_tolerance is None or near.sum() < 30:
         return cyl, noise, "", None
     p, o = p[near], o[near]
-    outline = _outline_first(p, o, None if b is None else b[near], config)
+    outline = outline_first(p, o, None if b is None else b[near], config)
     sil = silhouette(cyl.c, cyl.d, cyl.r, p, o)
     agree = sil is not None and abs(cyl.r - sil.radius) <= config.silhouette_tolerance * sil.radius + _SILHOUETTE_SLACK
-    whole = None if sil is None or sil.offset > _SILHOUETTE_OFFSET * sil.radius else sil.radius
+    whole = None if sil is None or sil.offset > SILHOUETTE_OFFSET * sil.radius else sil.radius
     if sil is None or (agree and not outline):
         return cyl, noise, "", whole
     r_sil = sil.radius
@@ -623,7 +623,7 @@ def fit_pipe(
     ``origins``: where each point's ray started (the camera position, one (3,) or (N, 3)); the fit is then
     made along the rays with range-dependent noise (see :mod:`services.planner.noise`). ``baselines``: the
     stereo baseline of the camera that saw each point [m] (one for all or (N,); 0: not a stereo matcher's), used
-    with ``origins`` to weigh the depth relief against the outline (:func:`_outline_first`). ``ray_step``: the
+    with ``origins`` to weigh the depth relief against the outline (:func:`outline_first`). ``ray_step``: the
     points are every ray_step-th pixel of their images along each axis (a thinned cloud: perception judges its
     clusters on a grid of every few pixels), so that one pixel read off the rays is that many times smaller.
     Raises :class:`~services.planner.errors.PointArrayError` for an array that is not (N, 3) numbers.

@@ -12,7 +12,7 @@ along one side by something in front shows a narrower silhouette, off-centre abo
 on the depth fit, used when the two disagree by far more than either's error and the silhouette is centred on
 the fitted axis (see :func:`services.planner.fit.fit_detailed`); for a stereo matcher's points (their baseline
 known) beyond the range where its depth relief is surer than its outline, it is the radius whenever it is
-centred (:func:`services.planner.fit._outline_first`); and, in perception, to refuse an object
+centred (:func:`services.planner.fit.outline_first`); and, in perception, to refuse an object
 wider than any the priors allow (:mod:`services.perception.objects`).
 """
 
