@@ -50,6 +50,19 @@ def test_window_wide_errors_as_large_as_the_relief_leave_it_unresolved():
     assert ev is not None and ev.profile == "unresolved", ev.text()
 
 
+def test_a_strip_is_flat_only_when_the_cylinder_s_curvature_is_ruled_out():
+    """Window-wide errors of 3 cm and 70 % of a pipe's relief: the cells show +15.9 +- 5.6 /m where a cylinder of
+    its silhouette shows 19.5, neither 3 standard errors above 0 nor below the cylinder's. The rule's own words
+    ('flat': the cylinder would have shown beyond 3 standard errors above what the data show) make that
+    unresolved; it was called flat because the data were not curved beyond 3 sigma (the fast camera at 4 m in
+    marine snow, seed 8: +7.1 +- 6.0 /m for 21.8, its pipe refused as a plane)."""
+    p, o = _strip(3000, 0.7, 0.004, correlated=0.03, seed=3)
+    ev = strip_evidence(p, o)
+    assert ev is not None
+    assert ev.curvature < 3 * ev.error and ev.expected - ev.curvature < 3 * ev.error, ev.text()
+    assert ev.profile == "unresolved", ev.text()
+
+
 def test_the_outline_decides_only_where_the_depth_cannot_and_the_priors_agree():
     """Unresolved depth: a strip as wide as the expected pipe is one (the cylinder of its silhouette, fitted
     along the rays); a wider one (a 12 cm strip of table) is not, with its numbers; nor is a strip of the

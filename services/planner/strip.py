@@ -65,7 +65,9 @@ class StripEvidence:
             return "unresolved"
         if self.curvature > _SIGNIFICANT * self.error:
             return "curved"
-        return "flat"
+        if self.expected - self.curvature > _SIGNIFICANT * self.error:
+            return "flat"
+        return "unresolved"  # neither a plane's nor the cylinder's curvature is ruled out
 
     def text(self) -> str:
         relief = ""
