@@ -317,7 +317,8 @@ def _refit(
         refit = fit_pipe(
             xyz[pick], objects.fit_config(cfg), origins=None if origins is None else origins[pick],
             baselines=None if stereo is None or origins is None else stereo[0][pick],
-            ray_step=1.0 if stereo is None else stereo[1],
+            # a random subset of the thinned points: its rays further apart again
+            ray_step=1.0 if stereo is None else stereo[1] * float(np.sqrt(union.size / pick.size)),
         )  # fmt: skip
         if refit.shape != ShapeKind.CYLINDER or refit.inlier_band < 0.5 * _band_at_range(model, refit.noise_range):
             continue

@@ -119,9 +119,11 @@ def _judge(
     k = xyz.shape[0]
     baselines, step = (None, 1.0) if stereo is None else stereo
     pick = rng.choice(k, size=cfg.shape.score_points, replace=False) if k > cfg.shape.score_points else slice(None)
+    fit_step = step * (float(np.sqrt(k / cfg.shape.score_points)) if k > cfg.shape.score_points else 1.0)
     model = fit_pipe(
         xyz[pick], pcfg, origins=None if origins is None else origins[pick],
-        baselines=None if baselines is None or origins is None else baselines[pick], ray_step=step,
+        baselines=None if baselines is None or origins is None else baselines[pick],
+        ray_step=fit_step,  # a random subset of the cluster: its rays further apart again
     )  # fmt: skip
     sc, pr = cfg.shape, cfg.prior
     r0, r1 = pr.radius

@@ -49,7 +49,7 @@ from services.planner.noise import (
     refine_along_rays,
 )
 from services.planner.silhouette import pixel_angles, silhouette
-from services.planner.strip import disparity_relief, strip_evidence
+from services.planner.strip import STEREO_SHARE, disparity_relief, strip_evidence
 
 Method = Literal["fit", "pca"]
 _DEGENERATE = 1e-4  # [m] spread below which a direction of the cloud counts as absent
@@ -338,6 +338,8 @@ def _away_from_cameras(p: np.ndarray, o: np.ndarray, d: np.ndarray) -> np.ndarra
 
 _SILHOUETTE_SLACK = 0.002  # [m] added to the silhouette tolerance
 SILHOUETTE_OFFSET = 0.25  # a silhouette centred further than this share of its radius from the axis is not used
+
+
 def outline_doubt(
     p: np.ndarray, o: np.ndarray, b: np.ndarray | None, config: PlannerConfig, ray_step: float = 1.0
 ) -> float:
@@ -345,7 +347,7 @@ def outline_doubt(
     outline's edge error (``outline_edge_error`` pixels, ``stereo_outline_edge_error`` when most points are a
     stereo matcher's, baselines ``b`` > 0) times one pixel's width at the points' range, their median (the
     points every ``ray_step``-th pixel of their images: see :func:`~services.planner.silhouette.pixel_angles`)."""
-    stereo = b is not None and bool((b > 0).mean() >= _STEREO_SHARE)
+    stereo = b is not None and bool((b > 0).mean() >= STEREO_SHARE)
     edge = config.stereo_outline_edge_error if stereo else config.outline_edge_error
     width = pixel_angles(p, o, ray_step) * np.linalg.norm(p - o, axis=1)
     return edge * float(np.median(width))
@@ -386,7 +388,6 @@ def depth_radius_doubt(
 
 
 _AGREED_STEPS = 3  # Gauss-Newton steps of the refit with a silhouette radius inside the check's tolerance
-_STEREO_SHARE = 0.5  # the outline decides when at least this share of the points are a stereo matcher's
 
 
 def outline_first(p: np.ndarray, o: np.ndarray, b: np.ndarray | None, config: PlannerConfig) -> str:
@@ -399,7 +400,7 @@ def outline_first(p: np.ndarray, o: np.ndarray, b: np.ndarray | None, config: Pl
     if b is None or config.stereo_relief_error is None:
         return ""
     stereo = b > 0
-    if stereo.mean() < _STEREO_SHARE:
+    if stereo.mean() < STEREO_SHARE:
         return ""
     z = float(np.median(np.linalg.norm(p[stereo] - o[stereo], axis=1)))
     base = float(np.median(b[stereo]))

@@ -191,7 +191,7 @@ def strip_evidence(
     )  # fmt: skip
 
 
-_STEREO_SHARE = 0.5  # a strip is a matcher's when at least this share of its points are
+STEREO_SHARE = 0.5  # points are a stereo matcher's when at least this share of them are (the outline then decides)
 
 
 def disparity_relief(
@@ -204,7 +204,7 @@ def disparity_relief(
     if baselines is None:
         return None
     stereo = baselines > 0
-    if stereo.mean() < _STEREO_SHARE:
+    if stereo.mean() < STEREO_SHARE:
         return None
     ps, os_ = p[stereo], o[stereo]
     z = float(np.median(np.linalg.norm(ps - os_, axis=1)))
