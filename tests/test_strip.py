@@ -8,7 +8,7 @@ import pytest
 from stereo_frames import plan_clean_stereo_frame
 
 from services.planner import PlannerConfig
-from services.planner.strip import strip_evidence
+from services.planner.strip import disparity_per_metre, strip_evidence
 
 R = 0.0375
 
@@ -107,7 +107,8 @@ def test_a_stereo_strip_is_flat_only_where_its_matcher_could_show_the_relief(z, 
     (2.2 px), it does."""
     p, o = _pixel_strip(z)
     b = None if baseline is None else np.full(p.shape[0], baseline)
-    ev = strip_evidence(p, o, baselines=b, resolvable=PlannerConfig().stereo_resolvable_relief)
+    per_metre = disparity_per_metre(p, o, b)
+    ev = strip_evidence(p, o, relief_per_metre=per_metre, resolvable=PlannerConfig().stereo_resolvable_relief)
     assert ev is not None and ev.profile == profile, ev.text()
     if baseline is not None:
         assert ev.relief_px is not None

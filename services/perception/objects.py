@@ -32,6 +32,7 @@ from services.planner.config import PlannerConfig
 from services.planner.cylinder import Cylinder, basis_perpendicular
 from services.planner.fit import SILHOUETTE_OFFSET, fit_pipe, outline_first, relief_hidden
 from services.planner.silhouette import camera_views, silhouette
+from services.planner.strip import disparity_per_metre
 
 
 @dataclass(frozen=True)
@@ -156,12 +157,17 @@ def _judge(
                 f"{1000 * model.radius:.1f} mm), wider than the prior's {1000 * r1:.0f} mm"
             )
         arc = float(np.degrees(model.visible_arc))
-        # a stereo matcher's depth that cannot show the relief of a cylinder this wide shows no arc either
-        flattened = origins is not None and relief_hidden(xyz, origins, baselines, min(model.radius, r1), pcfg, step)
-        if arc < sc.min_arc_deg and not flattened:
-            fails.append(f"arc {arc:.0f} deg < {sc.min_arc_deg:.0f} deg")
         most = _most_visible_arc(model, origins)
-        if arc > most and model.inlier_band < model.radius and not flattened:  # only above the noise
+        few, all_round = arc < sc.min_arc_deg, arc > most and model.inlier_band < model.radius  # (above the noise)
+        # a stereo matcher's depth that cannot show the relief of a cylinder this wide shows no arc either
+        # (measured only when an arc would refuse the cluster)
+        if (few or all_round) and origins is not None:
+            per_metre = disparity_per_metre(xyz, origins, baselines, step)
+            if relief_hidden(per_metre, min(model.radius, r1), pcfg):
+                few = all_round = False
+        if few:
+            fails.append(f"arc {arc:.0f} deg < {sc.min_arc_deg:.0f} deg")
+        if all_round:
             hidden = hidden_share(model, xyz, origins)
             if hidden > sc.max_hidden_share:
                 fails.append(

@@ -49,7 +49,7 @@ from services.planner.noise import (
     refine_along_rays,
 )
 from services.planner.silhouette import pixel_angles, silhouette
-from services.planner.strip import STEREO_SHARE, disparity_relief, strip_evidence
+from services.planner.strip import STEREO_SHARE, disparity_per_metre, strip_evidence
 
 Method = Literal["fit", "pca"]
 _DEGENERATE = 1e-4  # [m] spread below which a direction of the cloud counts as absent
@@ -462,16 +462,16 @@ _ELONGATION = 4.0  # a strip promoted to a pipe is at least this many of its sil
 
 def _pipe_by_outline(
     p: np.ndarray, o: np.ndarray, noise: NoiseModel, config: PlannerConfig, axis: np.ndarray | None,
-    b: np.ndarray | None = None, ray_step: float = 1.0,
+    relief_per_metre: float | None = None,
 ) -> tuple[Cylinder | None, str]:  # fmt: skip
     """A strip of (M, 3) points seen from ``o`` (M, 3) that the depth calls a plane, judged by what depth noise
     does not enter (:mod:`.strip`): when its ranges curve away from the cameras across the lines of sight, or
     their noise at the object's scale cannot show whether they do, and its silhouette is as wide as the
     expected radius and it is elongated, it is the pipe: the cylinder of the silhouette's radius fitted along
-    the rays; ``axis``: the depth fit's axis direction (None: the strip's own); ``b`` (M,): stereo baselines,
-    whose matcher cannot show a relief under ``stereo_resolvable_relief``. Returns (that cylinder or None, what
-    was found); ``ray_step``: the points are every ray_step-th pixel of their images."""
-    ev = strip_evidence(p, o, axis, baselines=b, resolvable=config.stereo_resolvable_relief, ray_step=ray_step)
+    the rays; ``axis``: the depth fit's axis direction (None: the strip's own); ``relief_per_metre``: a stereo
+    matcher's disparity per metre of radius (:func:`~services.planner.strip.disparity_per_metre`), whose relief
+    under ``stereo_resolvable_relief`` it cannot show. Returns (that cylinder or None, what was found)."""
+    ev = strip_evidence(p, o, axis, relief_per_metre=relief_per_metre, resolvable=config.stereo_resolvable_relief)
     if ev is None:
         return None, ""
     r0, r1 = config.expect_radius
@@ -495,14 +495,11 @@ def _pipe_by_outline(
     return new, text
 
 
-def relief_hidden(
-    p: np.ndarray, o: np.ndarray, b: np.ndarray | None, r: float, config: PlannerConfig, ray_step: float = 1.0
-) -> bool:
-    """Most of (M, 3) points seen from ``o`` are a stereo matcher's (baselines ``b``) and a cylinder of radius ``r``
-    would span less disparity than the matcher shows (``stereo_resolvable_relief``); the points are every
-    ``ray_step``-th pixel of their images."""
-    relief = disparity_relief(p, o, b, r, ray_step)
-    return relief is not None and relief < config.stereo_resolvable_relief
+def relief_hidden(relief_per_metre: float | None, r: float, config: PlannerConfig) -> bool:
+    """A stereo matcher's points (their disparity per metre of radius given,
+    :func:`~services.planner.strip.disparity_per_metre`) on which a cylinder of radius ``r`` would span less
+    disparity than the matcher shows (``stereo_resolvable_relief``)."""
+    return relief_per_metre is not None and relief_per_metre * r < config.stereo_resolvable_relief
 
 
 def fit_detailed(
@@ -579,17 +576,18 @@ def fit_detailed(
         )  # fmt: skip
         note = radius_note if kind == ShapeKind.CYLINDER else note
         sub = slice(0, config.refine_points)
-        b_sub = None if b_pool is None else b_pool[sub]
+        # measured once for both uses below (None without a stereo matcher's points)
+        per_metre = None
+        if o_pool is not None and b_pool is not None:
+            per_metre = disparity_per_metre(pool[sub], o_pool[sub], b_pool[sub], ray_step)
         # a matcher's depth that cannot show a pipe's relief cannot show its arc either: the outline decides
         flattened = (
-            config.outline_when_flattened and kind == ShapeKind.CYLINDER and o_pool is not None
-            and shape_cyl is not None and relief_hidden(
-                pool[sub], o_pool[sub], b_sub, min(shape_cyl.r, config.expect_radius[1]), config, ray_step
-            )
+            config.outline_when_flattened and kind == ShapeKind.CYLINDER and shape_cyl is not None
+            and relief_hidden(per_metre, min(shape_cyl.r, config.expect_radius[1]), config)
         )  # fmt: skip
         if (kind in (ShapeKind.PLANE, ShapeKind.UNKNOWN) or flattened) and o_pool is not None:
             axis = None if shape_cyl is None else shape_cyl.d
-            outline, why = _pipe_by_outline(pool[sub], o_pool[sub], shape_noise, config, axis, b_sub, ray_step)
+            outline, why = _pipe_by_outline(pool[sub], o_pool[sub], shape_noise, config, axis, per_metre)
             if outline is not None:
                 cyl, kind, rayed, outlined = outline, ShapeKind.CYLINDER, True, True
                 note = f"a pipe by its outline, where depth alone cannot say so: {why}; the depth's verdict: {note}"

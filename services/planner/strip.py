@@ -146,14 +146,13 @@ def _quadratics(cell: np.ndarray, s: np.ndarray, e: np.ndarray, min_span: float)
 
 def strip_evidence(
     p: np.ndarray, o: np.ndarray, d: np.ndarray | None = None, cell_radii: float = 4.0,
-    baselines: np.ndarray | None = None, resolvable: float = 0.0, ray_step: float = 1.0,
+    relief_per_metre: float | None = None, resolvable: float = 0.0,
 ) -> StripEvidence | None:  # fmt: skip
     """The curvature evidence of (M, 3) points seen from ray origins ``o`` (M, 3) about the main axis ``d``
     (None: the points' own); None when they show no silhouette (a camera in a bore, too few points) or fill
-    fewer than four cells. ``baselines`` (M,): the stereo baseline of each point's camera [m] (0: not a
-    matcher's); when most points are a matcher's, the relief a cylinder of the silhouette's radius would span
-    in disparity is measured (the focal length read off the rays, which are every ``ray_step``-th pixel of their
-    images) and weighed against ``resolvable`` px."""
+    fewer than four cells. ``relief_per_metre``: for a stereo matcher's points, the disparity [px] a cylinder's
+    relief spans per metre of its radius (:func:`disparity_per_metre`; None: not a matcher's); the relief of a
+    cylinder of the silhouette's radius is then weighed against ``resolvable`` px."""
     centre, main = _main_axis(p, o)
     d = main if d is None else d / np.linalg.norm(d)
     q = p - centre
@@ -187,20 +186,20 @@ def strip_evidence(
     return StripEvidence(
         radius=r, length=float(hi - lo), curvature=float(c.mean()), error=float(c.std(ddof=1) / np.sqrt(c.size)),
         expected=_QUADRATIC / r, cells=int(c.size), direction=d, centre=centre,
-        relief_px=disparity_relief(p, o, baselines, r, ray_step), resolvable=resolvable,
+        relief_px=None if relief_per_metre is None else relief_per_metre * r, resolvable=resolvable,
     )  # fmt: skip
 
 
 STEREO_SHARE = 0.5  # points are a stereo matcher's when at least this share of them are (the outline then decides)
 
 
-def disparity_relief(
-    p: np.ndarray, o: np.ndarray, baselines: np.ndarray | None, r: float, ray_step: float = 1.0
+def disparity_per_metre(
+    p: np.ndarray, o: np.ndarray, baselines: np.ndarray | None, ray_step: float = 1.0
 ) -> float | None:
-    """The disparity [px] between a cylinder of radius ``r``'s near side and its silhouette, seen from the
-    stereo cameras of (M, 3) points ``p`` (origins ``o``, baselines (M,)): B r / (z^2 a), a the pixel angle
-    (1 / fx) read off the rays (every ``ray_step``-th pixel of their images), at the points' median range. None
-    when most points are not a matcher's."""
+    """The disparity [px] between a cylinder's near side and its silhouette per metre of its radius, seen from
+    the stereo cameras of (M, 3) points ``p`` (origins ``o``, baselines (M,)): B / (z^2 a), a the pixel angle
+    (1 / fx) read off the rays (every ``ray_step``-th pixel of their images), at the points' median range; a
+    cylinder of radius r spans r times this. None when most points are not a matcher's."""
     if baselines is None:
         return None
     stereo = baselines > 0
@@ -211,4 +210,4 @@ def disparity_relief(
     angle = float(np.median(pixel_angles(ps, os_, ray_step)))
     if z <= 0 or angle <= 0:
         return None
-    return float(np.median(baselines[stereo])) * r / (z * z * angle)
+    return float(np.median(baselines[stereo])) / (z * z * angle)
