@@ -11,6 +11,8 @@ Policy (stated in the recorder's status and in the file's ``twingrasp.recorder``
 - Shed frames are counted per key, and each leaves a marker in the queue (its key, receive time and the stamp
   and seq read from the head of its JSON), which the writer records on a ``twingrasp.shed`` channel: a reader
   knows which frame is missing and why.
+- A message on a camera key that is no bigger than a marker is kept like a non-camera message: shedding it
+  would save nothing, and it is typically a malformed message, the evidence of a fault.
 - Should non-camera messages ever fill the whole budget, they are shed and counted the same way: memory is
   bounded whatever arrives.
 """
@@ -100,7 +102,9 @@ class SampleQueue:
     def put(self, sample: RawSample) -> bool:
         """Queue ``sample`` or shed it (False); never blocks the caller (Zenoh's thread)."""
         size = len(sample.payload)
-        camera = self._is_camera(sample.key)
+        # a payload no bigger than the marker that would stand for it is kept like a state: shedding it would
+        # save nothing and lose what it was (on a camera key, typically a malformed message: a fault's evidence)
+        camera = size > MARKER_BYTES and self._is_camera(sample.key)
         with self._cond:
             if self._closed:
                 return False

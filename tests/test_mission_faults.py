@@ -232,7 +232,8 @@ def test_vehicle_vanishes_plan_withdrawn_then_replanned(mission: Mission):
 
 def test_recording_keeps_every_message_seen_on_the_bus(mission: Mission):
     codes = mission.procs.stop_group([*SERVICES, "alpha", "beta"])
-    assert all(code == 0 for code in codes.values()), codes
+    failed = {name: code for name, code in codes.items() if code != 0}
+    assert not failed, {name: (code, mission.procs.procs[name].tail()) for name, code in failed.items()}
     with mission.cond:
         seen = Counter(mission.seen)
     assert mission.procs.stop("recorder", timeout=120) == 0

@@ -57,6 +57,21 @@ def test_a_writer_behind_by_more_than_max_lag_sheds_camera_frames_but_not_states
     assert q.put(_frame(3, t0 + 800_000_000))  # oldest queued (the state) waited 0.1 s
 
 
+def test_a_camera_key_message_smaller_than_its_marker_is_kept_though_the_writer_is_behind():
+    # Shedding a payload no bigger than the marker that would stand for it saves nothing, and loses what the
+    # message was (a malformed one on a camera key is the evidence of a fault). It is kept like a state.
+    q = SampleQueue(budget=10**9, max_lag=0.5, reserve=0)
+    t0 = 10**18
+    assert q.put(_frame(0, t0))
+    assert not q.put(_frame(1, t0 + 600_000_000))  # behind by 0.6 s: a frame is shed
+    tiny = bus.RawSample(CAM, b"\x00not json{", "application/json", t0 + 700_000_000, None)
+    assert q.put(tiny)
+    assert q.stats.shed == {CAM: 1}
+    full = SampleQueue(budget=2 * MARKER_BYTES, max_lag=60.0, reserve=2 * MARKER_BYTES)  # no camera share
+    assert full.put(bus.RawSample(CAM, b"x" * MARKER_BYTES, "application/json", t0, None))
+    assert not full.put(_frame(2, t0 + 1))
+
+
 def test_non_camera_messages_are_bounded_too():
     q = SampleQueue(budget=5_000, max_lag=60.0)
     t = 10**18
