@@ -53,12 +53,14 @@ class AnsweredSets:
     sets: OrderedDict[tuple[int, int], dict[tuple[str, int], Answer]] = field(default_factory=OrderedDict)
 
     def note(self, candidates_seq: int, candidates_stamp: int, report: ReachReport) -> None:
-        answers = {
-            (arm.arm, r.candidate_id): (r.grasp_joints, r.pregrasp_joints)
-            for arm in report.arms
-            for r in arm.results
-            if r.reachable
-        }
+        answers: dict[tuple[str, int], Answer] = {}
+        for arm in report.arms:
+            a = arm.answers.arrays()
+            for r in np.flatnonzero(a.reachable):
+                answers[(arm.arm, int(a.candidate_id[r]))] = (
+                    tuple(a.grasp_joints[r].tolist()),
+                    tuple(a.pregrasp_joints[r].tolist()),
+                )
         key = (candidates_seq, candidates_stamp)
         self.sets[key] = answers
         self.sets.move_to_end(key)

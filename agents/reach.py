@@ -341,7 +341,7 @@ def arm_reach(
     reach = max_reach(kin) + float(np.linalg.norm(kin.shoulder()[:2] - centre[:2]))
     shoulder = Vector3.of(transform_points(af.T_world_base, centre))
     if not ids:
-        return ArmReach(arm=arm.name, shoulder=shoulder, reach=reach, results=())
+        return ArmReach.of(arm=arm.name, shoulder=shoulder, reach=reach, results=(), joints=len(arm.zero_offsets))
     n = len(ids)
     T_g = af.T_base_world @ query.matrices("grasp")
     T_p = af.T_base_world @ query.matrices("pregrasp")
@@ -434,11 +434,12 @@ def arm_reach(
         }
         memory.remember(arm.name, answers)
     reachable = [i for i, r in enumerate(results) if r.reachable]
-    return ArmReach(
+    return ArmReach.of(
         arm=arm.name,
         shoulder=shoulder,
         reach=reach,
-        results=tuple(results),
+        results=results,
+        joints=len(arm.zero_offsets),
         link_names=tuple(f"{vehicle.name}/{arm.name}/{name}" for name, _, _ in LINKS),
         links=_links_of([ids[i] for i in reachable], [solved[i].segments for i in reachable], arm.link_radius),
     )

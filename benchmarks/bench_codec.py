@@ -19,8 +19,9 @@ zenoh, ...), so the cyclic collector has a service's heap to walk. Rows:
   start-up heap, the collector paused while a large message decodes);
 - ``v2 decode, collector on`` and ``v2 decode, heap frozen``: the packed message, with neither workaround and
   with the frozen heap (it should not matter any more);
-- ``ReachReport ... answers``: a vehicle's answer for the same candidates (one model per candidate still), with
-  and without the frozen heap: what the freeze would still buy.
+- ``ReachReport ... answers``: a vehicle's answer for the same candidates, with and without the frozen heap.
+  Version 2 packs each arm's answers as one record per candidate (``schemas/reach.py``); version 1 held one
+  model per answer (run this file from a checkout before that change for its rows).
 
 Each timing gives two rows, the wall time and the thread's CPU time (a shared machine adds waits for a core to
 the first). Prints a median / p95 table and the JSON sizes; writes nothing.

@@ -8,6 +8,7 @@ point of an organised cloud is NaN.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from enum import StrEnum
 from typing import Annotated, Any, ClassVar, Literal
 
@@ -18,6 +19,7 @@ from schemas.arrays import PackedPoints
 from schemas.candidates import POSE_FIELDS, CandidateArrays, PackedCandidates
 from schemas.geometry import Capsule, Pose, Vector3, matrices_of
 from schemas.ints import I64, U63
+from schemas.reach import CandidateReach, PackedReach
 
 SCHEMA_VERSION = 1
 WireFormat = Literal["json", "packed"]
@@ -388,20 +390,6 @@ class ReachQuery(Message):
         return matrices_of(np.column_stack([rec[f"{part}_{f}"] for f in POSE_FIELDS]))
 
 
-class CandidateReach(BaseModel):
-    """Whether one arm reaches one candidate (its body there is in ``ArmReach.links``)."""
-
-    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
-
-    candidate_id: U63 = Field(ge=0, description="candidate id (PackedCandidates id)")
-    reachable: bool = Field(description="grasp and pre-grasp both solved within joint limits")
-    grasp_joints: tuple[float, ...] = Field(default=(), description="joint solution at the grasp [rad]")
-    pregrasp_joints: tuple[float, ...] = Field(default=(), description="joint solution at the pre-grasp [rad]")
-    manipulability: float = Field(default=0.0, ge=0, description="Yoshikawa measure at the grasp solution")
-    position_error: float = Field(default=0.0, ge=0, description="IK residual at the grasp [m]")
-    reason: str = Field(default="", description="when not reachable: why, with numbers")
-
-
 LINK_DTYPE = np.dtype(
     [("candidate_id", "<u4"), ("phase", "u1"), ("link", "u1")]
     + [(f, "<f8") for f in ("ax", "ay", "az", "bx", "by", "bz", "radius")]
@@ -427,7 +415,16 @@ class ArmReach(BaseModel):
     arm: str = Field(description="arm name, unique within the vehicle")
     shoulder: Vector3 = Field(description="shoulder joint centre, world [m]")
     reach: float = Field(ge=0, description="largest shoulder-to-tool-point distance [m]")
-    results: tuple[CandidateReach, ...] = Field(description="one per candidate asked about")
+    answers: PackedReach = Field(
+        description="one record per candidate asked about: candidate_id uint32, reachable uint8 (grasp and "
+        "pre-grasp both solved within joint limits), manipulability (Yoshikawa measure at the grasp) and "
+        "position_error (IK residual at the grasp [m]) float64, grasp_q0..q{J-1} and pregrasp_q0..q{J-1} "
+        "(joint solutions [rad], zero where not reachable) float64"
+    )
+    reasons: tuple[str, ...] = Field(
+        default=(), description="why each answer is not reachable, with numbers, in the answers' order ('' where "
+        "reachable); empty when no answer has a reason"
+    )
     link_names: tuple[str, ...] = Field(default=(), description="names of the arm's link capsules, by index")
     links: PackedPoints | None = Field(
         default=None,
@@ -435,6 +432,27 @@ class ArmReach(BaseModel):
         "candidate_id uint32, phase uint8 (0 at the grasp, 1 at the pre-grasp), link uint8 (index into "
         "link_names), ax/ay/az and bx/by/bz (ends of the core segment) [m] and radius [m] float64",
     )
+
+    @classmethod
+    def of(cls, *, results: Sequence[CandidateReach], joints: int | None = None, **fields: Any) -> ArmReach:
+        """An arm's answer from one CandidateReach per candidate (packed here; ``joints`` as ``PackedReach.of``)."""
+        reasons = tuple(r.reason for r in results)
+        return cls(answers=PackedReach.of(results, joints), reasons=reasons if any(reasons) else (), **fields)
+
+    @property
+    def results(self) -> tuple[CandidateReach, ...]:
+        """The answers one by one (for tools and checks; the assignment reads ``answers.arrays()``)."""
+        a = self.answers.arrays()
+        reasons = self.reasons or ("",) * len(a)
+        return tuple(a.at(r, reasons[r]) for r in range(len(a)))
+
+    @model_validator(mode="after")
+    def _check_reasons(self) -> ArmReach:
+        if self.reasons and len(self.reasons) != self.answers.count:
+            raise ValueError(
+                f"arm {self.arm!r} gives {len(self.reasons)} reasons for {self.answers.count} answers"
+            )
+        return self
 
     @model_validator(mode="after")
     def _check_links(self) -> ArmReach:
@@ -473,6 +491,9 @@ class ArmReach(BaseModel):
 class ReachReport(Message):
     """A vehicle's answer on its reach queryable."""
 
+    VERSION: ClassVar[int] = 2  # 1 held each arm's answers as a list of objects
+
+    schema_version: I64 = Field(default=VERSION, description="version of this message's schema")
     vehicle: str = Field(description="vehicle name")
     frame_id: Literal["world"] = Field(default="world", description="frame of every geometric field")
     candidates_seq: U63 = Field(ge=0, description="seq of the GraspCandidates answered")

@@ -11,6 +11,7 @@ import pytest
 from factories import agent_state, camera_cloud, service_status
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from pydantic import ValidationError
 
 from schemas import codec
 from schemas.arrays import PackedPoints
@@ -39,6 +40,7 @@ from schemas.messages import (
     StageReport,
     pack_links,
 )
+from schemas.reach import PackedReach, reach_dtype
 
 finite = st.floats(-1e6, 1e6, allow_nan=False, allow_infinity=False)
 unit = st.floats(0.0, 1.0)
@@ -128,24 +130,31 @@ def grasp_candidates(draw: st.DrawFn) -> GraspCandidates:
 
 @st.composite
 def reach_reports(draw: st.DrawFn) -> ReachReport:
-    results = tuple(
-        CandidateReach(
+    joints = draw(st.integers(0, 6))
+
+    def answer(i: int) -> CandidateReach:
+        reachable = draw(st.booleans())
+        q = st.lists(finite, min_size=joints, max_size=joints).map(tuple) if reachable else st.just(())
+        return CandidateReach(
             candidate_id=i,
-            reachable=draw(st.booleans()),
-            grasp_joints=tuple(draw(st.lists(finite, max_size=6))),
+            reachable=reachable,
+            grasp_joints=draw(q),
+            pregrasp_joints=draw(q),
             manipulability=draw(st.floats(0, 1)),
-            reason=draw(st.text(max_size=20)),
+            position_error=draw(st.floats(0, 0.1)),
+            reason="" if reachable else draw(st.text(max_size=20)),
         )
-        for i in range(draw(st.integers(0, 3)))
-    )
+
+    results = tuple(answer(i) for i in range(draw(st.integers(0, 3))))
     caps = [
         (r.candidate_id, draw(st.sampled_from([GRASP, PREGRASP])), draw(capsules())) for r in results if r.reachable
     ]
-    arm = ArmReach(
+    arm = ArmReach.of(
         arm=draw(names),
         shoulder=draw(vectors()),
         reach=draw(st.floats(0, 2)),
         results=results,
+        joints=joints,
         link_names=tuple(c.name for _, _, c in caps),
         links=pack_links(
             np.array([i for i, _, _ in caps]),
@@ -434,10 +443,69 @@ def test_bad_link_capsules_in_a_reach_report_are_refused(change, problem):
     a = np.column_stack([cols["ax"], one, one])
     links = pack_links(np.array([4]), cols["phase"], cols["link"], a, np.ones((1, 3)), cols["radius"])
     arm = ArmReach.model_construct(
-        arm="bravo", shoulder=Vector3(x=0, y=0, z=0), reach=0.8, results=(), link_names=("a", "b", "c"), links=links
+        arm="bravo",
+        shoulder=Vector3(x=0, y=0, z=0),
+        reach=0.8,
+        answers=PackedReach.of(()),
+        reasons=(),
+        link_names=("a", "b", "c"),
+        links=links,
     )
     report = ReachReport.model_construct(
         vehicle="alpha", candidates_seq=0, T_world_vehicle=Pose.identity(), arms=(arm,), hull=()
     )
     with pytest.raises(codec.ValidationFailed, match=re.escape(problem)):
         codec.decode(report.model_dump_json().encode(), ReachReport)
+
+
+FIXED_REACH = ["candidate_id", "reachable", "manipulability", "position_error"]
+
+
+def _reach_records(**change: object) -> np.ndarray:
+    rec = np.zeros(2, dtype=reach_dtype(6))
+    rec["candidate_id"], rec["reachable"], rec["grasp_q2"] = [4, 5], [1, 0], [0.3, 0.0]
+    for name, value in change.items():
+        rec[name] = value
+    return rec
+
+
+@pytest.mark.parametrize(
+    ("records", "problem"),
+    [
+        (_reach_records(position_error=[np.nan, 0.0]), "not finite"),
+        (_reach_records(manipulability=[-0.1, 0.0]), "negative manipulability"),
+        (_reach_records(reachable=[2, 0]), "reachable must be 0 or 1"),
+        (_reach_records()[[*FIXED_REACH, "grasp_q0"]], "joint fields must be"),
+        (_reach_records()[["candidate_id", "manipulability", "position_error"]], "lack the fields ['reachable']"),
+    ],
+)
+def test_bad_reach_answers_are_refused_naming_the_problem(records, problem):
+    from schemas.messages import ArmReach, ReachReport
+
+    packed = PackedPoints.of_records(np.ascontiguousarray(records) if records.dtype.names else records)
+    answers = PackedReach.model_construct(point_stride=packed.point_stride, fields=packed.fields, data=packed.data)
+    arm = ArmReach.model_construct(arm="bravo", shoulder=Vector3(x=0, y=0, z=0), reach=0.8, answers=answers, reasons=())
+    report = ReachReport.model_construct(
+        vehicle="alpha", candidates_seq=0, T_world_vehicle=Pose.identity(), arms=(arm,), hull=()
+    )
+    with pytest.raises(codec.DecodeError, match=re.escape(problem)):
+        codec.decode(report.model_dump_json().encode(), ReachReport)
+
+
+def test_reach_answers_round_trip_and_refuse_what_they_cannot_carry():
+    from schemas.messages import ArmReach
+
+    ok = CandidateReach(4, True, (0.1,) * 6, (0.2,) * 6, manipulability=0.3, position_error=1e-4)
+    no = CandidateReach(5, False, reason="grasp: beyond joint limits (q3 3.30 > 3.14 rad)")
+    arm = ArmReach.of(arm="bravo", shoulder=Vector3(x=0, y=0, z=0), reach=0.8, results=(ok, no))
+    back = ArmReach.model_validate_json(arm.model_dump_json())
+    assert back.results == (ok, no) and back.answers.joints == 6
+    assert back.answers.arrays().grasp_joints.shape == (2, 6)
+    with pytest.raises(ValueError, match="unreachable answer carries joints"):
+        PackedReach.of((CandidateReach(1, False, (0.0,) * 6, (0.0,) * 6),))
+    with pytest.raises(ValueError, match="needs 6 grasp and pre-grasp joints"):
+        PackedReach.of((ok, CandidateReach(2, True, (0.0,) * 5, (0.0,) * 5)))
+    with pytest.raises(ValidationError, match="gives 1 reasons for 2 answers"):
+        ArmReach(
+            arm="bravo", shoulder=Vector3(x=0, y=0, z=0), reach=0.8, answers=PackedReach.of((ok, no)), reasons=("x",)
+        )

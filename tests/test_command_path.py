@@ -19,6 +19,7 @@ test is the planner, publishing candidates itself, and the attacker). In order:
 
 from __future__ import annotations
 
+import dataclasses
 import signal
 import threading
 import time
@@ -46,6 +47,7 @@ from schemas.messages import (
     ServiceStatus,
     TaskPhase,
 )
+from schemas.reach import PackedReach
 from services import bus, mcapfile
 from services.app.mission_procs import MissionLayout, MissionProcesses
 from services.settings import BusSettings
@@ -286,11 +288,11 @@ def test_rogue_reach_relay_is_not_taken_and_is_recorded(rig: Rig) -> None:
     arms = []
     for arm in real.arms:
         res = tuple(
-            r.model_copy(update={"grasp_joints": _shifted(r.grasp_joints, 0, 0.5)}) if r.reachable else r
+            dataclasses.replace(r, grasp_joints=_shifted(r.grasp_joints, 0, 0.5)) if r.reachable else r
             for r in arm.results
         )
         shifted.extend(r.grasp_joints for r in res if r.reachable)
-        arms.append(arm.model_copy(update={"results": res}))
+        arms.append(arm.model_copy(update={"answers": PackedReach.of(res)}))
     poisoned = real.model_copy(update={"arms": tuple(arms)})
     rogue = bus.Queryable(rig.session, topics.REACH.key(P, vehicle="alpha"), ReachQuery, lambda _q: poisoned)
     n_err = len(rig.errors)

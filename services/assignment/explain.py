@@ -71,7 +71,7 @@ def _no_candidate(p: Problem, i: int) -> str:
     dist = np.linalg.norm(p.grasp_xyz - arm.shoulder[None, :], axis=1)
     if not p.reachable[i].any():
         j = int(dist.argmin())
-        res = p.results[i][j]
+        res = p.answer(i, j)
         note = f" ({res.reason})" if res is not None and res.reason else ""
         return (
             f"{who} reaches no candidate: nearest is {dist[j]:.2f} m from its shoulder, reach {arm.reach:.2f} m{note}"

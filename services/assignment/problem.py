@@ -65,7 +65,8 @@ class Problem:
     score: np.ndarray  # (N,) in [0, 1]
     grasp_xyz: np.ndarray  # (N, 3) world [m]
     pregrasp_xyz: np.ndarray  # (N, 3) world [m]
-    results: list[list[CandidateReach | None]]  # [k][N]
+    answers: list[ArmReach]  # [k] each arm's answers as reported
+    answer_row: np.ndarray  # (k, N) int: the row of candidate n in arm k's answers, -1 where it has none
     reachable: np.ndarray  # (k, N) bool: reported reachable
     residual_ok: np.ndarray  # (k, N) bool: IK residual within max_position_error
     position_error: np.ndarray  # (k, N) [m]
@@ -75,6 +76,14 @@ class Problem:
     unary: np.ndarray  # (k, V, N): arm links at a candidate to vehicle w's hull [m], +inf for its own vehicle
     hull_hull: np.ndarray  # (V, V) [m], +inf on the diagonal
     _rows: dict[tuple[int, int, int], np.ndarray] = field(default_factory=dict, repr=False)
+
+    def answer(self, i: int, c: int) -> CandidateReach | None:
+        """Arm i's answer for the candidate of row c, None when it gave none."""
+        r = int(self.answer_row[i, c])
+        if r < 0:
+            return None
+        arm = self.answers[i]
+        return arm.answers.arrays().at(r, arm.reasons[r] if arm.reasons else "")
 
     @property
     def k(self) -> int:
@@ -213,27 +222,33 @@ def build_problem(candidates: GraspCandidates, reports: Sequence[ReachReport], c
     n = len(cand)
     index = _Index(cand.ids)
     arms: list[ArmInfo] = []
-    results: list[list[CandidateReach | None]] = []
+    answers: list[ArmReach] = []
+    answer_rows: list[np.ndarray] = []
     links: list[ArmLinks] = []
     reachable_rows: list[np.ndarray] = []
+    error_rows: list[np.ndarray] = []
+    manip_rows: list[np.ndarray] = []
     for v, rep in enumerate(reports):
         arm_names = [a.arm for a in rep.arms]
         if len(set(arm_names)) != len(arm_names):
             raise InputError(f"vehicle {rep.vehicle} reports arm names twice: {arm_names}")
         for a in rep.arms:
             arms.append(ArmInfo(rep.vehicle, a.arm, v, np.array(_xyz(a.shoulder)), float(a.reach)))
-            row: list[CandidateReach | None] = [None] * n
-            rows = index.rows(np.fromiter((r.candidate_id for r in a.results), np.int64, len(a.results)))
-            for res, ci in zip(a.results, rows.tolist(), strict=True):
-                if ci >= 0:
-                    row[ci] = res
-            results.append(row)
-            reachable_rows.append(np.fromiter((r is not None and r.reachable for r in row), bool, n))
+            got = a.answers.arrays()
+            cols = index.rows(got.candidate_id)
+            known = cols >= 0
+            row = np.full(n, -1, dtype=np.int64)
+            row[cols[known]] = np.flatnonzero(known)
+            answers.append(a)
+            answer_rows.append(row)
+            reachable_rows.append(_gather(got.reachable, row, False).astype(bool))
+            error_rows.append(_gather(got.position_error, row, np.inf))
+            manip_rows.append(_gather(got.manipulability, row, 0.0))
             links.append(_links(a, reachable_rows[-1], index))
     k = len(arms)
     reachable = np.array(reachable_rows, dtype=bool).reshape(k, n)
-    err = np.array([[r.position_error if r is not None else np.inf for r in row] for row in results]).reshape(k, n)
-    manip = np.array([[r.manipulability if r is not None else 0.0 for r in row] for row in results]).reshape(k, n)
+    err = np.array(error_rows, dtype=float).reshape(k, n)
+    manip = np.array(manip_rows, dtype=float).reshape(k, n)
     hulls = [CapsuleArray.of(r.hull) for r in reports]
     nv = len(reports)
     hull_hull = np.full((nv, nv), np.inf)
@@ -259,7 +274,8 @@ def build_problem(candidates: GraspCandidates, reports: Sequence[ReachReport], c
         score=cand.total,
         grasp_xyz=cand.grasp_xyz,
         pregrasp_xyz=cand.pregrasp_xyz,
-        results=results,
+        answers=answers,
+        answer_row=np.array(answer_rows, dtype=np.int64).reshape(k, n),
         reachable=reachable,
         residual_ok=residual_ok,
         position_error=err,
@@ -291,6 +307,14 @@ class _Index:
             return np.full(ids.shape, -1, dtype=np.int64)
         pos = np.clip(np.searchsorted(self.sorted, ids), 0, self.sorted.size - 1)
         return np.where(self.sorted[pos] == ids, self.order[pos], -1)
+
+
+def _gather(values: np.ndarray, row: np.ndarray, missing: float) -> np.ndarray:
+    """``values[row]`` as float, ``missing`` where row is -1 (no answer)."""
+    out = np.full(row.shape, missing, dtype=float)
+    has = row >= 0
+    out[has] = values[row[has]]
+    return out
 
 
 def _links(arm: ArmReach, reachable: np.ndarray, index: _Index) -> ArmLinks:

@@ -223,7 +223,7 @@ def _arm_assignments(problem: Problem, choice: dict[int, int]) -> tuple[ArmAssig
     table = problem.candidates.arrays()
     for i, c, share in zip(arms, cands, shares, strict=True):
         cand = table.at(c)
-        res = problem.results[i][c]
+        res = problem.answer(i, c)
         assert res is not None
         out.append(
             ArmAssignment(

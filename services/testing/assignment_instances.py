@@ -170,11 +170,12 @@ def make_report(
                 )
             )
         arm_reports.append(
-            ArmReach(
+            ArmReach.of(
                 arm=f"arm{k}" if arms > 1 else "bravo",
                 shoulder=Vector3.of(shoulder),
                 reach=UPPER_ARM + FOREARM + JAW,
-                results=tuple(results),
+                results=results,
+                joints=6,
                 link_names=("upper", "fore", "jaw"),
                 links=pack_links(
                     np.array([x[0] for x in links]),
