@@ -160,7 +160,7 @@ def model_for(encoding: str) -> type[Message]:
     model = MODELS.get(name)
     if model is None:
         raise UnknownSchema(f"unknown schema {name!r}; known: {', '.join(sorted(MODELS))}")
-    if version != model.VERSION:
+    if version != model.VERSION and version not in model.UPGRADES:
         raise VersionMismatch(f"{name} version {version} is not supported (this build speaks {model.VERSION})")
     return model
 
@@ -253,9 +253,15 @@ def validate(obj: Any, model: type[M]) -> M:
         raise ValidationFailed(f"{model.SCHEMA}: expected a JSON object, got {type(obj).__name__}")
     version = obj.get("schema_version", model.VERSION)
     if version != model.VERSION:
-        raise VersionMismatch(
-            f"{model.SCHEMA} schema_version {version!r} is not supported (this build speaks {model.VERSION})"
-        )
+        upgrade = model.UPGRADES.get(version) if isinstance(version, int) else None
+        if upgrade is None:
+            raise VersionMismatch(
+                f"{model.SCHEMA} schema_version {version!r} is not supported (this build speaks {model.VERSION})"
+            )
+        try:
+            obj = upgrade(obj)
+        except (TypeError, ValueError, OverflowError) as exc:
+            raise ValidationFailed(f"{model.SCHEMA} version {version}: {exc}") from None
     try:
         return model.model_validate(obj)
     except pydantic.ValidationError as exc:

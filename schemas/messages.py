@@ -8,7 +8,7 @@ point of an organised cloud is NaN.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Mapping, Sequence
 from enum import StrEnum
 from typing import Annotated, Any, ClassVar, Literal
 
@@ -19,7 +19,7 @@ from schemas.arrays import PackedPoints
 from schemas.candidates import POSE_FIELDS, CandidateArrays, PackedCandidates
 from schemas.geometry import Capsule, Pose, Vector3, matrices_of
 from schemas.ints import I64, U63
-from schemas.reach import CandidateReach, PackedReach
+from schemas.reach import CandidateReach, PackedReach, reach_report_from_v1, solve_request_from_v2
 
 SCHEMA_VERSION = 1
 WireFormat = Literal["json", "packed"]
@@ -35,6 +35,8 @@ class Message(BaseModel):
 
     SCHEMA: ClassVar[str]
     VERSION: ClassVar[int] = SCHEMA_VERSION
+    # older versions this build still reads: version -> the parsed JSON of that version made into this one's
+    UPGRADES: ClassVar[Mapping[int, Callable[[dict[str, Any]], dict[str, Any]]]] = {}
     WIRE: ClassVar[WireFormat] = "json"  # how publishers send it; readers take both (schemas.codec)
 
     schema_version: I64 = Field(default=SCHEMA_VERSION, description="version of this message's schema")
@@ -492,6 +494,7 @@ class ReachReport(Message):
     """A vehicle's answer on its reach queryable."""
 
     VERSION: ClassVar[int] = 2  # 1 held each arm's answers as a list of objects
+    UPGRADES: ClassVar[Mapping[int, Callable[[dict[str, Any]], dict[str, Any]]]] = {1: reach_report_from_v1}
 
     schema_version: I64 = Field(default=VERSION, description="version of this message's schema")
     vehicle: str = Field(description="vehicle name")
@@ -581,7 +584,8 @@ class GraspAssignment(Message):
 class SolveRequest(Message):
     """Request for the assignment's queryable: solve for these candidates and reach reports."""
 
-    VERSION: ClassVar[int] = 2  # 1 held GraspCandidates version 1
+    VERSION: ClassVar[int] = 3  # 1 held GraspCandidates version 1, 2 held ReachReport version 1
+    UPGRADES: ClassVar[Mapping[int, Callable[[dict[str, Any]], dict[str, Any]]]] = {2: solve_request_from_v2}
 
     schema_version: I64 = Field(default=VERSION, description="version of this message's schema")
 

@@ -18,7 +18,8 @@ from __future__ import annotations
 
 import re
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
+from typing import Any
 
 import numpy as np
 from pydantic import PrivateAttr, model_validator
@@ -199,3 +200,42 @@ class PackedReach(PackedPoints):
             rec[f"grasp_q{j}"], rec[f"pregrasp_q{j}"] = grasp[:, j], pre[:, j]
         packed = PackedPoints.of_records(rec)
         return cls(point_stride=packed.point_stride, fields=packed.fields, data=packed.data)
+
+
+# ------------------------------------------------------------------------------------------- older versions
+
+_ANSWER_KEYS = {f.name for f in fields(CandidateReach)}
+
+
+def _arm_from_v1(arm: dict[str, Any]) -> dict[str, Any]:
+    results = arm.get("results")
+    if not isinstance(results, list):
+        raise ValueError(f"arm {arm.get('arm')!r}: 'results' must be a list of answers, got {type(results).__name__}")
+    answers = []
+    for k, r in enumerate(results):
+        unknown = sorted(set(r) - _ANSWER_KEYS) if isinstance(r, dict) else None
+        if unknown is None or unknown:
+            raise ValueError(f"arm {arm.get('arm')!r} answer {k}: not an answer of version 1 ({unknown or r!r})")
+        joints = {key: tuple(r.get(key, ())) for key in ("grasp_joints", "pregrasp_joints")}
+        answers.append(CandidateReach(**{**r, **joints}))
+    reasons = tuple(a.reason for a in answers)
+    out = {key: value for key, value in arm.items() if key != "results"}
+    return {**out, "answers": PackedReach.of(answers), "reasons": reasons if any(reasons) else ()}
+
+
+def reach_report_from_v1(obj: dict[str, Any]) -> dict[str, Any]:
+    """A ReachReport of version 1 (each arm's answers a list of objects) as version 2."""
+    arms = obj.get("arms")
+    if not isinstance(arms, list) or not all(isinstance(a, dict) for a in arms):
+        raise ValueError("ReachReport version 1: 'arms' must be a list of objects")
+    return {**obj, "schema_version": 2, "arms": [_arm_from_v1(a) for a in arms]}
+
+
+def solve_request_from_v2(obj: dict[str, Any]) -> dict[str, Any]:
+    """A SolveRequest of version 2 (its reports ReachReport version 1) as version 3."""
+    reports = obj.get("reports")
+    if isinstance(reports, list):
+        reports = [
+            reach_report_from_v1(r) if isinstance(r, dict) and r.get("schema_version", 1) == 1 else r for r in reports
+        ]
+    return {**obj, "schema_version": 3, "reports": reports}

@@ -509,3 +509,33 @@ def test_reach_answers_round_trip_and_refuse_what_they_cannot_carry():
         ArmReach(
             arm="bravo", shoulder=Vector3(x=0, y=0, z=0), reach=0.8, answers=PackedReach.of((ok, no)), reasons=("x",)
         )
+
+
+def test_a_version_1_reach_report_from_an_old_recording_reads_as_version_2():
+    from pathlib import Path
+
+    from services import mcapfile
+
+    path = Path(__file__).resolve().parents[1] / "recordings" / "short_pipe.mcap"  # kept as it was recorded
+    olds = [m for m in mcapfile.read_messages(path) if m.schema == "ReachReport" and not m.rejected]
+    old = next(m for m in olds if any(r["reachable"] for a in json.loads(m.data)["arms"] for r in a["results"]))
+    assert old.zenoh_encoding.endswith("ReachReport/1")
+    raw = json.loads(old.data)
+    report = codec.decode(old.data, old.zenoh_encoding)
+    assert isinstance(report, ReachReport) and report.schema_version == 2
+    for arm, arm_v1 in zip(report.arms, raw["arms"], strict=True):
+        got = arm.results
+        assert [r.candidate_id for r in got] == [r["candidate_id"] for r in arm_v1["results"]]
+        assert [r.reachable for r in got] == [r["reachable"] for r in arm_v1["results"]]
+        assert [r.reason for r in got] == [r.get("reason", "") for r in arm_v1["results"]]
+        for r, r_v1 in zip(got, arm_v1["results"], strict=True):
+            assert list(r.grasp_joints) == r_v1.get("grasp_joints", [])
+    raw["arms"][0]["results"][0]["manipulability"] = -1.0
+    with pytest.raises(codec.DecodeError, match="negative manipulability"):
+        codec.decode(json.dumps(raw).encode(), old.zenoh_encoding)
+    raw["arms"][0]["results"] = "none"
+    with pytest.raises(codec.ValidationFailed, match=r"ReachReport version 1: .*'results' must be a list"):
+        codec.decode(json.dumps(raw).encode(), old.zenoh_encoding)
+    raw["schema_version"] = 7
+    with pytest.raises(codec.VersionMismatch, match="schema_version 7"):
+        codec.decode(json.dumps(raw).encode(), ReachReport)
