@@ -35,6 +35,7 @@ from schemas.messages import CameraCloud, GraspAssignment, GraspCandidates, Pipe
 from services import bus, mcapfile  # noqa: E402
 from services.app.mission_procs import MissionLayout, MissionProcesses  # noqa: E402
 from services.app.process import Process, free_port, wait_port  # noqa: E402
+from services.perception.service_cli import DEFAULT_MAX_RATE  # noqa: E402
 from services.settings import BusSettings  # noqa: E402
 
 PREFIX = "bench"
@@ -302,7 +303,7 @@ def main() -> None:
     ap.add_argument("--secure", action="store_true", help="frame -> plan on a plain and on a secured bus, one run")
     ap.add_argument(
         "--fuse-rate", type=float, default=None,
-        help="perception's --max-rate [Hz] (default: its own, 10 Hz; a stream faster than that is fused at it)",
+        help=f"perception's --max-rate [Hz] (default: its own, {DEFAULT_MAX_RATE:g} Hz, which caps faster streams)",
     )  # fmt: skip
     a = ap.parse_args()
     n_frames, seconds = (6, 3.0) if a.quick else (a.frames, a.stream_seconds)
@@ -328,9 +329,10 @@ def main() -> None:
         f"median {statistics.median(lat) * 1e3:.0f} ms, p95 {np.percentile(lat, 95) * 1e3:.0f} ms; "
         f"their plans {dict(lat_plans)}"
     )
+    fuse_rate = DEFAULT_MAX_RATE if a.fuse_rate is None else a.fuse_rate
     print(
         f"stream {a.rate:g} Hz x 2 vehicles for {seconds:g} s (perception fusing at most "
-        f"{10.0 if a.fuse_rate is None else a.fuse_rate:g} Hz): {st['frames']} frames, {st['plans']} plans; "
+        f"{fuse_rate:g} Hz): {st['frames']} frames, {st['plans']} plans; "
         f"plan lag median first quarter {st['lag_first_quarter_median'] * 1e3:.0f} ms, "
         f"last quarter {st['lag_last_quarter_median'] * 1e3:.0f} ms"
     )

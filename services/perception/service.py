@@ -19,7 +19,7 @@ from schemas.messages import CameraCloud, PipeCloud
 from services.perception.config import PerceptionConfig
 from services.perception.errors import PerceptionError
 from services.perception.pipeline import SelectionMemo, perceive_clouds
-from services.perception.service_cli import DEFAULT_VEHICLES
+from services.perception.service_cli import DEFAULT_MAX_RATE, DEFAULT_VEHICLES
 from services.runtime import NewestWorker, Service
 from services.settings import BusSettings
 
@@ -46,7 +46,7 @@ class PerceptionNode:
         svc: Service,
         config: PerceptionConfig,
         fresh_s: float,
-        max_rate: float = 10.0,
+        max_rate: float = DEFAULT_MAX_RATE,
         vehicles: tuple[str, ...] = DEFAULT_VEHICLES,
     ) -> None:
         self.svc = svc
@@ -129,7 +129,7 @@ class PerceptionNode:
 
 
 def main(settings: BusSettings, config: PerceptionConfig | None = None, fresh_s: float = 1.0,
-         max_rate: float = 10.0, vehicles: tuple[str, ...] = DEFAULT_VEHICLES,
+         max_rate: float = DEFAULT_MAX_RATE, vehicles: tuple[str, ...] = DEFAULT_VEHICLES,
          ros: BridgeOptions | None = None) -> None:  # fmt: skip
     """``ros``: the ROS 2 cameras perception imports itself (``--ros-camera``): each cloud goes to the node,
     then on the bus for the others (not back to this process's own subscription)."""

@@ -15,13 +15,17 @@ from services.ros2.bridge_cli import add_ros_arguments, ros_options
 from services.settings import add_bus_arguments, settings_from_args
 
 DEFAULT_VEHICLES = ("alpha", "beta")  # the default mission's vehicles (agents/default_vehicles.toml)
+DEFAULT_MAX_RATE = 10.0  # [Hz] fusions a second at most, start to start
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--perception-config", type=Path, help="perception config (TOML or JSON)")
     p.add_argument("--fresh", type=float, default=1.0, help="fuse clouds whose stamps are this close [s]")
     p.add_argument(
-        "--max-rate", type=float, default=10.0, help="fuse at most this often [Hz]; 0: every cloud (default 10)"
+        "--max-rate",
+        type=float,
+        default=DEFAULT_MAX_RATE,
+        help=f"fuse at most this often [Hz]; 0: every cloud (default {DEFAULT_MAX_RATE:g})",
     )
     p.add_argument(
         "--vehicles",
