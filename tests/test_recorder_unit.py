@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import itertools
+import os
+import random
 import threading
 import time
 
@@ -14,7 +16,7 @@ from services import bus, mcapfile
 from services.recorder import REJECTED, McapSink, RecordOptions
 from services.replay import ReplayOptions, remap_topic, replay
 from services.settings import BusSettings
-from services.writebehind import WriteBehindFile
+from services.writebehind import ALIGN, STAGE, WriteBehindFile
 
 
 def _raw(key: str, payload: bytes, encoding: str, t: int) -> bus.RawSample:
@@ -132,18 +134,38 @@ def test_write_behind_file_keeps_order_and_offsets_and_drains(tmp_path):
     assert offsets == list(itertools.accumulate(len(p) for p in parts))
 
 
+@pytest.mark.parametrize("direct", [True, False])
+def test_write_behind_file_writes_every_byte_in_place_direct_or_buffered(tmp_path, monkeypatch, direct):
+    if not direct:
+        monkeypatch.delattr(os, "O_DIRECT", raising=False)  # as on a system without it: page cache only
+    path = tmp_path / "f.bin"
+    f = WriteBehindFile(path, max_pending=3 * STAGE)
+    if direct and f._disk.direct_fd is None:
+        pytest.skip(f"{tmp_path} refuses O_DIRECT: only the buffered path can be tested here")
+    rng = random.Random(7)
+    sizes = [1, ALIGN - 1, 1, ALIGN, ALIGN + 1, 3 * ALIGN + 17, STAGE - 5, 11, STAGE + ALIGN + 3, 2 * STAGE, 100]
+    parts = [rng.randbytes(n) for n in sizes]
+    accepted = b""
+    for k, part in enumerate(parts):
+        f.write(part)
+        accepted += part
+        if k % 3 == 2:  # between batches, a reader sees exactly the bytes accepted
+            assert f.drain(timeout=30)
+            assert os.path.getsize(path) == len(accepted) and path.read_bytes() == accepted
+    f.close()
+    assert path.read_bytes() == accepted
+
+
 def test_write_behind_file_raises_a_disk_error_on_the_next_call(tmp_path):
     class Full:
-        def write(self, _b: bytes) -> int:
+        def write(self, _batch: list[bytes]) -> None:
             raise OSError(28, "No space left on device")
-
-        def flush(self) -> None: ...
 
         def close(self) -> None: ...
 
     f = WriteBehindFile(tmp_path / "f.bin")
-    f._file.close()
-    f._file = Full()  # type: ignore[assignment]
+    f._disk.close()
+    f._disk = Full()  # type: ignore[assignment]
     f.write(b"x" * 10)
     with pytest.raises(OSError, match="No space left"):
         f.drain(timeout=10)
