@@ -15,7 +15,7 @@ from services.ros2.bridge_cli import add_ros_arguments, ros_options
 from services.settings import add_bus_arguments, settings_from_args
 
 DEFAULT_VEHICLES = ("alpha", "beta")  # the default mission's vehicles (agents/default_vehicles.toml)
-DEFAULT_MAX_RATE = 10.0  # [Hz] fusions a second at most, start to start
+DEFAULT_MAX_RATE = 15.0  # [Hz] fusions a second at most, start to start: two 15 Hz cameras (benchmarks/RESULTS.md)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
