@@ -12,9 +12,10 @@ views its bytes as numpy records once and keeps the read-only view.
 from __future__ import annotations
 
 import binascii
+from collections.abc import Callable, Mapping
 from enum import IntEnum
 from functools import lru_cache
-from typing import Annotated
+from typing import Annotated, Generic, TypeVar
 
 import numpy as np
 import pybase64
@@ -30,6 +31,8 @@ from pydantic import (
 )
 
 from schemas.ints import U63
+
+C = TypeVar("C")
 
 
 class NumericType(IntEnum):
@@ -130,6 +133,37 @@ RecordBytes = Annotated[
     WithJsonSchema({"type": "string", "contentEncoding": "base64"}),
 ]
 """Raw little-endian records in Python; standard base64 text in JSON (and in ``model_dump``)."""
+
+
+class ColumnsCache(Generic[C]):
+    """The decoded columns of a packed array, kept beside its model; not part of the model's value (any two
+    compare equal). ``get`` decodes again only when the model's ``data`` is another object."""
+
+    __slots__ = ("arrays", "source")
+
+    def __init__(self) -> None:
+        self.arrays: C | None = None
+        self.source: object = None  # the data decoded
+
+    def get(self, data: object, decode: Callable[[], C]) -> C:
+        if self.arrays is None or self.source is not data:
+            self.arrays, self.source = decode(), data
+        return self.arrays
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, ColumnsCache)
+
+    __hash__ = None  # type: ignore[assignment]
+
+
+def check_field_types(what: str, have: Mapping[str, NumericType], required: Mapping[str, NumericType]) -> None:
+    """ValueError naming the fields of ``required`` that ``have`` lacks, or holds with another type."""
+    missing = [n for n in required if n not in have]
+    if missing:
+        raise ValueError(f"{what} records lack the fields {missing}")
+    wrong = [f"{n} is {have[n].name}, not {t.name}" for n, t in required.items() if have[n] != t]
+    if wrong:
+        raise ValueError(f"{what} record fields of the wrong type: {'; '.join(wrong)}")
 
 
 class PackedPoints(BaseModel):

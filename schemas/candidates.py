@@ -21,7 +21,7 @@ import numpy as np
 import numpy.lib.recfunctions as rfn
 from pydantic import PrivateAttr, model_validator
 
-from schemas.arrays import NumericType, PackedPoints
+from schemas.arrays import ColumnsCache, NumericType, PackedPoints, check_field_types
 from schemas.geometry import Pose, Quaternion, Vector3, xyzw_to_matrix
 
 POSE_FIELDS = ("x", "y", "z", "qx", "qy", "qz", "qw")
@@ -301,21 +301,6 @@ class CandidateArrays:
         )
 
 
-class _ArraysCache:
-    """The decoded columns of one PackedCandidates; not part of its value (any two compare equal)."""
-
-    __slots__ = ("arrays", "source")
-
-    def __init__(self) -> None:
-        self.arrays: CandidateArrays | None = None
-        self.source: object = None  # the data string decoded
-
-    def __eq__(self, other: object) -> bool:
-        return isinstance(other, _ArraysCache)
-
-    __hash__ = None  # type: ignore[assignment]
-
-
 _LAYOUT = {name: NumericType.UINT32 if name == "id" else NumericType.FLOAT64 for name in CANDIDATE_DTYPE.names or ()}
 
 
@@ -330,29 +315,21 @@ class PackedCandidates(PackedPoints):
     assignment uses); every field but id float64, every pose in the candidates' frame.
     """
 
-    _columns: _ArraysCache = PrivateAttr(default_factory=_ArraysCache)
+    _columns: ColumnsCache[CandidateArrays] = PrivateAttr(default_factory=ColumnsCache)
 
     @model_validator(mode="after")
     def _check_candidates(self) -> PackedCandidates:
         have = {f.name: f.type for f in self.fields}
-        missing = [n for n in _LAYOUT if n not in have]
-        if missing:
-            raise ValueError(f"candidate records lack the fields {missing}")
+        check_field_types("candidate", have, _LAYOUT)
         unknown = [n for n in have if n not in _LAYOUT]
         if unknown:
             raise ValueError(f"candidate records have unknown fields {unknown}")
-        wrong = [f"{n} is {have[n].name}, not {t.name}" for n, t in _LAYOUT.items() if have[n] != t]
-        if wrong:
-            raise ValueError(f"candidate record fields of the wrong type: {'; '.join(wrong)}")
-        self._columns.arrays, self._columns.source = CandidateArrays.of_records(self.to_records()), self.data
+        self.arrays()
         return self
 
     def arrays(self) -> CandidateArrays:
         """The candidates as numpy columns (decoded once)."""
-        cache = self._columns
-        if cache.arrays is None or cache.source is not self.data:
-            cache.arrays, cache.source = CandidateArrays.of_records(self.to_records()), self.data
-        return cache.arrays
+        return self._columns.get(self.data, lambda: CandidateArrays.of_records(self.to_records()))
 
     def __len__(self) -> int:
         return self.count

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 from pydantic import PrivateAttr, model_validator
 
-from schemas.arrays import NumericType, PackedPoints
+from schemas.arrays import ColumnsCache, NumericType, PackedPoints, check_field_types
 
 _FIXED = {
     "candidate_id": NumericType.UINT32,
@@ -105,47 +105,26 @@ class ReachArrays:
         )
 
 
-class _ArraysCache:
-    """The decoded columns of one PackedReach; not part of its value (any two compare equal)."""
-
-    __slots__ = ("arrays", "source")
-
-    def __init__(self) -> None:
-        self.arrays: ReachArrays | None = None
-        self.source: object = None
-
-    def __eq__(self, other: object) -> bool:
-        return isinstance(other, _ArraysCache)
-
-    __hash__ = None  # type: ignore[assignment]
-
-
 class PackedReach(PackedPoints):
     """One arm's reach answers, one packed record per candidate asked about (fields in the module docstring)."""
 
-    _columns: _ArraysCache = PrivateAttr(default_factory=_ArraysCache)
+    _columns: ColumnsCache[ReachArrays] = PrivateAttr(default_factory=ColumnsCache)
 
     @model_validator(mode="after")
     def _check_answers(self) -> PackedReach:
         have = {f.name: f.type for f in self.fields}
-        missing = [n for n in _FIXED if n not in have]
-        if missing:
-            raise ValueError(f"reach records lack the fields {missing}")
-        wrong = [f"{n} is {have[n].name}, not {t.name}" for n, t in _FIXED.items() if have[n] != t]
         joint_fields = {n for n in have if n not in _FIXED}
         unknown = sorted(n for n in joint_fields if not _JOINT.fullmatch(n))
         if unknown:
             raise ValueError(f"reach records have unknown fields {unknown}")
-        wrong += [f"{n} is {have[n].name}, not FLOAT64" for n in sorted(joint_fields) if have[n] != NumericType.FLOAT64]
-        if wrong:
-            raise ValueError(f"reach record fields of the wrong type: {'; '.join(wrong)}")
+        check_field_types("reach", have, {**_FIXED, **dict.fromkeys(sorted(joint_fields), NumericType.FLOAT64)})
         joints = self.joints
         if joint_fields != {f"{p}_q{j}" for p in ("grasp", "pregrasp") for j in range(joints)}:
             raise ValueError(
                 f"reach records' joint fields must be grasp_q0..q{joints - 1} and pregrasp_q0..q{joints - 1}, "
                 f"got {sorted(joint_fields)}"
             )
-        a = ReachArrays.of_records(self.to_records(), joints)
+        a = self.arrays()
         if (self.to_records()["reachable"] > 1).any():
             raise ValueError("reach records' reachable must be 0 or 1")
         values = np.column_stack([a.manipulability, a.position_error, a.grasp_joints, a.pregrasp_joints])
@@ -153,7 +132,6 @@ class PackedReach(PackedPoints):
             raise ValueError("reach records hold a value that is not finite")
         if (a.manipulability < 0).any() or (a.position_error < 0).any():
             raise ValueError("reach records hold a negative manipulability or position error")
-        self._columns.arrays, self._columns.source = a, self.data
         return self
 
     @property
@@ -163,10 +141,7 @@ class PackedReach(PackedPoints):
 
     def arrays(self) -> ReachArrays:
         """The answers as numpy columns (decoded once)."""
-        cache = self._columns
-        if cache.arrays is None or cache.source is not self.data:
-            cache.arrays, cache.source = ReachArrays.of_records(self.to_records(), self.joints), self.data
-        return cache.arrays
+        return self._columns.get(self.data, lambda: ReachArrays.of_records(self.to_records(), self.joints))
 
     def __len__(self) -> int:
         return self.count
