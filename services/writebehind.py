@@ -24,10 +24,8 @@ import threading
 from pathlib import Path
 
 ALIGN = 4096  # bytes: the block size direct writes are aligned to (a multiple of every logical block size in use)
+STAGE = 8 * 2**20  # bytes of the aligned staging buffer (a multiple of ALIGN), beside the recorder's budget
 _MODES = {"wb": os.O_WRONLY | os.O_CREAT | os.O_TRUNC, "xb": os.O_WRONLY | os.O_CREAT | os.O_EXCL}
-
-
-STAGE = 8 * 2**20  # bytes of the aligned staging buffer (a multiple of ALIGN)
 
 
 class _Disk:
@@ -113,6 +111,8 @@ def _write_all(fd: int, data: memoryview, offset: int | None) -> None:
     """All of ``data`` at ``offset`` (None: at the descriptor's position, for pipes and devices)."""
     while data:
         n = os.write(fd, data) if offset is None else os.pwrite(fd, data, offset)
+        if n <= 0:
+            raise OSError(errno.EIO, f"a write of {len(data)} bytes wrote nothing")
         data = data[n:]
         if offset is not None:
             offset += n
