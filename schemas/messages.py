@@ -22,6 +22,7 @@ from schemas.ints import I64, U63
 from schemas.reach import CandidateReach, PackedReach, reach_report_from_v1, solve_request_from_v2
 
 SCHEMA_VERSION = 1
+Upgrades = Mapping[int, Callable[[dict[str, Any]], dict[str, Any]]]  # version -> its parsed JSON made current
 WireFormat = Literal["json", "packed"]
 
 Stamp = Annotated[U63, Field(description="time of the data, integer nanoseconds since the Unix epoch")]
@@ -35,8 +36,7 @@ class Message(BaseModel):
 
     SCHEMA: ClassVar[str]
     VERSION: ClassVar[int] = SCHEMA_VERSION
-    # older versions this build still reads: version -> the parsed JSON of that version made into this one's
-    UPGRADES: ClassVar[Mapping[int, Callable[[dict[str, Any]], dict[str, Any]]]] = {}
+    UPGRADES: ClassVar[Upgrades] = {}  # older versions this build still reads
     WIRE: ClassVar[WireFormat] = "json"  # how publishers send it; readers take both (schemas.codec)
 
     schema_version: I64 = Field(default=SCHEMA_VERSION, description="version of this message's schema")
@@ -441,12 +441,14 @@ class ArmReach(BaseModel):
         reasons = tuple(r.reason for r in results)
         return cls(answers=PackedReach.of(results, joints), reasons=reasons if any(reasons) else (), **fields)
 
+    def answer(self, r: int) -> CandidateReach:
+        """The answer of row ``r``, with its reason."""
+        return self.answers.arrays().at(r, self.reasons[r] if self.reasons else "")
+
     @property
     def results(self) -> tuple[CandidateReach, ...]:
         """The answers one by one (for tools and checks; the assignment reads ``answers.arrays()``)."""
-        a = self.answers.arrays()
-        reasons = self.reasons or ("",) * len(a)
-        return tuple(a.at(r, reasons[r]) for r in range(len(a)))
+        return tuple(self.answer(r) for r in range(self.answers.count))
 
     @model_validator(mode="after")
     def _check_reasons(self) -> ArmReach:
@@ -494,7 +496,7 @@ class ReachReport(Message):
     """A vehicle's answer on its reach queryable."""
 
     VERSION: ClassVar[int] = 2  # 1 held each arm's answers as a list of objects
-    UPGRADES: ClassVar[Mapping[int, Callable[[dict[str, Any]], dict[str, Any]]]] = {1: reach_report_from_v1}
+    UPGRADES: ClassVar[Upgrades] = {1: reach_report_from_v1}
 
     schema_version: I64 = Field(default=VERSION, description="version of this message's schema")
     vehicle: str = Field(description="vehicle name")
@@ -585,7 +587,7 @@ class SolveRequest(Message):
     """Request for the assignment's queryable: solve for these candidates and reach reports."""
 
     VERSION: ClassVar[int] = 3  # 1 held GraspCandidates version 1, 2 held ReachReport version 1
-    UPGRADES: ClassVar[Mapping[int, Callable[[dict[str, Any]], dict[str, Any]]]] = {2: solve_request_from_v2}
+    UPGRADES: ClassVar[Upgrades] = {2: solve_request_from_v2}
 
     schema_version: I64 = Field(default=VERSION, description="version of this message's schema")
 

@@ -80,10 +80,7 @@ class Problem:
     def answer(self, i: int, c: int) -> CandidateReach | None:
         """Arm i's answer for the candidate of row c, None when it gave none."""
         r = int(self.answer_row[i, c])
-        if r < 0:
-            return None
-        arm = self.answers[i]
-        return arm.answers.arrays().at(r, arm.reasons[r] if arm.reasons else "")
+        return self.answers[i].answer(r) if r >= 0 else None
 
     @property
     def k(self) -> int:

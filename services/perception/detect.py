@@ -21,7 +21,7 @@ from services.perception.config import PerceptionConfig
 from services.perception.points import in_box
 from services.planner.config import PlannerConfig
 from services.planner.cylinder import Cylinder
-from services.planner.fit import fit_pipe
+from services.planner.fit import fit_pipe, subset_ray_step
 from services.planner.noise import ray_residuals
 
 
@@ -317,8 +317,7 @@ def _refit(
         refit = fit_pipe(
             xyz[pick], objects.fit_config(cfg), origins=None if origins is None else origins[pick],
             baselines=None if stereo is None or origins is None else stereo[0][pick],
-            # a random subset of the thinned points: its rays further apart again
-            ray_step=1.0 if stereo is None else stereo[1] * float(np.sqrt(union.size / pick.size)),
+            ray_step=1.0 if stereo is None else subset_ray_step(stereo[1], union.size, pick.size),
         )  # fmt: skip
         if refit.shape != ShapeKind.CYLINDER or refit.inlier_band < 0.5 * _band_at_range(model, refit.noise_range):
             continue

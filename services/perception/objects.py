@@ -30,7 +30,7 @@ from services.perception.config import PerceptionConfig
 from services.perception.stages import dominant_line, shape_stats
 from services.planner.config import PlannerConfig
 from services.planner.cylinder import Cylinder, basis_perpendicular
-from services.planner.fit import SILHOUETTE_OFFSET, fit_pipe, outline_first, relief_hidden
+from services.planner.fit import fit_pipe, outline_first, relief_hidden, subset_ray_step
 from services.planner.silhouette import camera_views, silhouette
 from services.planner.strip import disparity_per_metre
 
@@ -120,11 +120,10 @@ def _judge(
     k = xyz.shape[0]
     baselines, step = (None, 1.0) if stereo is None else stereo
     pick = rng.choice(k, size=cfg.shape.score_points, replace=False) if k > cfg.shape.score_points else slice(None)
-    fit_step = step * (float(np.sqrt(k / cfg.shape.score_points)) if k > cfg.shape.score_points else 1.0)
     model = fit_pipe(
         xyz[pick], pcfg, origins=None if origins is None else origins[pick],
         baselines=None if baselines is None or origins is None else baselines[pick],
-        ray_step=fit_step,  # a random subset of the cluster: its rays further apart again
+        ray_step=subset_ray_step(step, k, min(k, cfg.shape.score_points)),
     )  # fmt: skip
     sc, pr = cfg.shape, cfg.prior
     r0, r1 = pr.radius
@@ -144,7 +143,7 @@ def _judge(
                 b_near = None if baselines is None else baselines[near]
                 outline = outline_first(xyz[near], origins[near], b_near, pcfg)
         radius, which = model.radius, "radius"
-        if outline and sil is not None and sil.offset <= SILHOUETTE_OFFSET * sil.radius:
+        if outline and sil is not None and sil.whole:
             # a stereo matcher's depth relief says less about the radius than its outline (as in the planner)
             radius, which = sil.radius, f"silhouette radius ({outline})"
         if not r0 * (1 - tol) <= radius <= r1 * (1 + tol):

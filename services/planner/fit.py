@@ -337,7 +337,6 @@ def _away_from_cameras(p: np.ndarray, o: np.ndarray, d: np.ndarray) -> np.ndarra
 
 
 _SILHOUETTE_SLACK = 0.002  # [m] added to the silhouette tolerance
-SILHOUETTE_OFFSET = 0.25  # a silhouette centred further than this share of its radius from the axis is not used
 
 
 def outline_doubt(
@@ -387,6 +386,12 @@ def depth_radius_doubt(
     return max(standard, gap)
 
 
+def subset_ray_step(ray_step: float, n_points: int, n_used: int) -> float:
+    """The ``ray_step`` of ``n_used`` points drawn at random from ``n_points`` that were every ray_step-th pixel
+    of their images: the rays of the subset lie sqrt(n_points / n_used) times further apart again."""
+    return ray_step * (float(np.sqrt(n_points / n_used)) if 0 < n_used < n_points else 1.0)
+
+
 _AGREED_STEPS = 3  # Gauss-Newton steps of the refit with a silhouette radius inside the check's tolerance
 
 
@@ -432,7 +437,7 @@ def _silhouette_check(
     outline = outline_first(p, o, None if b is None else b[near], config)
     sil = silhouette(cyl.c, cyl.d, cyl.r, p, o)
     agree = sil is not None and abs(cyl.r - sil.radius) <= config.silhouette_tolerance * sil.radius + _SILHOUETTE_SLACK
-    whole = None if sil is None or sil.offset > SILHOUETTE_OFFSET * sil.radius else sil.radius
+    whole = sil.radius if sil is not None and sil.whole else None
     if sil is None or (agree and not outline):
         return cyl, noise, "", whole
     r_sil = sil.radius

@@ -27,10 +27,18 @@ _MIN_POINTS = 30  # per camera
 _OUTSIDE = 3.0  # a camera counts when its distance from the axis is at least this many radii
 
 
+CENTRED_OFFSET = 0.25  # a silhouette centred further than this share of its radius from the axis is not whole
+
+
 @dataclass(frozen=True)
 class Silhouette:
     radius: float  # [m] sqrt(3) x the lateral standard deviation, pooled over the cameras
     offset: float  # [m] mean lateral coordinate from the given axis, pooled: ~0 for a whole silhouette
+
+    @property
+    def whole(self) -> bool:
+        """Centred on the axis it was measured about (a partly hidden object's is off-centre): its radius holds."""
+        return self.offset <= CENTRED_OFFSET * self.radius
 
 
 _FEW_VIEWS = 8  # up to this many cameras their rows are found by comparison, not by sorting every row
