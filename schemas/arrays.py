@@ -166,6 +166,20 @@ def check_field_types(what: str, have: Mapping[str, NumericType], required: Mapp
         raise ValueError(f"{what} record fields of the wrong type: {'; '.join(wrong)}")
 
 
+def xyz_view(records: np.ndarray) -> np.ndarray | None:
+    """(N, 3) float32 read view of a structured array's x, y, z when they are consecutive little-endian float32
+    fields (the camera clouds' layout; a subset taken with ``np.take(records, idx)`` keeps it), else None."""
+    fields: dict[str, tuple[np.dtype, int]] = dict(records.dtype.fields or {})  # type: ignore[arg-type]
+    try:
+        (tx, ox), (ty, oy), (tz, oz) = (fields[n][:2] for n in ("x", "y", "z"))
+    except KeyError:
+        return None
+    f4 = np.dtype("<f4")
+    if not (tx == ty == tz == f4 and oy == ox + 4 and oz == ox + 8 and records.ndim == 1):
+        return None
+    return np.ndarray((records.shape[0], 3), f4, records.data, ox, (records.dtype.itemsize, 4))
+
+
 class PackedPoints(BaseModel):
     """Points as little-endian packed records: raw bytes in ``data``, standard base64 in JSON."""
 
@@ -229,19 +243,26 @@ class PackedPoints(BaseModel):
         """(N, 3) float64 positions."""
         return self.column("x", "y", "z")
 
+    def has_finite_xyz(self) -> bool:
+        """Whether any point has finite x, y and z: the first point decides when it has them (the usual case),
+        else every point is looked at. KeyError when a coordinate field is missing."""
+        rec = self.to_records()
+        have = rec.dtype.names or ()
+        missing = [n for n in "xyz" if n not in have]
+        if missing:
+            raise KeyError(f"packed points have no field(s) {missing}; fields are {list(have)}")
+        if rec.shape[0] == 0:
+            return False
+        cols = [rec[n] for n in "xyz"]
+        if all(np.isfinite(c[0]) for c in cols):
+            return True
+        return bool(np.logical_and.reduce([np.isfinite(c) for c in cols]).any())
+
     def xyz32(self) -> np.ndarray:
         """(N, 3) float32 positions as stored: a read-only strided view of the decoded bytes when x, y, z are
         consecutive float32 fields (the camera clouds' layout), else a float32 copy."""
-        rec = self.to_records()
-        fields: dict[str, tuple[np.dtype, int]] = dict(rec.dtype.fields or {})  # type: ignore[arg-type]
-        try:
-            (tx, ox), (ty, oy), (tz, oz) = (fields[n][:2] for n in ("x", "y", "z"))
-        except KeyError:
-            return self.column("x", "y", "z", dtype=np.float32)
-        f4 = np.dtype("<f4")
-        if tx == ty == tz == f4 and oy == ox + 4 and oz == ox + 8:
-            return np.ndarray((rec.shape[0], 3), f4, rec.data, ox, (rec.dtype.itemsize, 4))
-        return self.column("x", "y", "z", dtype=np.float32)
+        view = xyz_view(self.to_records())
+        return view if view is not None else self.column("x", "y", "z", dtype=np.float32)
 
     def rgb(self) -> np.ndarray | None:
         """(N, 3) uint8 colours, or None when the cloud has none."""

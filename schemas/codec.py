@@ -137,10 +137,17 @@ def _header(message: Message, name: str) -> bytes:
 
 def pack(message: Message) -> bytes:
     """The packed bytes of a message with one bulk array (see :mod:`schemas.packed`)."""
+    return b"".join(pack_parts(message))
+
+
+def pack_parts(message: Message) -> tuple[bytes, bytes]:
+    """The packed payload of ``message`` in two parts, its lead (prefix and header) and its array's bytes (the
+    message's own, not copied): ``pack`` joins them; a writer into shared memory copies each once."""
     name = packed.bulk_field(type(message))
     if name is None:
         raise TypeError(f"{message.SCHEMA} has no single packed array to carry raw; send it as JSON")
-    return packed.join(_header(message, name), getattr(message, name).data)
+    data = getattr(message, name).data
+    return packed.lead(_header(message, name), len(data)), data
 
 
 def encode_wire(message: Message) -> bytes:

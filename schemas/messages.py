@@ -220,11 +220,10 @@ class PipeCloud(Message):
     def _found_has_points(self) -> PipeCloud:
         if self.found:
             try:
-                xyz = self.points.xyz()
+                finite = self.points.has_finite_xyz()
             except KeyError as exc:
                 raise ValueError(f"found=true but the points have no x, y, z: {exc}") from exc
-            finite = int(np.isfinite(xyz).all(axis=1).sum()) if xyz.size else 0
-            if finite == 0:
+            if not finite:
                 raise ValueError(f"found=true but none of its {self.points.count} points is finite")
         return self
 

@@ -44,9 +44,15 @@ def bulk_field(model: type[BaseModel]) -> str | None:
 
 def join(header: bytes, array: bytes | memoryview) -> bytes:
     """The payload of a header (JSON, array data empty) and the array's bytes."""
+    return b"".join((lead(header, len(array)), array))
+
+
+def lead(header: bytes, n_array: int) -> bytes:
+    """What comes before an array of ``n_array`` bytes in its payload: the prefix and the padded header (a writer
+    that places the array itself, e.g. into shared memory, writes these bytes first)."""
     pad = -(PREFIX.size + len(header)) % ALIGN
     head = header + b" " * pad
-    return b"".join((PREFIX.pack(MAGIC, len(head), len(array)), head, array))
+    return PREFIX.pack(MAGIC, len(head), n_array) + head
 
 
 def problem(payload: bytes | bytearray | memoryview) -> tuple[str, str] | None:

@@ -133,6 +133,52 @@ class _Worker:
         return not self._thread.is_alive()
 
 
+class SharedMemoryWriter:
+    """Packed payloads written straight into a Zenoh shared-memory pool of the publisher's own.
+
+    A put of bytes costs two copies of a 4.9 MB camera cloud on one host: joining the payload, then Zenoh's copy
+    into its own pool (its transport optimisation, on by default). Writing the payload's two parts into a buffer
+    of this pool makes it one. The pool holds ``POOL_MESSAGES`` of the largest payload seen and grows with it;
+    a buffer is free again once every receiver has dropped it. When none is free, or shared memory cannot be
+    had at all (no /dev/shm, a pool too large), the payload is sent as bytes instead and counted in ``fallbacks``:
+    a put never waits on another process's memory. Receivers on other hosts, or with shared memory off, get the
+    same bytes (Zenoh copies them out).
+    """
+
+    POOL_MESSAGES = 4
+    MIN_BYTES = 64 * 1024  # below this the join is cheaper than a buffer from the pool
+
+    def __init__(self) -> None:
+        self._provider: Any = None
+        self._pool = 0
+        self._broken = ""  # why shared memory is not used any more (the pool could not be made)
+        self.puts = 0
+        self.fallbacks = 0
+
+    def put(self, pub: zenoh.Publisher, lead: bytes, array: bytes | memoryview) -> bool:
+        """Send ``lead`` + ``array`` from a pooled buffer; False when it was not sent (the caller sends bytes)."""
+        n = len(lead) + len(array)
+        if self._broken or n < self.MIN_BYTES or not isinstance(array, bytes):
+            return False
+        try:
+            if n > self._pool // self.POOL_MESSAGES:
+                self._pool = self.POOL_MESSAGES * n
+                self._provider = zenoh.shm.ShmProvider.default_backend(self._pool)
+            buf = self._provider.alloc(n, zenoh.shm.GarbageCollect())
+        except zenoh.ZError as exc:
+            if self._provider is None:
+                self._broken = str(exc)
+                log.warning("no shared memory for packed payloads (%s): sent as bytes", exc)
+            self.fallbacks += 1
+            return False
+        buf[0 : len(lead)] = lead
+        buf[len(lead) : n] = array
+        pub.put(buf)
+        del buf  # the pool reclaims it once the receivers drop theirs
+        self.puts += 1
+        return True
+
+
 class Publisher(Generic[M]):
     """Publishes one model on one key with its typed encoding, and numbers the stream.
 
@@ -143,13 +189,18 @@ class Publisher(Generic[M]):
     """
 
     def __init__(
-        self, session: zenoh.Session, key: str, model: type[M], *, droppable: bool = False, remote_only: bool = False
-    ) -> None:
+        self, session: zenoh.Session, key: str, model: type[M], *, droppable: bool = False, remote_only: bool = False,
+        shared_memory: bool = True,
+    ) -> None:  # fmt: skip
         """``remote_only``: subscribers of this very session do not get the messages (a process that hands a
-        message to its own consumer directly and puts it on the bus for the others)."""
+        message to its own consumer directly and puts it on the bus for the others). ``shared_memory``: packed
+        payloads are written into a pool of shared memory (see SharedMemoryWriter); off where the session's
+        Zenoh config turns shared memory off."""
         self.key = key
         self.model = model
         self.encoding = codec.wire_encoding_of(model)  # packed for the camera clouds, else JSON
+        packed_wire = model.WIRE == "packed"
+        self.shared_memory = SharedMemoryWriter() if shared_memory and packed_wire else None
         # BLOCK by default: a message that cannot be sent now waits instead of being silently dropped
         # (measured through a router, DROP lost up to 23% of 4 MB messages). Only views may opt out.
         cc = zenoh.CongestionControl.DROP if droppable else zenoh.CongestionControl.BLOCK
@@ -177,21 +228,25 @@ class Publisher(Generic[M]):
         with self._lock:
             return self._numbered(message)
 
-    def put(self, message: M, *, encode: Callable[[M], bytes] = codec.encode_wire) -> M:
-        """Number ``message`` and send it (``encode``: a faster encoder giving the same bytes); what was sent."""
+    def put(self, message: M) -> M:
+        """Number ``message`` and send it; what was sent."""
         self._check(message)
         with self._lock:
             numbered = self._numbered(message)
-            self._pub.put(encode(numbered))
-            self.sent += 1
+            self._send(numbered)
         return numbered
 
     def forward(self, message: M) -> None:
         """Send ``message`` with the seq it has: a relay of another stream's message (its source numbered it)."""
         self._check(message)
         with self._lock:
+            self._send(message)
+
+    def _send(self, message: M) -> None:
+        """Put ``message`` in its wire format (the lock is held): a packed one through shared memory when it can."""
+        if self.shared_memory is None or not self.shared_memory.put(self._pub, *codec.pack_parts(message)):
             self._pub.put(codec.encode_wire(message))
-            self.sent += 1
+        self.sent += 1
 
     def put_raw(self, payload: bytes, encoding: str | None = None) -> None:
         """Publish bytes as they are (replay, fault injection)."""

@@ -175,7 +175,10 @@ class Service:
     def publisher(
         self, key: str, model: type[M], *, droppable: bool = False, remote_only: bool = False
     ) -> bus.Publisher[M]:
-        return self.own(bus.Publisher(self.session, key, model, droppable=droppable, remote_only=remote_only))
+        return self.own(bus.Publisher(
+            self.session, key, model, droppable=droppable, remote_only=remote_only,
+            shared_memory=self.settings.shared_memory(),
+        ))  # fmt: skip
 
     def subscribe(
         self,

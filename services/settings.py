@@ -118,6 +118,11 @@ class BusSettings:
             return self.mode
         return "client" if self.connect and not self.listen else "peer"
 
+    def shared_memory(self) -> bool:
+        """Whether this process's Zenoh config leaves shared memory on (Zenoh's default), so that its publishers
+        may write packed payloads into a pool of their own."""
+        return json.loads(self.zenoh_config().get_json("transport/shared_memory/enabled")) is True
+
     def with_prefix(self, prefix: str) -> BusSettings:
         return BusSettings(self.mode, self.connect, self.listen, self.config_file, prefix, dict(self.extra))
 

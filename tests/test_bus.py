@@ -345,3 +345,63 @@ def test_camera_clouds_travel_packed_and_a_malformed_packed_sample_is_named_and_
     for e in (pub, sub, alive):
         e.close()
     token.undeclare()
+
+
+def test_packed_clouds_go_through_shared_memory_and_arrive_whole_everywhere(router, prefix, pair):
+    """A 1.2 MB cloud is written into the publisher's shared-memory pool: a receiver with shared memory gets
+    it as a shared buffer, one with shared memory off gets the same bytes; when receivers hold every buffer of
+    the pool, the publisher sends bytes instead of waiting, and takes buffers again once they are dropped."""
+    a, b = pair
+    no_shm = {"transport/shared_memory/enabled": False}
+    c = bus.open_session(BusSettings(connect=(router,), prefix=prefix, extra=no_shm))
+    key = topics.CAMERA.key(prefix, vehicle="alpha")
+    cond = threading.Condition()
+    got: dict[str, list[tuple[bytes, bool]]] = {"shm": [], "no shm": []}
+    held: list[object] = []  # payloads the shared-memory receiver keeps: their buffers stay taken
+
+    def on(name: str, keep: list[bool]):
+        def f(sample):
+            with cond:
+                got[name].append((sample.payload.to_bytes(), sample.payload.as_shm() is not None))
+                if keep[0]:
+                    held.append(sample.payload)
+                cond.notify_all()
+
+        return f
+
+    hold = [True]
+    subs = [b.declare_subscriber(key, on("shm", hold)), c.declare_subscriber(key, on("no shm", [False]))]
+    tokens = [_ready(b, prefix, "shm"), _ready(c, prefix, "no-shm")]
+    alive = bus.Liveliness(a, prefix)
+    assert alive.wait_for({"shm", "no-shm"}, 10)
+    pub = bus.Publisher(a, key, CameraCloud)
+    assert BusSettings().shared_memory() and pub.shared_memory is not None
+    assert not BusSettings(extra=no_shm).shared_memory()
+    assert bus.Publisher(a, key, CameraCloud, shared_memory=False).shared_memory is None
+    assert bus.Publisher(a, topics.STATE.key(prefix, vehicle="alpha"), AgentState).shared_memory is None  # JSON
+    cloud = camera_cloud(1, 320, 240)
+    sent = [codec.pack(pub.put(cloud)) for _ in range(2 * bus.SharedMemoryWriter.POOL_MESSAGES)]
+    with cond:
+        arrived_all = cond.wait_for(lambda: all(len(v) == len(sent) for v in got.values()), 15)
+        assert arrived_all, {k: len(v) for k, v in got.items()}
+    for name, arrived in got.items():
+        assert [p for p, _ in arrived] == sent, name  # every byte, in order
+    writer = pub.shared_memory
+    assert writer.puts >= 1 and writer.fallbacks >= 1 and writer.puts + writer.fallbacks == len(sent)
+    assert all(s for _, s in got["shm"][: writer.puts])  # (a fallback's bytes may go into Zenoh's own pool)
+    assert not any(s for _, s in got["no shm"])  # shared memory off: Zenoh copied the bytes out
+    hold[0] = False
+    with cond:
+        held.clear()  # the buffers are free again
+    before, deadline = writer.puts, time.monotonic() + 10
+    while writer.puts == before and time.monotonic() < deadline:
+        pub.put(cloud)  # a buffer may be released a moment after the receiver drops it
+        time.sleep(0.05)
+    assert writer.puts > before, "no buffer was taken again after the receiver let go"
+    for s in subs:
+        s.undeclare()
+    for t in tokens:
+        t.undeclare()
+    for e in (pub, alive):
+        e.close()
+    c.close()

@@ -247,3 +247,15 @@ def test_an_old_json_recording_still_decodes():
     assert codec.decode(codec.pack(first), CameraCloud) == first
     (cam,) = {c["message_encoding"] for c in mcapfile.info(path)["channels"] if c["schema"] == "CameraCloud"}
     assert cam == "json"
+
+
+def test_a_found_pipe_needs_one_finite_point_wherever_it_is():
+    xyz = np.full((5, 3), np.nan)
+    assert not PackedPoints.from_xyz_rgb(xyz).has_finite_xyz()
+    xyz[3] = (1.0, 2.0, 3.0)  # the first point is a hole; a later one is not
+    assert PackedPoints.from_xyz_rgb(xyz).has_finite_xyz()
+    xyz[3, 2] = np.inf  # a point is finite only in all three coordinates
+    assert not PackedPoints.from_xyz_rgb(xyz).has_finite_xyz()
+    assert not PackedPoints.from_xyz_rgb(np.zeros((0, 3))).has_finite_xyz()
+    pipe = _pipe().model_copy(update={"points": PackedPoints.from_xyz_rgb(np.array([[np.nan, 0, 0], [0, 0, 1.0]]))})
+    assert codec.decode(codec.pack(pipe), PipeCloud).found

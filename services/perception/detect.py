@@ -236,8 +236,8 @@ def _verdict(
     planes: list[_Background], cfg: PerceptionConfig, pcfg: PlannerConfig, stereo: Stereo | None = None,
 ) -> objects.ClusterVerdict:  # fmt: skip
     """One cluster's verdict; its own random stream, so it does not depend on which others were judged."""
-    o = None if origins is None else origins[idx]
-    p = xyz[idx].astype(np.float64)
+    o = None if origins is None else np.take(origins, idx, axis=0)
+    p = np.take(xyz, idx, axis=0).astype(np.float64)
     residue = max((bg.residue_share(p, o) for bg in planes), default=0.0)
     if residue >= 0.5:
         why = f"{100 * residue:.0f}% of its points lie within twice the band of a removed plane: its residue"
@@ -293,9 +293,11 @@ def _collect(
     box_lo, box_hi = pts.min(axis=0) - margin, pts.max(axis=0) + margin
     cand = in_box(xyz, box_lo, box_hi)
     c, d = model.axis_point.to_numpy(), model.axis_direction.to_numpy()
-    t = (xyz[cand] - c) @ d
+    t = (np.take(xyz, cand, axis=0) - c) @ d
     cand = cand[(t >= lo - cfg.voxel_size()) & (t <= hi + cfg.voxel_size())]
-    on = on_surface(model, xyz[cand], None if origins is None else origins[cand], floor)
+    on = on_surface(
+        model, np.take(xyz, cand, axis=0), None if origins is None else np.take(origins, cand, axis=0), floor
+    )
     return cand[on], f"{len(group)} piece(s), {length:.2f} m", model
 
 
@@ -354,7 +356,8 @@ def _pieces(
     for k, idx in members.items():
         if k == best:
             continue
-        on = on_surface(model, xyz[idx], None if origins is None else origins[idx], floor)
+        o = None if origins is None else np.take(origins, idx, axis=0)
+        on = on_surface(model, np.take(xyz, idx, axis=0), o, floor)
         if on.mean() >= cfg.shape.merge_share:
             pending.append((idx[on], idx[on], True))
         elif on.sum() >= max(30, 0.02 * first.size):

@@ -209,8 +209,10 @@ def _select_world(cloud: CameraCloud, xyz_cam: np.ndarray, rgb: np.ndarray | Non
                   cfg: PerceptionConfig) -> Selected:  # fmt: skip
     log = StageLog(prefix=f"{cloud.vehicle}:")
     idx, why = _select(xyz_cam, rgb, cfg, log)
-    xyz = to_world(xyz_cam[idx], cloud.T_world_camera.to_matrix()) if not why else np.zeros((0, 3))
-    colours = rgb[idx] if colour_used and rgb is not None and not why else np.zeros((xyz.shape[0], 3), np.uint8)
+    xyz = to_world(np.take(xyz_cam, idx, axis=0), cloud.T_world_camera.to_matrix()) if not why else np.zeros((0, 3))
+    colours = np.zeros((xyz.shape[0], 3), np.uint8)
+    if colour_used and rgb is not None and not why:
+        colours = np.take(rgb, idx, axis=0)
     thin = image_thinning(idx, cloud.intrinsics.width, idx.size) if not why else np.zeros(0, dtype=bool)
     return Selected((), colour_used, xyz, colours, why, log.stages, log.warnings, thin)
 
@@ -302,8 +304,8 @@ def perceive_clouds(
         if why:
             reasons.append(why)
             sel = sel[:0]
-        points = fused[sel]
-        colours = np.concatenate(parts_rgb)[sel] if colour_used else None
+        points = np.take(fused, sel, axis=0)
+        colours = np.take(np.concatenate(parts_rgb), sel, axis=0) if colour_used else None
         source = part_of[sel]
         viewpoints = [Vector3.of(o[0]) if o.shape[0] else Vector3.of(np.zeros(3)) for o in parts_origin]
     used_set = set(used)

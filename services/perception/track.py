@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from schemas.arrays import xyz_view
 from schemas.geometry import Vector3
 from schemas.messages import CameraCloud, PipeCloud, PipeModel, StageReport
 from services.perception.config import PerceptionConfig
@@ -110,13 +111,13 @@ def perceive_tracked(
     if sel is None:
         return None
     source = part_index(xyz_parts)[sel]
-    colours = np.concatenate(rgb_parts)[sel] if colour_used else None
+    colours = np.take(np.concatenate(rgb_parts), sel, axis=0) if colour_used else None
     return PipeCloud(
         stamp=max(c.stamp for c in clouds),
         sources=tuple(c.vehicle for c in clouds),
         source_stamps=tuple(c.stamp for c in clouds),
         found=True,
-        points=pack(fused[sel], colours, source),
+        points=pack(np.take(fused, sel, axis=0), colours, source),
         viewpoints=tuple(Vector3.of(c.T_world_camera.to_matrix()[:3, 3]) for c in clouds),
         baselines=stereo_baselines(clouds),
         stages=tuple(log.stages),
@@ -150,14 +151,16 @@ def _near_box(cloud: CameraCloud, lo: np.ndarray, hi: np.ndarray, colour_used: b
     corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
     c_cam = (corners - T[:3, 3]) @ T[:3, :3]  # the box's corners in the camera frame
     idx = in_box(xyz_cam, c_cam.min(axis=0), c_cam.max(axis=0))  # NaN points fail every comparison
-    world = to_world(xyz_cam[idx], T)
+    # whole records taken, then viewed: a row gather from the strided float32 view is several times slower
+    rec = np.take(records, idx)
+    view = xyz_view(rec)
+    world = to_world(view if view is not None else np.take(xyz_cam, idx, axis=0), T)
     inside = in_box(world, lo, hi)
-    idx, world = idx[inside], world[inside]
+    rec, world = np.take(rec, inside), np.take(world, inside, axis=0)
     if colour_used:
-        rec = records[idx]
         rgb = np.column_stack([rec["red"], rec["green"], rec["blue"]]).astype(np.uint8)
     else:
-        rgb = np.zeros((idx.size, 3), np.uint8)
+        rgb = np.zeros((rec.size, 3), np.uint8)
     return Near(memo_key(cloud), colour_used, lo, hi, world, rgb, T[:3, 3].copy(), xyz_cam.shape[0])
 
 
@@ -176,14 +179,14 @@ def _track(
     floor = 0.002
     box_lo, box_hi = _track_box(model)
     cand = in_box(xyz, box_lo, box_hi)
-    on = on_surface(model, xyz[cand], origins[cand], floor)
+    on = on_surface(model, np.take(xyz, cand, axis=0), np.take(origins, cand, axis=0), floor)
     sel = cand[on]
     if sel.size < sc.track_share * expected or sel.size < 30:
         log.done("track", cand.size, sel.size, f"lost: {sel.size} points in the band, detected {expected}")
         memo.track = None
         return None, ""
     pick = sel if sel.size <= 1500 else np.random.default_rng(cfg.seed).choice(sel, 1500, replace=False)
-    refit = _refine_track(model, xyz[pick], origins[pick])
+    refit = _refine_track(model, np.take(xyz, pick, axis=0), np.take(origins, pick, axis=0))
     d0, d1 = model.axis_direction.to_numpy(), refit.axis_direction.to_numpy()
     r0, r1 = cfg.prior.radius
     tol = sc.radius_tolerance
@@ -195,9 +198,9 @@ def _track(
     # drawn again only if the refit moved the surface by more than a quarter of it anywhere in the box (the
     # band is 3 sigma wide each side: a shift under 0.75 sigma moves only points in the tails across its edge)
     if _surface_shift(model, refit, box_hi - box_lo) > 0.25 * max(model.inlier_band, floor):
-        on = on_surface(refit, xyz[cand], origins[cand], floor)
+        on = on_surface(refit, np.take(xyz, cand, axis=0), np.take(origins, cand, axis=0), floor)
         sel = cand[on]
-    refit = _grown(refit, xyz[sel])
+    refit = _grown(refit, np.take(xyz, sel, axis=0))
     length = float(np.linalg.norm(refit.ends[1].to_numpy() - refit.ends[0].to_numpy()))
     if length > 1.2 * cfg.prior.length[1]:
         log.done("track", cand.size, 0, f"lost: the band grew to {length:.2f} m, beyond the length prior")
