@@ -168,7 +168,11 @@ class StageReport(BaseModel):
 
 
 class PipeCloud(Message):
-    """The segmented pipe points, fused over the vehicles whose clouds were fresh."""
+    """The segmented pipe points, fused over the vehicles whose clouds were fresh.
+
+    Travels packed on the bus, like the camera clouds (about 0.57 MB for two 640x480 views of the pipe)."""
+
+    WIRE: ClassVar[WireFormat] = "packed"
 
     frame_id: str = Field(default="world", description="frame of the points")
     sources: tuple[str, ...] = Field(description="vehicles whose clouds were fused")

@@ -36,9 +36,10 @@ def _with_header(header: bytes, array: bytes) -> bytes:
     return packed.PREFIX.pack(packed.MAGIC, len(header), len(array)) + header + array
 
 
-def test_camera_clouds_travel_packed_and_everything_else_as_json():
+def test_the_clouds_travel_packed_and_everything_else_as_json():
     assert codec.wire_encoding_of(CameraCloud) == PACKED == "application/x-twingrasp-packed;CameraCloud/1"
-    assert codec.wire_encoding_of(PipeCloud) == codec.encoding_of(PipeCloud)
+    assert codec.wire_encoding_of(PipeCloud) == "application/x-twingrasp-packed;PipeCloud/1"
+    assert codec.wire_encoding_of(ReachReport) == codec.encoding_of(ReachReport)
     assert codec.encode_wire(camera_cloud(0, 4, 3))[:4] == packed.MAGIC
     assert CAMERA.model is CameraCloud
     assert packed.bulk_field(CameraCloud) == "points" and packed.bulk_field(ReachReport) is None
