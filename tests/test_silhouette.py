@@ -145,9 +145,12 @@ def _pinhole_angles(p: np.ndarray, T_world_camera: np.ndarray, intr) -> np.ndarr
 
 
 @pytest.mark.slow
-def test_a_thick_post_whose_noisy_depth_fit_passes_the_prior_is_refused_by_its_silhouette():
+@pytest.mark.parametrize("seeds", [(0, 1), (1, 1001)])
+def test_a_thick_post_whose_noisy_depth_fit_passes_the_prior_is_refused_by_its_silhouette(seeds):
     """The occluded scenario from 4 m, two vehicles: at that range the depth fit makes the 80 mm post a 55 mm
-    cylinder, inside the radius prior (22-50 mm, +15 %), and it outscored the pipe; its silhouette is ~75 mm."""
+    cylinder, inside the radius prior (22-50 mm, +15 %), and it outscored the pipe; its silhouette is ~75 mm.
+    Seeds (1, 1001), the accuracy matrix's frame: the post refused whole, a straight stretch cut out of it
+    showed a 56 mm silhouette, inside the prior, and was taken for the pipe."""
     from agents import camera as cam
     from agents.scene import SCENARIOS, build_tank, camera_pose
     from services.perception.pipeline import perceive_clouds
@@ -162,7 +165,7 @@ def test_a_thick_post_whose_noisy_depth_fit_passes_the_prior_is_refused_by_its_s
     ):
         forward = camera_pose((0.0, 0.0, 0.0), yaw, pitch)[:3, 2]
         T = camera_pose(tuple(c - 4.0 * forward), yaw, pitch)
-        f = cam.render(tank, T, cam.intrinsics_for("640x480"), sc.water, k)
+        f = cam.render(tank, T, cam.intrinsics_for("640x480"), sc.water, seeds[k])
         clouds.append(cam.camera_cloud_message(f, vehicle, T, f.intrinsics, stamp=k + 1, seq=0))
     pc = perceive_clouds(clouds)
     assert pc.found, pc.reason

@@ -44,6 +44,7 @@ class ClusterVerdict:
     model: PipeModel | None
     score: float  # 0 when refused
     why: str  # '' when accepted, else the reason with numbers
+    one_object: bool = False  # refused as one cylinder too wide, its depth fit and outline agreeing (see judge)
 
     def describe(self) -> str:
         m = self.model
@@ -90,7 +91,9 @@ def judge(
     the stereo baselines (K,) and how many pixels apart the points' rays lie, or None).
 
     A refused cluster wider than the object may hold it together with what it touches (a pipe lying on its
-    bar, ropes): its dominant straight line (RANSAC) is judged again on its own."""
+    bar, ropes): its dominant straight line (RANSAC) is judged again on its own. Not when the cluster is one
+    object too wide for the prior, its depth fit and its outline agreeing on that radius (a thick post): a
+    stretch cut out of it along a line is narrower than the object only by the cut."""
     r0 = cfg.prior.radius[0]
     spread = shape_stats(xyz).extents if xyz.shape[0] >= 3 else np.zeros(3)
     if spread[1] < 0.8 * r0 or spread[0] < r0:  # a rope, a speck: no fit needed to refuse it
@@ -99,7 +102,7 @@ def judge(
             f"{1000 * r0:.0f} mm"
         ))  # fmt: skip
     first = _judge(label, xyz, origins, colour_share, cfg, pcfg, rng, stereo)
-    if not first.why or xyz.shape[0] < 60:
+    if not first.why or first.one_object or xyz.shape[0] < 60:
         return first
     if spread[1] <= 4.0 * cfg.prior.radius[1]:
         return first
@@ -129,6 +132,7 @@ def _judge(
     r0, r1 = pr.radius
     tol = sc.radius_tolerance
     fails = []
+    one_object = False
     if model.shape != ShapeKind.CYLINDER:
         fails.append(f"{model.shape.value}: {model.note}")
     else:
@@ -143,6 +147,10 @@ def _judge(
                 b_near = None if baselines is None else baselines[near]
                 outline = outline_first(xyz[near], origins[near], b_near, pcfg)
         radius, which = model.radius, "radius"
+        one_object = (
+            sil is not None and sil.whole and sil.agrees(model.radius, tol)
+            and model.inlier_ratio >= sc.min_inlier_ratio and min(model.radius, sil.radius) > r1 * (1 + tol)
+        )  # fmt: skip
         if outline and sil is not None and sil.whole:
             # a stereo matcher's depth relief says less about the radius than its outline (as in the planner)
             radius, which = sil.radius, f"silhouette radius ({outline})"
@@ -155,6 +163,8 @@ def _judge(
                 f"its silhouette shows a radius of {1000 * sil.radius:.1f} mm (the depth fit "
                 f"{1000 * model.radius:.1f} mm), wider than the prior's {1000 * r1:.0f} mm"
             )
+        if one_object:
+            fails.append("one object: its outline agrees with its depth fit, so no stretch of it is judged alone")
         arc = float(np.degrees(model.visible_arc))
         most = _most_visible_arc(model, origins)
         few, all_round = arc < sc.min_arc_deg, arc > most and model.inlier_band < model.radius  # (above the noise)
@@ -179,7 +189,7 @@ def _judge(
         if model.length > 1.2 * pr.length[1]:
             fails.append(f"length {model.length:.2f} m > the prior's {pr.length[1]:.2f} m")
     if fails:
-        return ClusterVerdict(label, k, model, 0.0, "; ".join(fails))
+        return ClusterVerdict(label, k, model, 0.0, "; ".join(fails), one_object)
     score = model.inlier_ratio * k * min(1.0, model.length / pr.length[0]) * score_factor(colour_share, cfg)
     return ClusterVerdict(label, k, model, float(score), "")
 

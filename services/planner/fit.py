@@ -336,9 +336,6 @@ def _away_from_cameras(p: np.ndarray, o: np.ndarray, d: np.ndarray) -> np.ndarra
     return view / max(float(np.linalg.norm(view)), 1e-12)
 
 
-_SILHOUETTE_SLACK = 0.002  # [m] added to the silhouette tolerance
-
-
 def outline_doubt(
     p: np.ndarray, o: np.ndarray, b: np.ndarray | None, config: PlannerConfig, ray_step: float = 1.0
 ) -> float:
@@ -436,7 +433,7 @@ def _silhouette_check(
     p, o = p[near], o[near]
     outline = outline_first(p, o, None if b is None else b[near], config)
     sil = silhouette(cyl.c, cyl.d, cyl.r, p, o)
-    agree = sil is not None and abs(cyl.r - sil.radius) <= config.silhouette_tolerance * sil.radius + _SILHOUETTE_SLACK
+    agree = sil is not None and sil.agrees(cyl.r, config.silhouette_tolerance)
     whole = sil.radius if sil is not None and sil.whole else None
     if sil is None or (agree and not outline):
         return cyl, noise, "", whole

@@ -40,6 +40,13 @@ class Silhouette:
         """Centred on the axis it was measured about (a partly hidden object's is off-centre): its radius holds."""
         return self.offset <= CENTRED_OFFSET * self.radius
 
+    def agrees(self, radius: float, tolerance: float) -> bool:
+        """Whether a depth fit's ``radius`` [m] is this one within ``tolerance`` of it plus AGREEMENT_SLACK."""
+        return abs(radius - self.radius) <= tolerance * self.radius + AGREEMENT_SLACK
+
+
+AGREEMENT_SLACK = 0.002  # [m] added to a silhouette's tolerance when a depth fit is compared with it
+
 
 _FEW_VIEWS = 8  # up to this many cameras their rows are found by comparison, not by sorting every row
 
