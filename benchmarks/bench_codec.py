@@ -193,7 +193,8 @@ def clouds(reps: int, hops: int) -> None:
 def shm_hops(payload: bytes, n: int) -> dict[str, list[float]]:
     """Seconds for ``payload`` through a router process, put as bytes or written into a Zenoh shared-memory buffer
     (the write included), until the receiver's callback and until it holds the bytes (``to_bytes``), alternating
-    in rounds. An experiment: the product does not use shared memory (benchmarks/RESULTS.md says why)."""
+    in rounds. The product's publishers do the second with packed payloads (``services.bus.SharedMemoryWriter``);
+    bytes are copied by Zenoh into a pool of its own on one host (its transport optimisation, on by default)."""
     import json
     import tempfile
     import threading
