@@ -138,11 +138,13 @@ class SharedMemoryWriter:
 
     A put of bytes costs two copies of a 4.9 MB camera cloud on one host: joining the payload, then Zenoh's copy
     into its own pool (its transport optimisation, on by default). Writing the payload's two parts into a buffer
-    of this pool makes it one. The pool holds ``POOL_MESSAGES`` of the largest payload seen and grows with it;
-    a buffer is free again once every receiver has dropped it. When none is free, or shared memory cannot be
-    had at all (no /dev/shm, a pool too large), the payload is sent as bytes instead and counted in ``fallbacks``:
-    a put never waits on another process's memory. Receivers on other hosts, or with shared memory off, get the
-    same bytes (Zenoh copies them out).
+    of this pool makes it one. The pool has room for twice ``POOL_MESSAGES`` of the largest payload seen (a
+    pipe's cloud varies in size) and is made anew for a payload more than twice the one it was sized for; the
+    pools outgrown are kept while their buffers may still be in flight. A buffer is free again once every
+    receiver has dropped it.
+    When none is free, or shared memory cannot be had at all (no /dev/shm, a pool too large), the payload is
+    sent as bytes instead and counted in ``fallbacks``: a put never waits on another process's memory. Receivers
+    on other hosts, or with shared memory off, get the same bytes (Zenoh copies them out).
     """
 
     POOL_MESSAGES = 4
@@ -150,6 +152,7 @@ class SharedMemoryWriter:
 
     def __init__(self) -> None:
         self._provider: Any = None
+        self._retired: deque[Any] = deque(maxlen=self.POOL_MESSAGES)  # outgrown pools, whose buffers may be in flight
         self._pool = 0
         self._broken = ""  # why shared memory is not used any more (the pool could not be made)
         self.puts = 0
@@ -162,8 +165,10 @@ class SharedMemoryWriter:
             return False
         try:
             if n > self._pool // self.POOL_MESSAGES:
-                self._pool = self.POOL_MESSAGES * n
-                self._provider = zenoh.shm.ShmProvider.default_backend(self._pool)
+                provider = zenoh.shm.ShmProvider.default_backend(2 * self.POOL_MESSAGES * n)
+                if self._provider is not None:
+                    self._retired.append(self._provider)
+                self._provider, self._pool = provider, 2 * self.POOL_MESSAGES * n
             buf = self._provider.alloc(n, zenoh.shm.GarbageCollect())
         except zenoh.ZError as exc:
             if self._provider is None:
@@ -244,8 +249,12 @@ class Publisher(Generic[M]):
 
     def _send(self, message: M) -> None:
         """Put ``message`` in its wire format (the lock is held): a packed one through shared memory when it can."""
-        if self.shared_memory is None or not self.shared_memory.put(self._pub, *codec.pack_parts(message)):
+        if self.shared_memory is None:
             self._pub.put(codec.encode_wire(message))
+        else:
+            lead, array = codec.pack_parts(message)
+            if not self.shared_memory.put(self._pub, lead, array):
+                self._pub.put(b"".join((lead, array)))  # codec.pack's bytes
         self.sent += 1
 
     def put_raw(self, payload: bytes, encoding: str | None = None) -> None:

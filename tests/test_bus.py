@@ -380,7 +380,7 @@ def test_packed_clouds_go_through_shared_memory_and_arrive_whole_everywhere(rout
     assert bus.Publisher(a, key, CameraCloud, shared_memory=False).shared_memory is None
     assert bus.Publisher(a, topics.STATE.key(prefix, vehicle="alpha"), AgentState).shared_memory is None  # JSON
     cloud = camera_cloud(1, 320, 240)
-    sent = [codec.pack(pub.put(cloud)) for _ in range(2 * bus.SharedMemoryWriter.POOL_MESSAGES)]
+    sent = [codec.pack(pub.put(cloud)) for _ in range(3 * bus.SharedMemoryWriter.POOL_MESSAGES)]  # the pool holds 2x
     with cond:
         arrived_all = cond.wait_for(lambda: all(len(v) == len(sent) for v in got.values()), 15)
         assert arrived_all, {k: len(v) for k, v in got.items()}
