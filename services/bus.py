@@ -147,7 +147,7 @@ class SharedMemoryWriter:
     on other hosts, or with shared memory off, get the same bytes (Zenoh copies them out).
     """
 
-    POOL_MESSAGES = 4
+    POOL_MESSAGES = 2  # a receiver drops its buffer as it copies it out: a few are in flight at once
     MIN_BYTES = 64 * 1024  # below this the join is cheaper than a buffer from the pool
 
     def __init__(self) -> None:
