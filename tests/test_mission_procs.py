@@ -185,3 +185,23 @@ def test_stop_all_stops_services_then_agents_then_the_recorder_then_the_router(t
     services, agents = ("perception", "planner", "assignment"), ("alpha", "beta", "viewer")
     assert max(at[n] for n in services) < min(at[n] for n in agents)
     assert max(at[n] for n in agents) < at["recorder"] < at["router"]
+
+
+def test_a_process_killed_for_not_stopping_leaves_every_thread_s_stack_in_its_stderr(tmp_path: Path):
+    """What a stuck service was doing is the first thing its failure needs: before the SIGKILL the harness asks
+    a twingrasp process for its threads' stacks (SIGUSR1), which faulthandler writes even from a deadlock."""
+    from services.app.process import free_port, wait_port
+
+    port = free_port()
+    p = Process(["router", "--listen", f"tcp/127.0.0.1:{port}"], tmp_path, "router")
+    try:
+        wait_port(port, timeout=60)
+        deadline = time.monotonic() + 30
+        while "listening" not in p.stdout and time.monotonic() < deadline:
+            time.sleep(0.05)  # polling a file the child writes, with a deadline: it prints once it serves
+        assert p.kill_stuck() == -9 and p.killed
+    finally:
+        p.kill()
+    tail = p.tail()
+    assert "Current thread 0x" in tail and "Thread 0x" in tail.replace("Current thread 0x", ""), tail  # all threads
+    assert "in run_until_stopped" in tail, tail  # where the main thread was: waiting to be stopped

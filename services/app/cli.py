@@ -15,7 +15,7 @@ import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from services.app.process import pass_on_sigint
+from services.app.process import dump_stacks_on_signal, pass_on_sigint
 
 
 @dataclass(frozen=True)
@@ -88,6 +88,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     pass_on_sigint()
+    dump_stacks_on_signal()
     top = build_parser()
     chosen, _ = top.parse_known_args(argv)  # which subcommand, as argparse itself reads the line
     if chosen.command is None:

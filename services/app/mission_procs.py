@@ -175,8 +175,7 @@ class MissionProcesses:
             try:
                 codes[p.name] = p.wait(max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
-                p.killed = True
-                codes[p.name] = p.kill()
+                codes[p.name] = p.kill_stuck()
         return codes
 
     def stop_order(self) -> list[list[str]]:

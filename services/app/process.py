@@ -8,6 +8,7 @@ SIGKILL as the last resort.
 
 from __future__ import annotations
 
+import faulthandler
 import os
 import signal
 import socket
@@ -38,6 +39,16 @@ def wait_port(port: int, timeout: float = 20.0) -> None:
         except OSError:
             time.sleep(0.05)  # polling a port with a deadline: there is nothing to wait on
     raise TimeoutError(f"nothing listens on 127.0.0.1:{port} after {timeout} s")
+
+
+DUMP_SIGNAL = signal.SIGUSR1  # a twingrasp process prints every thread's stack to stderr on it
+DUMP_WAIT = 1.0  # [s] given to a stuck process to write its stacks before it is killed
+
+
+def dump_stacks_on_signal() -> None:
+    """Print every thread's Python stack to stderr on DUMP_SIGNAL, even when the process is deadlocked (the
+    handler is faulthandler's, in C, needing neither the GIL nor the main thread)."""
+    faulthandler.register(DUMP_SIGNAL, all_threads=True)
 
 
 def pass_on_sigint() -> None:
@@ -75,6 +86,7 @@ class Process:
         self.out_path = logdir / f"{name}.out"
         self.err_path = logdir / f"{name}.err"
         self.killed = False  # stopped by SIGKILL because it did not stop in time
+        self.module = module
         pass_on_sigint()  # else a child started from a background shell ignores SIGINT until it is up
         cmd = [sys.executable, "-m", "services", *args] if module else [sys.executable, *args]
         with open(self.out_path, "wb") as out, open(self.err_path, "wb") as err:  # the child keeps its copies
@@ -112,8 +124,16 @@ class Process:
         try:
             return self.popen.wait(timeout)
         except subprocess.TimeoutExpired:
-            self.killed = True
-            return self.kill()
+            return self.kill_stuck()
+
+    def kill_stuck(self) -> int:
+        """A process that did not stop in time: a twingrasp one is first asked for its threads' stacks (SIGUSR1,
+        see ``dump_stacks_on_signal``), which land at the end of its stderr, then SIGKILL. The exit code."""
+        self.killed = True
+        if self.module and self.popen.poll() is None:
+            self.signal(DUMP_SIGNAL)
+            time.sleep(DUMP_WAIT)  # the dump is written by the child's own C-level handler; no reply to wait for
+        return self.kill()
 
     @property
     def stdout(self) -> str:
@@ -123,7 +143,7 @@ class Process:
     def stderr(self) -> str:
         return self.err_path.read_text(errors="replace")
 
-    def tail(self, n: int = 2000) -> str:
+    def tail(self, n: int = 8000) -> str:
         """The end of its stderr, for an error message."""
         return self.stderr[-n:]
 
