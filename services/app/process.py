@@ -47,8 +47,16 @@ DUMP_WAIT = 1.0  # [s] given to a stuck process to write its stacks before it is
 
 def dump_stacks_on_signal() -> None:
     """Print every thread's Python stack to stderr on DUMP_SIGNAL, even when the process is deadlocked (the
-    handler is faulthandler's, in C, needing neither the GIL nor the main thread)."""
-    faulthandler.register(DUMP_SIGNAL, all_threads=True)
+    handler is faulthandler's, in C, needing neither the GIL nor the main thread). Written to the process's
+    own stderr, not to what ``sys.stderr`` may have been replaced with (a test capturing it); skipped where
+    there is no such file."""
+    err = sys.__stderr__
+    if err is None:
+        return
+    try:
+        faulthandler.register(DUMP_SIGNAL, file=err, all_threads=True)
+    except (OSError, ValueError):  # io.UnsupportedOperation among them: no file descriptor behind it
+        return
 
 
 def pass_on_sigint() -> None:
