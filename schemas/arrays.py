@@ -230,13 +230,18 @@ class PackedPoints(BaseModel):
         cache.records, cache.source = records, (self.data, self.fields, self.point_stride)
         return records
 
-    def column(self, *names: str, dtype: type = np.float64) -> np.ndarray:
-        """(N, len(names)) array of the named fields, cast to ``dtype``."""
+    def _records_with(self, names: tuple[str, ...] | str) -> np.ndarray:
+        """The records, with a KeyError naming the fields of ``names`` they lack."""
         rec = self.to_records()
         have = rec.dtype.names or ()
         missing = [n for n in names if n not in have]
         if missing:
             raise KeyError(f"packed points have no field(s) {missing}; fields are {list(have)}")
+        return rec
+
+    def column(self, *names: str, dtype: type = np.float64) -> np.ndarray:
+        """(N, len(names)) array of the named fields, cast to ``dtype``."""
+        rec = self._records_with(names)
         return np.stack([rec[n].astype(dtype) for n in names], axis=-1)
 
     def xyz(self) -> np.ndarray:
@@ -246,11 +251,7 @@ class PackedPoints(BaseModel):
     def has_finite_xyz(self) -> bool:
         """Whether any point has finite x, y and z: the first point decides when it has them (the usual case),
         else every point is looked at. KeyError when a coordinate field is missing."""
-        rec = self.to_records()
-        have = rec.dtype.names or ()
-        missing = [n for n in "xyz" if n not in have]
-        if missing:
-            raise KeyError(f"packed points have no field(s) {missing}; fields are {list(have)}")
+        rec = self._records_with("xyz")
         if rec.shape[0] == 0:
             return False
         cols = [rec[n] for n in "xyz"]

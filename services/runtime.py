@@ -21,6 +21,7 @@ consistent snapshot of it:
 
 from __future__ import annotations
 
+import functools
 import logging
 import os
 import signal
@@ -177,8 +178,13 @@ class Service:
     ) -> bus.Publisher[M]:
         return self.own(bus.Publisher(
             self.session, key, model, droppable=droppable, remote_only=remote_only,
-            shared_memory=self.settings.shared_memory(),
+            shared_memory=model.WIRE == "packed" and self._shared_memory,
         ))  # fmt: skip
+
+    @functools.cached_property
+    def _shared_memory(self) -> bool:
+        """The Zenoh config's shared-memory switch, read once (it builds the whole config, file included)."""
+        return self.settings.shared_memory()
 
     def subscribe(
         self,
