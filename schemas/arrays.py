@@ -242,7 +242,12 @@ class PackedPoints(BaseModel):
     def column(self, *names: str, dtype: type = np.float64) -> np.ndarray:
         """(N, len(names)) array of the named fields, cast to ``dtype``."""
         rec = self._records_with(names)
-        return np.stack([rec[n].astype(dtype) for n in names], axis=-1)
+        # each field cast straight into its column: 0.4 ms for 307k points where a cast per field and a stack
+        # took 5.9 ms (benchmarks/RESULTS.md)
+        out = np.empty((rec.shape[0], len(names)), dtype=dtype)
+        for k, name in enumerate(names):
+            out[:, k] = rec[name]
+        return out
 
     def xyz(self) -> np.ndarray:
         """(N, 3) float64 positions."""

@@ -217,6 +217,11 @@ def _select_world(cloud: CameraCloud, xyz_cam: np.ndarray, rgb: np.ndarray | Non
     return Selected((), colour_used, xyz, colours, why, log.stages, log.warnings, thin)
 
 
+def _joined(parts: list[np.ndarray]) -> np.ndarray:
+    """The parts end to end along their first axis; a single part as it is (not copied)."""
+    return parts[0] if len(parts) == 1 else np.concatenate(parts)
+
+
 def perceive_clouds(
     clouds: list[CameraCloud], config: PerceptionConfig | None = None, memo: SelectionMemo | None = None
 ) -> PipeCloud:
@@ -285,15 +290,15 @@ def perceive_clouds(
     source = np.zeros(0, dtype=np.uint8)
     viewpoints: list[Vector3] = []
     if parts_xyz:
-        fused = np.concatenate(parts_xyz)
-        origins = np.concatenate(parts_origin)
-        colour = _colour_stage(np.concatenate(parts_rgb) if colour_used else None, cfg, log)
+        # one cloud's arrays are used as they are: its origins stay one position broadcast over its points
+        fused, origins, rgb = _joined(parts_xyz), _joined(parts_origin), _joined(parts_rgb)
+        colour = _colour_stage(rgb if colour_used else None, cfg, log)
         baselines = None
         if any(c.stereo_baseline for c in used_clouds):
             baselines = np.concatenate(
                 [np.full(x.shape[0], c.stereo_baseline or 0.0) for x, c in zip(parts_xyz, used_clouds, strict=True)]
             )
-        sel, why = detect(fused, origins, colour, cfg, log, np.concatenate(parts_thin), baselines)
+        sel, why = detect(fused, origins, colour, cfg, log, _joined(parts_thin), baselines)
         part_of = part_index(parts_xyz)
         if memo is not None:
             memo.track = log.model if not why else None
@@ -305,7 +310,7 @@ def perceive_clouds(
             reasons.append(why)
             sel = sel[:0]
         points = np.take(fused, sel, axis=0)
-        colours = np.take(np.concatenate(parts_rgb), sel, axis=0) if colour_used else None
+        colours = np.take(rgb, sel, axis=0) if colour_used else None
         source = part_of[sel]
         viewpoints = [Vector3.of(o[0]) if o.shape[0] else Vector3.of(np.zeros(3)) for o in parts_origin]
     used_set = set(used)

@@ -156,10 +156,12 @@ def statistical_inliers(xyz: np.ndarray, neighbours: int, std_ratio: float) -> n
     """(N,) bool: mean distance to the k nearest neighbours within mean + std_ratio * std of all points."""
     from scipy.spatial import cKDTree
 
+    from services.planner.cylinder import knn_query
+
     n = xyz.shape[0]
     if n <= neighbours:
         return np.ones(n, dtype=bool)
-    dist, _ = cKDTree(xyz).query(xyz, k=neighbours + 1)
+    dist, _ = knn_query(cKDTree(xyz), xyz, neighbours + 1)
     mean = dist[:, 1:].mean(axis=1)
     return mean <= mean.mean() + std_ratio * mean.std()
 

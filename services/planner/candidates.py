@@ -36,7 +36,7 @@ from schemas.candidates import MAX_ID, CandidateArrays
 from schemas.geometry import matrix_to_xyzw
 from schemas.messages import PipeModel, ShapeKind
 from services.planner.config import PlannerConfig
-from services.planner.cylinder import basis_perpendicular, smallest_eigenvectors
+from services.planner.cylinder import basis_perpendicular, knn_query, smallest_eigenvectors
 from services.planner.errors import PlannerError
 from services.planner.fit import FitDetail, clean_points, draw_pool
 
@@ -152,7 +152,7 @@ def surface_projection(
     Returns projected points (M, 3), the neighbours (M, k, 3), near mask (M, k), radial residuals (M, k).
     """
     k = min(k, pool.shape[0])
-    dist, idx = tree.query(axis_points + pipe.radius * outward, k=k)
+    dist, idx = knn_query(tree, axis_points + pipe.radius * outward, k)
     dist, idx = dist.reshape(-1, k), idx.reshape(-1, k)
     d = pipe.axis_direction.to_numpy()
     nb = pool[idx]  # (M, k, 3)

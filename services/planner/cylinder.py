@@ -17,6 +17,15 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 
+PARALLEL_QUERIES = 1000  # [points] from this many query points on, a kNN query runs on every core
+
+
+def knn_query(tree: cKDTree, p: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """``tree.query(p, k=k)``, split over every core when ``p`` holds many points: the same answers, in
+    0.55-0.65x the time on two cores for 2k-15k points (benchmarks/RESULTS.md)."""
+    return tree.query(p, k=k, workers=-1 if p.shape[0] >= PARALLEL_QUERIES else 1)
+
+
 @dataclass(frozen=True)
 class Cylinder:
     c: np.ndarray  # (3,) a point on the axis
@@ -117,7 +126,7 @@ def knn_pca(
     estimate it errs on the large side (a wider inlier band, not a narrower)."""
     pool = p if pool is None else pool
     k = min(k, pool.shape[0])
-    _, idx = (tree if tree is not None else cKDTree(pool)).query(p, k=k)
+    _, idx = knn_query(tree if tree is not None else cKDTree(pool), p, k)
     nb = pool[idx]  # (M, k, 3)
     nb = nb - nb.mean(axis=1, keepdims=True)
     lam, v = smallest_eigen(nb.transpose(0, 2, 1) @ nb)
