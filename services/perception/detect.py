@@ -94,7 +94,7 @@ def detect(
         step = max(1, -(-n // _VOXEL_POINTS))
         rng = np.random.default_rng(cfg.seed)
         sub = np.sort(rng.choice(n, size=n // step, replace=False)) if step > 1 else np.arange(n)
-    pts = xyz[sub].astype(np.float64)
+    pts = np.take(xyz, sub, axis=0).astype(np.float64, copy=False)  # np.take: 3-4x faster than xyz[sub] here
     size = cfg.voxel_size()
     if cfg.voxel.enabled:
         grid = st.voxel_grid(pts, size)
@@ -153,12 +153,12 @@ def _attempt(
     if oc.enabled:
         live = np.flatnonzero(alive)
         m = live.size
-        alive[live[~st.statistical_inliers(vox[live], oc.neighbours, oc.std_ratio)]] = False
+        alive[live[~st.statistical_inliers(np.take(vox, live, axis=0), oc.neighbours, oc.std_ratio)]] = False
         log.done("outliers", m, int(alive.sum()), f"k={oc.neighbours}, std_ratio={oc.std_ratio}")
 
     live = np.flatnonzero(alive)
     tol = max(cfg.cluster.tolerance, 2.5 * cfg.voxel_size())
-    labels = st.euclidean_clusters(vox[live], tol)
+    labels = st.euclidean_clusters(np.take(vox, live, axis=0), tol)
     sizes = np.bincount(labels) if labels.size else np.zeros(0, dtype=np.int64)
     big = np.flatnonzero(sizes >= cfg.cluster.min_points)
     log.done("cluster", live.size, int(sizes[big].sum()), f"{big.size} clusters of >= {cfg.cluster.min_points} voxels")
@@ -417,12 +417,13 @@ def _peel_planes(
     removed_planes: list[_Background] = []
     for _ in range(pc.max_planes):
         live = np.flatnonzero(sampling)
-        plane = st.ransac_plane(vox[live], pc, rng)
+        plane = st.ransac_plane(np.take(vox, live, axis=0), pc, rng)
         if plane is None or plane.inliers.size < max(pc.min_inliers, pc.min_share * int(alive.sum())):
             break
         e0, e1 = plane.extents
-        cover = _coverage(vox[live[plane.inliers]], plane.normal)
-        flat = _flatness(vox[live[plane.inliers]], plane.normal, rng) if cover >= pc.min_coverage else 0.0
+        on_plane = np.take(vox, live[plane.inliers], axis=0)
+        cover = _coverage(on_plane, plane.normal)
+        flat = _flatness(on_plane, plane.normal, rng) if cover >= pc.min_coverage else 0.0
         if min(e0, e1) < span or cover < pc.min_coverage or flat < pc.min_flat_share:
             sampling[live[plane.inliers]] = False
             if min(e0, e1) < span:
@@ -437,11 +438,12 @@ def _peel_planes(
             checked = True  # the big planes are gone: look for the pipe before any small one is taken away
             yield alive, removed_planes, "check"
         band_idx = np.flatnonzero(alive)
-        dist = vox[band_idx] @ plane.normal + plane.d
+        dist = np.take(vox, band_idx, axis=0) @ plane.normal + plane.d
         near = np.abs(dist) < pc.max_band
         o_near = None if vox_origin is None else vox_origin[band_idx[near]]
-        bg = _background(plane.normal, plane.d, dist[near], o_near, vox[band_idx[near]], cfg)
-        band = bg.band(vox[band_idx[near]], o_near)
+        in_band = np.take(vox, band_idx[near], axis=0)
+        bg = _background(plane.normal, plane.d, dist[near], o_near, in_band, cfg)
+        band = bg.band(in_band, o_near)
         gone = band_idx[near][np.abs(dist[near]) < band]
         removed_planes.append(bg)
         alive = alive.copy()

@@ -16,7 +16,6 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-
 PARALLEL_QUERIES = 1000  # [points] from this many query points on, a kNN query runs on every core
 
 
