@@ -244,7 +244,7 @@ class PackedPoints(BaseModel):
         rec = self._records_with(names)
         # each field cast straight into its column: 0.4 ms for 307k points where a cast per field and a stack
         # took 5.9 ms (benchmarks/RESULTS.md)
-        out = np.empty((rec.shape[0], len(names)), dtype=dtype)
+        out: np.ndarray = np.empty((rec.shape[0], len(names)), dtype=dtype)
         for k, name in enumerate(names):
             out[:, k] = rec[name]
         return out
