@@ -193,3 +193,47 @@ def test_npy_files_are_read_without_running_pickled_code(tmp_path):
     with pytest.raises(CloudFileError, match=r"refusing to load builtins\.print"):
         load_scan(path, intrinsics=Intrinsics(500, 500, 2, 2))
     del pickle
+
+
+def _turned(seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """A random rotation and a translation of up to 20 m: a map's frame, with no sensor at its origin."""
+    rng = np.random.default_rng(seed)
+    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
+    rot = q * np.sign(np.diag(r))
+    if np.linalg.det(rot) < 0:
+        rot[:, 0] = -rot[:, 0]
+    return rot, rng.uniform(-20.0, 20.0, 3)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.parametrize("name", ["sewer400", "uois0004", "uois0008", "pcl_jug"])
+def test_a_real_scan_in_a_map_frame_is_found_and_fits_its_reference(name: str, seed: int, tmp_path):
+    """The scan's points turned and moved into a map's frame, shuffled and written as a PLY, then read as a user
+    would (`--frame auto`: no sensor at the origin): the same object, fitted within the same bounds."""
+    from services.perception.cloud_io import save_cloud_file
+
+    case = next(c for c in CASES if c.name == name)
+    args = _parser(perceive_cli.add_arguments).parse_args(_args(case, case.colour))
+    scan, _ = perceive_cli.read_input(args, PerceptionConfig())
+    keep = np.isfinite(scan.xyz).all(axis=1)
+    rot, shift = _turned(seed)
+    order = np.random.default_rng(seed).permutation(int(keep.sum()))
+    xyz = (scan.xyz[keep] @ rot.T + shift)[order]
+    save_cloud_file(tmp_path / "map.ply", xyz, None if scan.rgb is None else scan.rgb[keep][order])
+    flags = list(case.args)
+    priors = [v for i, f in enumerate(flags[:-1]) if f.startswith("--expect") for v in (f, flags[i + 1])]
+    map_args = _parser(perceive_cli.add_arguments).parse_args([str(tmp_path / "map.ply"), *priors])
+    moved, cfg = perceive_cli.read_input(map_args, PerceptionConfig())
+    assert not moved.sensor_frame
+    r = segment(moved.xyz, moved.rgb, cfg, sensor_frame=moved.sensor_frame)
+    assert r.found, f"{name} in a map frame: {r.reason[:300]}"
+    m = fit_pipe(r.points, PlannerConfig(min_radius=0.01, max_radius=0.5))
+    d_ref = rot @ (np.asarray(case.axis) / np.linalg.norm(case.axis))
+    d = m.axis_direction.to_numpy()
+    angle = float(np.degrees(np.arccos(min(1.0, abs(float(d @ d_ref))))))
+    q = rot @ np.asarray(case.point) + shift - m.axis_point.to_numpy()
+    offset = float(np.linalg.norm(q - (q @ d) * d))
+    assert angle <= 3.0 and offset <= 0.015, f"{name} in a map frame: axis {angle:.2f} deg, {1000 * offset:.1f} mm off"
+    dr = m.radius - case.radius
+    assert abs(dr) <= 0.003, f"{name} in a map frame: radius {1000 * dr:+.1f} mm"

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 
 import numpy as np
@@ -474,14 +474,20 @@ def _flatness(p: np.ndarray, normal: np.ndarray, rng: np.random.Generator, k: in
     return float((np.abs(n @ normal) > 0.85).mean())
 
 
+def _plane_axes(normal: np.ndarray) -> np.ndarray:
+    """(2, 3) unit axes spanning the plane of unit ``normal``."""
+    helper = np.array([1.0, 0.0, 0.0]) if abs(normal[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    a = np.cross(normal, helper)
+    a /= np.linalg.norm(a)
+    return np.stack([a, np.cross(normal, a)])
+
+
 def _coverage(p: np.ndarray, normal: np.ndarray, cells: int = 10) -> float:
     """Share of a coarse cells x cells grid over the (1st-99th percentile) extent of (K, 3) in-plane points
     that holds any of them: near 1 for a wall or a table with things on it, low for a plane that only cuts
     through other surfaces (lines of intersection, scattered noise)."""
-    helper = np.array([1.0, 0.0, 0.0]) if abs(normal[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    a = np.cross(normal, helper)
-    a /= np.linalg.norm(a)
-    uv = np.column_stack([p @ a, p @ np.cross(normal, a)])
+    axes = _plane_axes(normal)
+    uv = np.column_stack([p @ axes[0], p @ axes[1]])
     lo, hi = np.percentile(uv, 1, axis=0), np.percentile(uv, 99, axis=0)
     ij = np.floor((uv - lo) / np.maximum(hi - lo, 1e-9) * cells).astype(np.int64)
     ok = np.all((ij >= 0) & (ij < cells), axis=1)
@@ -489,9 +495,29 @@ def _coverage(p: np.ndarray, normal: np.ndarray, cells: int = 10) -> float:
 
 
 @dataclass(frozen=True)
+class _CellBands:
+    """A plane's removal band measured cell by cell over the plane, for a cloud with no sensor positions: its
+    thickness cannot be scaled by range there, and one band for the whole plane is the far, noisy part's (a
+    table seen from 0.5 to 3 m, whose band would swallow a canister lying on its near end)."""
+
+    axes: np.ndarray  # (2, 3) unit in-plane axes
+    corner: np.ndarray  # (2,) the grid's lower corner in in-plane coordinates [m]
+    size: float  # side of a cell [m]
+    shape: tuple[int, int]  # cells along each axis
+    widths: np.ndarray  # (shape[0] * shape[1],) band of each cell [m]
+
+    def cell_of(self, p: np.ndarray) -> np.ndarray:
+        """(N,) flat cell index of (N, 3) points (beyond the grid: its nearest edge cell)."""
+        ij = np.floor((p @ self.axes.T - self.corner) / self.size).astype(np.int64)
+        i = np.clip(ij[:, 0], 0, self.shape[0] - 1)
+        return i * self.shape[1] + np.clip(ij[:, 1], 0, self.shape[1] - 1)
+
+
+@dataclass(frozen=True)
 class _Background:
     """A removed background plane n . p + d = 0 and its removal band: ``width`` [m] at range ``r_ref`` from
-    the sensor, growing with range squared (``r_ref`` 0: the same everywhere)."""
+    the sensor, growing with range squared (``r_ref`` 0: the same everywhere); without sensor positions,
+    ``cells`` holds it cell by cell over the plane."""
 
     normal: np.ndarray  # (3,)
     d: float
@@ -499,9 +525,12 @@ class _Background:
     r_ref: float
     cfg_min: float
     cfg_max: float
+    cells: _CellBands | None = None
 
     def band(self, p: np.ndarray, origins: np.ndarray | None) -> np.ndarray:
         if origins is None or self.r_ref <= 0:
+            if self.cells is not None:
+                return self.cells.widths[self.cells.cell_of(p)]
             return np.full(p.shape[0], self.width)
         scale = (np.linalg.norm(p - origins, axis=1) / self.r_ref) ** 2
         return np.clip(self.width * scale, self.cfg_min, self.cfg_max)
@@ -513,12 +542,38 @@ class _Background:
         return float((np.abs(p @ self.normal + self.d) < 2.0 * self.band(p, origins)).mean())
 
 
+CELL_VOXELS = 30  # a cell of a plane with fewer voxels near the plane takes the whole plane's band
+
+
+def _cell_bands(normal: np.ndarray, dist: np.ndarray, p: np.ndarray, size: float, width: float,
+                lo: float, hi: float, cfg: PerceptionConfig) -> _CellBands:  # fmt: skip
+    """The band of each ``size`` cell over the plane, from the (K,) distances ``dist`` of the (K, 3) voxels
+    ``p`` near it (band_sigmas x their robust thickness in that cell, clipped to [lo, hi]); ``width`` where a
+    cell holds fewer than CELL_VOXELS."""
+    axes = _plane_axes(normal)
+    uv = p @ axes.T
+    corner = uv.min(axis=0)
+    size = max(size, float(np.max(uv.max(axis=0) - corner)) / 1000.0)  # at most 1000 x 1000 cells
+    shape = tuple(int(k) for k in np.floor((uv.max(axis=0) - corner) / size).astype(np.int64) + 1)
+    grid = _CellBands(axes, corner, size, (shape[0], shape[1]), np.empty(0))
+    cell = grid.cell_of(p)
+    order = np.argsort(cell, kind="stable")
+    cells, starts, counts = np.unique(cell[order], return_index=True, return_counts=True)
+    widths = np.full(shape[0] * shape[1], width)
+    absd = np.abs(dist[order])
+    for c, s0, n in zip(cells, starts, counts, strict=True):
+        if n >= CELL_VOXELS:
+            widths[c] = np.clip(cfg.planes.band_sigmas * 1.4826 * float(np.median(absd[s0 : s0 + n])), lo, hi)
+    return replace(grid, widths=widths)
+
+
 def _background(
     normal: np.ndarray, d: float, dist: np.ndarray, origins: np.ndarray | None, p: np.ndarray, cfg: PerceptionConfig
 ) -> _Background:
     """The removal band of a plane from the (K,) distances ``dist`` of the voxels near it: band_sigmas x their
     robust thickness (MAD) within ``max_band``, scaled by (range / median range)^2 when the sensor positions
-    are known; never below the RANSAC distance's half nor above ``max_band``."""
+    are known, else measured cell by cell over the plane (cells of the smallest background plane's side);
+    never below the RANSAC distance's half nor above ``max_band``."""
     pc = cfg.planes
     lo, hi = pc.distance / 2, pc.max_band
     core = np.abs(dist) < pc.max_band
@@ -526,7 +581,10 @@ def _background(
         return _Background(normal, d, pc.distance, 0.0, lo, hi)
     if origins is None:
         mad = float(np.median(np.abs(dist[core])))
-        return _Background(normal, d, float(np.clip(pc.band_sigmas * 1.4826 * mad, lo, hi)), 0.0, lo, hi)
+        width = float(np.clip(pc.band_sigmas * 1.4826 * mad, lo, hi))
+        side = pc.span_factor * 2.0 * cfg.prior.radius[1]
+        cells = _cell_bands(normal, dist[core], p[core], side, width, lo, hi, cfg)
+        return _Background(normal, d, width, 0.0, lo, hi, cells)
     r = np.linalg.norm(p - origins, axis=1)
     r_ref = max(float(np.median(r[core])), 1e-6)
     mad = float(np.median(np.abs(dist[core]) / np.maximum((r[core] / r_ref) ** 2, 1e-9)))
