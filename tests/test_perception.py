@@ -560,3 +560,19 @@ def test_a_colour_matched_planar_patch_is_refused_with_its_numbers():
     r = segment(xyz, rgb, PerceptionConfig().with_priors(radius=(0.02, 0.06), length=(0.2, 2.0)))
     assert not r.found
     assert "plane" in r.reason or "arc" in r.reason or "narrower" in r.reason, r.reason
+
+
+def test_without_sensor_positions_a_planes_band_is_measured_where_it_lies():
+    """A table thin at one end and noisy at the other, in a frame with no sensor to scale its band by range: the
+    band is the thin end's there and the noisy end's there, not one figure for both."""
+    from services.perception.detect import _background
+
+    rng = np.random.default_rng(0)
+    n = 20_000
+    x, y = rng.uniform(0.0, 3.0, n), rng.uniform(0.0, 1.5, n)
+    z = rng.normal(0.0, np.where(x < 1.0, 0.002, 0.03))
+    p = np.column_stack([x, y, z])
+    bg = _background(np.array([0.0, 0.0, 1.0]), 0.0, z, None, p, PerceptionConfig())
+    near, far = bg.band(np.array([[0.3, 0.7, 0.0]]), None)[0], bg.band(np.array([[2.7, 0.7, 0.0]]), None)[0]
+    assert near < 0.012 < 0.06 < far  # 3 sigma of each end's own noise: 6 mm and 90 mm
+    assert bg.width > near  # the whole plane's one figure, which the near end would have taken
