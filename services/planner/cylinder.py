@@ -20,8 +20,8 @@ PARALLEL_QUERIES = 1000  # [points] from this many query points on, a kNN query 
 
 
 def knn_query(tree: cKDTree, p: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-    """``tree.query(p, k=k)``, split over every core when ``p`` holds many points: the same answers, in
-    0.55-0.65x the time on two cores for 2k-15k points (benchmarks/RESULTS.md)."""
+    """``tree.query(p, k=k)``, split over every core when ``p`` holds many points: the same answers (12.1 against
+    19.2 ms for the outlier stage's 15k voxels of a turbid frame on two cores, benchmarks/RESULTS.md)."""
     return tree.query(p, k=k, workers=-1 if p.shape[0] >= PARALLEL_QUERIES else 1)
 
 
