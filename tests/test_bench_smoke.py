@@ -105,3 +105,12 @@ def test_mission():
     out = quick("mission", timeout=400)
     assert "frame -> plan latency over 6 frames" in out
     assert "recording:" in out and "camera frames published" in out
+
+
+def test_realscans():
+    lines = quick("realscans").splitlines()
+    assert any(line.startswith("scan") and "map frame fits" in line for line in lines)
+    rows = {line.split()[0]: line for line in lines if line.startswith(("sewer400 ", "pcl_jug "))}
+    assert set(rows) == {"sewer400", "pcl_jug"}
+    for row in rows.values():
+        assert "1 / 1" in row, row  # both fit in a map frame as in their sensor frame
