@@ -165,10 +165,11 @@ class SharedMemoryWriter:
             return False
         try:
             if n > self._pool // self.POOL_MESSAGES:
-                provider = zenoh.shm.ShmProvider.default_backend(2 * self.POOL_MESSAGES * n)
+                size = 2 * self.POOL_MESSAGES * n
+                provider = zenoh.shm.ShmProvider.default_backend(size)
                 if self._provider is not None:
                     self._retired.append(self._provider)
-                self._provider, self._pool = provider, 2 * self.POOL_MESSAGES * n
+                self._provider, self._pool = provider, size
             buf = self._provider.alloc(n, zenoh.shm.GarbageCollect())
         except zenoh.ZError as exc:
             if self._provider is None:

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
@@ -555,16 +555,15 @@ def _cell_bands(normal: np.ndarray, dist: np.ndarray, p: np.ndarray, size: float
     corner = uv.min(axis=0)
     size = max(size, float(np.max(uv.max(axis=0) - corner)) / 1000.0)  # at most 1000 x 1000 cells
     shape = tuple(int(k) for k in np.floor((uv.max(axis=0) - corner) / size).astype(np.int64) + 1)
-    grid = _CellBands(axes, corner, size, (shape[0], shape[1]), np.empty(0))
+    grid = _CellBands(axes, corner, size, (shape[0], shape[1]), np.full(shape[0] * shape[1], width))
     cell = grid.cell_of(p)
     order = np.argsort(cell, kind="stable")
     cells, starts, counts = np.unique(cell[order], return_index=True, return_counts=True)
-    widths = np.full(shape[0] * shape[1], width)
     absd = np.abs(dist[order])
     for c, s0, n in zip(cells, starts, counts, strict=True):
         if n >= CELL_VOXELS:
-            widths[c] = np.clip(cfg.planes.band_sigmas * 1.4826 * float(np.median(absd[s0 : s0 + n])), lo, hi)
-    return replace(grid, widths=widths)
+            grid.widths[c] = np.clip(cfg.planes.band_sigmas * 1.4826 * float(np.median(absd[s0 : s0 + n])), lo, hi)
+    return grid
 
 
 def _background(
