@@ -160,7 +160,11 @@ class Service:
         self.announce()
         if install_signals:
             install_stop_signals(self.stop_event)
-        self.stop_event.wait()
+        # In slices, not one wait: Linux hands SIGINT to any thread of the process, Python runs its handler in
+        # the main thread only, and a main thread blocked on a lock with no timeout is woken only by a signal
+        # that lands on it. One that lands on a Zenoh or worker thread is handled at the next slice's end.
+        while not self.stop_event.wait(STOP_POLL):
+            pass
 
     def stop(self) -> None:
         self.stop_event.set()
@@ -381,6 +385,9 @@ class NewestWorker(Generic[T]):
                 continue
             next_start = time.monotonic() + self.min_interval
             self._work(item)
+
+
+STOP_POLL = 0.2  # [s] longest a stop signal that landed on another thread waits for the main thread
 
 
 def install_stop_signals(event: threading.Event) -> None:

@@ -10,6 +10,8 @@ bounded wait; ``stop_all`` stops services, then agents, then the recorder, then 
 from __future__ import annotations
 
 import contextlib
+import os
+import signal
 import threading
 import time
 from collections.abc import Iterator
@@ -205,3 +207,28 @@ def test_a_process_killed_for_not_stopping_leaves_every_thread_s_stack_in_its_st
     tail = p.tail()
     assert "Current thread 0x" in tail and "Thread 0x" in tail.replace("Current thread 0x", ""), tail  # all threads
     assert "in run_until_stopped" in tail, tail  # where the main thread was: waiting to be stopped
+
+
+def test_a_service_stops_on_a_sigint_that_lands_on_one_of_its_other_threads(tmp_path: Path):
+    """Linux hands a process-directed signal to any of its threads; Python runs the handler in the main thread
+    only, and a main thread blocked on a lock with no timeout is woken only by a signal that lands on it. A
+    service waiting to be stopped must still stop when the SIGINT lands on a Zenoh or worker thread (the
+    intermittent "did not stop within 20 s" of the suite): sent here to one such thread by ``tgkill``."""
+    import ctypes
+
+    from services.app.process import free_port, wait_port
+
+    port = free_port()
+    p = Process(["router", "--listen", f"tcp/127.0.0.1:{port}"], tmp_path, "router")
+    try:
+        wait_port(port, timeout=60)
+        deadline = time.monotonic() + 30
+        while "listening" not in p.stdout and time.monotonic() < deadline:
+            time.sleep(0.05)  # polling a file the child writes, with a deadline: it prints once it serves
+        pid = p.popen.pid
+        others = sorted(int(t) for t in os.listdir(f"/proc/{pid}/task") if int(t) != pid)
+        assert others, "the router has threads besides its main one"
+        assert ctypes.CDLL(None, use_errno=True).tgkill(pid, others[-1], signal.SIGINT) == 0
+        assert p.wait(10) == 0, p.tail()
+    finally:
+        p.kill()
