@@ -189,9 +189,8 @@ def test_stop_all_stops_services_then_agents_then_the_recorder_then_the_router(t
     assert max(at[n] for n in agents) < at["recorder"] < at["router"]
 
 
-def test_a_process_killed_for_not_stopping_leaves_every_thread_s_stack_in_its_stderr(tmp_path: Path):
-    """What a stuck service was doing is the first thing its failure needs: before the SIGKILL the harness asks
-    a twingrasp process for its threads' stacks (SIGUSR1), which faulthandler writes even from a deadlock."""
+def _serving_router(tmp_path: Path) -> Process:
+    """A router process that has said it serves (its main thread waiting to be stopped); the caller kills it."""
     from services.app.process import free_port, wait_port
 
     port = free_port()
@@ -201,6 +200,17 @@ def test_a_process_killed_for_not_stopping_leaves_every_thread_s_stack_in_its_st
         deadline = time.monotonic() + 30
         while "listening" not in p.stdout and time.monotonic() < deadline:
             time.sleep(0.05)  # polling a file the child writes, with a deadline: it prints once it serves
+    except BaseException:
+        p.kill()
+        raise
+    return p
+
+
+def test_a_process_killed_for_not_stopping_leaves_every_thread_s_stack_in_its_stderr(tmp_path: Path):
+    """What a stuck service was doing is the first thing its failure needs: before the SIGKILL the harness asks
+    a twingrasp process for its threads' stacks (SIGUSR1), which faulthandler writes even from a deadlock."""
+    p = _serving_router(tmp_path)
+    try:
         assert p.kill_stuck() == -9 and p.killed
     finally:
         p.kill()
@@ -216,15 +226,8 @@ def test_a_service_stops_on_a_sigint_that_lands_on_one_of_its_other_threads(tmp_
     intermittent "did not stop within 20 s" of the suite): sent here to one such thread by ``tgkill``."""
     import ctypes
 
-    from services.app.process import free_port, wait_port
-
-    port = free_port()
-    p = Process(["router", "--listen", f"tcp/127.0.0.1:{port}"], tmp_path, "router")
+    p = _serving_router(tmp_path)
     try:
-        wait_port(port, timeout=60)
-        deadline = time.monotonic() + 30
-        while "listening" not in p.stdout and time.monotonic() < deadline:
-            time.sleep(0.05)  # polling a file the child writes, with a deadline: it prints once it serves
         pid = p.popen.pid
         others = sorted(int(t) for t in os.listdir(f"/proc/{pid}/task") if int(t) != pid)
         assert others, "the router has threads besides its main one"
