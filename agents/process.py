@@ -195,6 +195,7 @@ class Agent:
 
     def state_loop(self) -> None:
         period = 1.0 / self.options.state_rate
+        self.state_pub.put(self.state())  # at once: the token follows, and peers count a vehicle by its state
         while not self.svc.stop_event.wait(period):
             self.state_pub.put(self.state())
 

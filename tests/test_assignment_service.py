@@ -110,3 +110,19 @@ def test_a_plan_is_withdrawn_when_its_vehicle_is_gone_even_if_no_tick_saw_it_com
         assert plans[0].status == AssignmentStatus.WITHDRAWN and plans[0].missing == ("beta",)
     token.undeclare()
     sub.close()
+
+
+def test_the_status_counts_the_vehicles_present(router, prefix, session) -> None:
+    """A harness waits on this count before its first cloud: a vehicle not yet present to the assignment is not
+    asked about reach, and its warm-started answers to the next sets then differ from a run that asked it."""
+    with Service("assignment", BusSettings(connect=(router,), prefix=prefix)) as svc:
+        node = AssignmentNode(svc, AssignmentConfig(), reach_timeout=1.0, heartbeat=30.0)
+        svc.own(node)
+        node.start()
+        _wait(lambda: svc.health().counters.get("vehicles_present") == 0, 10, "no vehicle present counted")
+        node.on_token("beta", True)
+        _wait(lambda: svc.health().counters.get("vehicles_present") == 0, 10, "a token alone is not presence")
+        node.on_state(topics.STATE.key(prefix, vehicle="beta"), agent_state(0, vehicle="beta"))
+        _wait(lambda: svc.health().counters.get("vehicles_present") == 1, 10, "beta counted present")
+        node.on_token("beta", False)
+        _wait(lambda: svc.health().counters.get("vehicles_present") == 0, 10, "beta no longer counted")

@@ -139,6 +139,30 @@ def test_a_process_that_exits_before_it_is_ready_fails_the_wait_naming_it(tmp_pa
     assert str(tmp_path) in str(info.value)  # where its logs are
 
 
+def test_the_first_cloud_waits_until_the_assignment_counts_every_vehicle_present(tmp_path: Path, prefix: str):
+    """A replay's first cloud once went out while the assignment had not heard one vehicle yet: that vehicle was
+    not asked, its warm-started later answers differed, and the replay planned on a neighbouring candidate.
+    The launcher's wait holds until the assignment counts the layout's vehicles, and names the count if not."""
+    layout = MissionLayout(
+        prefix=prefix, vehicles=("alpha", "beta"), services=("assignment",),
+        agent_args=["--scenario", "clean", "--camera-rate", "0"],
+    )  # fmt: skip
+    with MissionProcesses(layout, tmp_path) as procs:
+        procs.start_router()
+        procs.start_service("assignment")
+        procs.start_agent("alpha")
+        with bus.open_session(BusSettings(connect=(procs.endpoint,), prefix=prefix)) as session:
+            alive = bus.Liveliness(session, prefix)
+            try:
+                procs.wait_ready(alive, timeout=60)
+                with pytest.raises(LaunchError, match=r"counted 1 of 2 vehicles \(alpha, beta\) present"):
+                    procs.wait_present(session, timeout=5)
+                procs.start_agent("beta")
+                procs.wait_present(session, timeout=60)
+            finally:
+                alive.close()
+
+
 def test_stop_kills_a_process_that_ignores_sigint_after_the_bounded_wait(tmp_path: Path):
     script = (
         "import signal, time\nsignal.signal(signal.SIGINT, signal.SIG_IGN)\nprint('ready', flush=True)\ntime.sleep(60)"

@@ -20,14 +20,21 @@ from __future__ import annotations
 
 import signal
 import subprocess
+import threading
 import time
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
+from schemas import topics
+from schemas.messages import ServiceStatus
 from services import bus
 from services.app.process import STOP_TIMEOUT, Process, free_port, wait_port
 from services.errors import TwingraspError
+
+if TYPE_CHECKING:
+    import zenoh
 
 SERVICES = ("perception", "planner", "assignment")
 RECORDER = "recorder"
@@ -150,6 +157,35 @@ class MissionProcesses:
             if time.monotonic() >= deadline:
                 missing = sorted(want - alive.alive)
                 raise LaunchError(f"{', '.join(missing)} not ready after {timeout:g} s; logs in {self.logdir}")
+
+    def wait_present(self, session: zenoh.Session, timeout: float = 30.0) -> None:
+        """Until the assignment's status counts every vehicle of the layout present (``vehicles_present``).
+
+        A token is not presence: the assignment asks a vehicle about reach only once it has heard its state, and
+        a vehicle left out of the first query warm-starts its later answers differently (a replay then plans on
+        other candidates). LaunchError after ``timeout``, with the count last reported and the logs."""
+        want = len(self.layout.vehicles)
+        cond = threading.Condition()
+        counted: list[int] = []
+
+        def on_status(_key: str, status: ServiceStatus) -> None:
+            with cond:
+                counted.append(status.counters.get("vehicles_present", -1))
+                cond.notify_all()
+
+        key = topics.STATUS.key(self.layout.prefix, service="assignment")
+        sub = bus.Subscription(session, key, on_status, model=ServiceStatus)
+        try:
+            with cond:
+                if cond.wait_for(lambda: bool(counted) and counted[-1] >= want, timeout):
+                    return
+                last = f"{counted[-1]}" if counted else "no status"
+        finally:
+            sub.close()
+        raise LaunchError(
+            f"the assignment counted {last} of {want} vehicles ({', '.join(self.layout.vehicles)}) present after "
+            f"{timeout:g} s; logs in {self.logdir}"
+        )
 
     # ------------------------------------------------------------------------------------------ stop
 

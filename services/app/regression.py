@@ -147,6 +147,7 @@ def _run(
             children.start_services_and_agents()
             try:
                 children.wait_ready(alive, timeout=60)
+                children.wait_present(svc.session)  # every vehicle asked from the first cloud, as when recorded
             except LaunchError as exc:
                 print(f"error: {exc}", file=sys.stderr)
                 return 1

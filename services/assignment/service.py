@@ -129,8 +129,10 @@ class AssignmentNode:
             watched = set(self.config.expected_vehicles) | self.planned_vehicles
         with self._watch_lock:
             changes = self.watch.changes(now)
-            missing = needed - self.watch.present(now)
+            present = self.watch.present(now)
+            missing = needed - present
             why = {name: self._why_gone(name, now) for name in missing}
+        self.svc.gauge("vehicles_present", len(present))  # harnesses wait on it before their first cloud
         for name, up in changes:
             if name in watched and up:
                 self.svc.recover(f"vehicle {name} missing")

@@ -12,7 +12,6 @@ showed is judged exactly as the in-process run is.
 from __future__ import annotations
 
 import threading
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -24,7 +23,6 @@ from schemas.messages import (
     GraspAssignment,
     GraspCandidates,
     PipeCloud,
-    ServiceStatus,
     TaskPhase,
 )
 from services.app.campaign.runner import Steps
@@ -46,7 +44,6 @@ class _Seen:
     candidates: list[GraspCandidates] = field(default_factory=list)
     plans: list[GraspAssignment] = field(default_factory=list)
     states: dict[str, AgentState] = field(default_factory=dict)
-    statuses: dict[str, ServiceStatus] = field(default_factory=dict)
     cond: threading.Condition = field(default_factory=threading.Condition)
 
     def add(self, bucket: list, item: object) -> None:  # type: ignore[type-arg]
@@ -57,11 +54,6 @@ class _Seen:
     def on_state(self, _k: str, m: AgentState) -> None:
         with self.cond:
             self.states[m.vehicle] = m
-            self.cond.notify_all()
-
-    def on_status(self, _k: str, m: ServiceStatus) -> None:
-        with self.cond:
-            self.statuses[m.service] = m
             self.cond.notify_all()
 
     def wait(self, pred, timeout: float) -> bool:  # type: ignore[no-untyped-def]
@@ -86,7 +78,6 @@ def run_on_bus(mission_json: str, clouds: list[CameraCloud], vehicles: tuple[str
         svc.subscribe(topics.CANDIDATES.key(prefix), GraspCandidates, lambda k, m: seen.add(seen.candidates, m))
         svc.subscribe(topics.PLAN.key(prefix), GraspAssignment, lambda k, m: seen.add(seen.plans, m))
         svc.subscribe(topics.STATE.wildcard(prefix), AgentState, seen.on_state, per_key=True)
-        svc.subscribe(topics.STATUS.wildcard(prefix), ServiceStatus, seen.on_status, per_key=True)
         alive = svc.liveliness()
         pubs = {v: svc.publisher(topics.CAMERA.key(prefix, vehicle=v), CameraCloud) for v in vehicles}
         svc.announce()
@@ -94,15 +85,9 @@ def run_on_bus(mission_json: str, clouds: list[CameraCloud], vehicles: tuple[str
             children.start_services_and_agents()
             try:
                 children.wait_ready(alive, timeout=90)
+                children.wait_present(svc.session)
             except LaunchError as exc:
                 raise BusRunError(str(exc)) from None
-            if not seen.wait(lambda: set(vehicles) <= set(seen.states), 30):
-                raise BusRunError(f"no state from {sorted(set(vehicles) - set(seen.states))}; logs in {workdir}")
-            # the assignment counts a vehicle present once it heard its state: wait for its next status after that
-            t_states = time.time_ns()
-            if not seen.wait(lambda: "assignment" in seen.statuses and seen.statuses["assignment"].stamp > t_states
-                             and "missing" not in seen.statuses["assignment"].detail, 30):  # fmt: skip
-                raise BusRunError(f"the assignment did not report after the vehicles' states; logs in {workdir}")
             for i, cloud in enumerate(clouds):
                 n_pipes, n_cands, n_plans = len(seen.pipes), len(seen.candidates), len(seen.plans)
                 pubs[cloud.vehicle].put(cloud)
