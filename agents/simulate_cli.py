@@ -100,4 +100,9 @@ def run(args: argparse.Namespace) -> int:
         f"{pipe} on the pipe; wrote {args.out} "
         f"({args.frame} frame, {'NaN dropped' if args.drop_nan else 'organised, NaN kept'})"
     )
+    if frame.stereo_baseline is not None and args.frame == "camera":
+        print(
+            f"stereo depth on a {frame.stereo_baseline:g} m baseline: give --stereo-baseline "
+            f"{frame.stereo_baseline:g} to perceive and plan"
+        )
     return 0

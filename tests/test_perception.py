@@ -550,6 +550,23 @@ def test_perceive_cli_on_a_simulated_frame(tmp_path, capsys):
     assert cli.run(per.parse_args([str(tmp_path / "missing.pcd")])) == 2
 
 
+def test_an_organised_pcd_keeps_its_image_size_and_an_unorganised_one_has_none(tmp_path):
+    """The header's WIDTH x HEIGHT reaches segment() as the image it is (the thinning on its pixel grid, as for
+    a camera on the bus); a cloud of valid points only, or one whose rows do not fill the image, has none."""
+    from agents.simulate_cli import write_pcd
+    from services.perception.cloud_io import load_scan, pcd_image_size
+
+    xyz = np.random.default_rng(0).uniform(0.5, 1.5, (12, 3)).astype(np.float32)
+    rgb = np.zeros((12, 3), np.uint8)
+    write_pcd(tmp_path / "image.pcd", xyz, rgb, 4, 3)
+    write_pcd(tmp_path / "flat.pcd", xyz, rgb, 12, 1)
+    assert pcd_image_size(tmp_path / "image.pcd") == (3, 4)
+    assert pcd_image_size(tmp_path / "flat.pcd") is None
+    scan = load_scan(tmp_path / "image.pcd")
+    assert scan.organised == (3, 4) and "organised 4x3" in scan.notes
+    assert load_scan(tmp_path / "flat.pcd").organised is None
+
+
 def test_a_colour_matched_planar_patch_is_refused_with_its_numbers():
     """A yellow board 4 cm above a beige table: the colour matches, the geometry says plane."""
     rng = np.random.default_rng(0)

@@ -88,7 +88,7 @@ def _segmented(name: str, colour: bool) -> tuple[Scan, np.ndarray, bool]:
     case = next(c for c in CASES if c.name == name)
     args = _parser(perceive_cli.add_arguments).parse_args(_args(case, colour))
     scan, cfg = perceive_cli.read_input(args, PerceptionConfig())
-    r = segment(scan.xyz, scan.rgb, cfg, sensor_frame=scan.sensor_frame)
+    r = segment(scan.xyz, scan.rgb, cfg, sensor_frame=scan.sensor_frame, organised=scan.organised)
     return scan, r.points, r.found
 
 

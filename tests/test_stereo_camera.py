@@ -9,6 +9,7 @@ stay the product's Frame (left camera frame, NaN holes, raycast labels), determi
 from __future__ import annotations
 
 import argparse
+import json
 from functools import cache
 
 import numpy as np
@@ -251,3 +252,31 @@ def test_bench_camera_quick_prints_both_tables():
         return float(next(r for r in rows if r[0] == scenario and r[-13] == "stereo")[-10])
 
     assert pipe_median("clean@4m") > pipe_median("clean@1m")
+
+
+@pytest.mark.slow
+def test_a_stereo_frame_from_a_file_is_planned_with_its_baseline(tmp_path, capsys):
+    """The rendered-frame flow of a user (simulate, then plan the file): with --stereo-baseline the file's
+    organised stereo cloud is judged as the service judges a stereo camera's, by its outline where the depth
+    relief is under a pixel of disparity; without a baseline the depth fit through stereo's flat relief made
+    the 37.5 mm pipe 77-128 mm wide (three seeds, 21 Dec 2026), and no plan came out."""
+    from agents import simulate_cli
+    from services.planner import cli as plan_cli
+
+    sim = argparse.ArgumentParser()
+    simulate_cli.add_arguments(sim)
+    planner = argparse.ArgumentParser()
+    plan_cli.add_arguments(planner)
+    out = tmp_path / "f.pcd"
+    assert simulate_cli.run(sim.parse_args(["clean", "--out", str(out), "--camera", "stereo", "--range", "2"])) == 0
+    assert "give --stereo-baseline 0.12 to perceive and plan" in capsys.readouterr().out
+    assert plan_cli.run(planner.parse_args([str(out), "--segment", "--stereo-baseline", "0.12", "--json"])) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert "organised 640x480" in doc["segment"]["input_notes"]
+    assert doc["pipe"]["shape"] == "cylinder" and doc["candidates"]
+    assert abs(doc["pipe"]["radius"] - 0.0375) < 0.006, doc["pipe"]["radius"]
+
+    assert plan_cli.run(planner.parse_args([str(out), "--segment", "--stereo-baseline", "0"])) == 2
+    assert "--stereo-baseline must be positive" in capsys.readouterr().err
+    assert plan_cli.run(planner.parse_args([str(out), "--segment", "--stereo-baseline", "0.12", "--frame", "map"])) == 2
+    assert "needs the cloud in its left camera's frame" in capsys.readouterr().err

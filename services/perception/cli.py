@@ -42,6 +42,10 @@ def add_input_arguments(parser: argparse.ArgumentParser) -> None:
     )  # fmt: skip
     g.add_argument("--scale", type=float, default=1.0, help="multiply coordinates (0.001 for millimetres)")
     g.add_argument("--max-range", type=float, default=None, help="sensor range limit [m] (config: 8)")
+    g.add_argument(
+        "--stereo-baseline", type=float, default=None, metavar="B",
+        help="a stereo matcher made the depth, with this baseline [m] (a cloud in its left camera's frame)",
+    )  # fmt: skip
     g = parser.add_argument_group("what to look for")
     g.add_argument("--no-colour", action="store_true", help="ignore the colours the file has")
     g.add_argument("--expect-radius", type=_span, metavar="MIN:MAX", help="object radius [m] (config: the pipe)")
@@ -59,6 +63,14 @@ def read_input(args: argparse.Namespace, config: PerceptionConfig) -> tuple[Scan
         depth_scale=args.depth_scale, rgb_path=args.rgb, frame=args.frame, scale=args.scale, max_range=max_range,
         mesh_points=getattr(args, "mesh_points", 10_000),
     )  # fmt: skip
+    b = getattr(args, "stereo_baseline", None)
+    if b is not None and not b > 0:
+        raise PerceptionConfigError(f"--stereo-baseline must be positive [m], got {b}")
+    if b is not None and not scan.sensor_frame:
+        raise PerceptionConfigError(
+            "--stereo-baseline needs the cloud in its left camera's frame, and this one was read as a map frame "
+            "(give --frame sensor if the camera is at its origin)"
+        )
     try:
         config = config.with_priors(
             radius=args.expect_radius, length=args.expect_length, colour=False if args.no_colour else None,
@@ -92,7 +104,10 @@ def run(args: argparse.Namespace) -> int:
     try:
         config = load_config(args.perception_config) if args.perception_config else PerceptionConfig()
         scan, config = read_input(args, config)
-        result = segment(scan.xyz, scan.rgb, config, sensor_frame=scan.sensor_frame)
+        result = segment(
+            scan.xyz, scan.rgb, config, sensor_frame=scan.sensor_frame, organised=scan.organised,
+            stereo_baseline=args.stereo_baseline,
+        )
         if args.out is not None and result.found:
             save_cloud_file(args.out, result.points, result.colors)
     except PerceptionError as exc:
@@ -107,6 +122,7 @@ def run(args: argparse.Namespace) -> int:
             "has_colour": rgb is not None,
             "colour_used": rgb is not None and config.colour.mode != "none",
             "sensor_frame": scan.sensor_frame,
+            "stereo_baseline": args.stereo_baseline,
             "input_notes": list(scan.notes),
             "found": result.found,
             "reason": result.reason,

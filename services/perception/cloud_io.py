@@ -104,6 +104,25 @@ class Scan:
     rgb: np.ndarray | None  # (N, 3) uint8
     sensor_frame: bool  # the sensor sits at the origin (a camera frame), so ranges and rays are known
     notes: tuple[str, ...]  # what was done on reading (dropped pixels, unit scaling, the frame decision)
+    organised: tuple[int, int] | None = None  # (H, W): the rows are an image of that size, row-major (a PCD's)
+
+
+def pcd_image_size(path: str | Path) -> tuple[int, int] | None:
+    """(HEIGHT, WIDTH) of an organised PCD (HEIGHT > 1), from its header; None for an unorganised one or a file
+    whose header does not say."""
+    size: dict[str, int] = {}
+    with open(path, "rb") as f:
+        for _ in range(32):  # a PCD header is about a dozen lines; DATA ends it
+            words = f.readline().split()
+            if not words or words[0].startswith(b"#"):
+                continue
+            key = words[0].upper()
+            if key in (b"WIDTH", b"HEIGHT") and len(words) == 2 and words[1].isdigit():
+                size[key.decode()] = int(words[1])
+            if key == b"DATA":
+                break
+    h, w = size.get("HEIGHT", 0), size.get("WIDTH", 0)
+    return (h, w) if h > 1 and w > 1 else None
 
 
 def load_scan(
@@ -131,13 +150,17 @@ def load_scan(
     if rgb_path is not None:
         raise CloudFileError("--rgb goes with a depth image (PNG); a cloud file carries its own colours")
     xyz, rgb = load_cloud_file(p, mesh_points)
+    image = pcd_image_size(p) if p.suffix.lower() == ".pcd" else None
+    organised = image if image is not None and image[0] * image[1] == xyz.shape[0] else None
+    if organised is not None:
+        notes.append(f"organised {organised[1]}x{organised[0]}")
     if scale != 1.0:
         xyz = xyz * scale
         notes.append(f"coordinates scaled by {scale:g}")
     if is_mesh_file(p):
         return Scan(xyz, rgb, frame == "sensor", (*notes, "a mesh: no sensor at its origin"))
     if frame != "auto":
-        return Scan(xyz, rgb, frame == "sensor", (*notes, f"{frame} frame (as given)"))
+        return Scan(xyz, rgb, frame == "sensor", (*notes, f"{frame} frame (as given)"), organised)
     with np.errstate(invalid="ignore"):
         r = np.sqrt((xyz.astype(np.float64) ** 2).sum(axis=1))
     finite = np.isfinite(r)
@@ -145,4 +168,4 @@ def load_scan(
     sensor = share >= 0.5
     why = f"{100 * share:.0f}% of the points lie within 0.05-{max_range:g} m of the origin"
     notes.append(f"{'sensor' if sensor else 'map'} frame ({why}; --frame sets it)")
-    return Scan(xyz, rgb, sensor, tuple(notes))
+    return Scan(xyz, rgb, sensor, tuple(notes), organised)

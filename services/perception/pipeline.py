@@ -160,17 +160,25 @@ def colour_scores(rgb: np.ndarray | None, cfg: PerceptionConfig) -> np.ndarray |
 
 def segment(
     xyz: np.ndarray, rgb: np.ndarray | None, config: PerceptionConfig | None = None, sensor_frame: bool | None = None,
-    organised: tuple[int, int] | None = None,
+    organised: tuple[int, int] | None = None, stereo_baseline: float | None = None,
 ) -> SegmentResult:
     """Find the pipe in one cloud. ``xyz`` (N, 3) (or organised (H, W, 3), flattened row-major) [m];
     ``rgb`` (N, 3) uint8 (floats in [0, 1] are scaled) or None. ``sensor_frame``: the sensor sits at the
     origin (ranges are measured from it and the fit is made along its rays); None takes the config's
     ``range.enabled``. ``organised`` (H, W): the flat cloud is an image of that size (an (H, W, 3) ``xyz``
-    says so itself). Raises MalformedCloudError only for non-cloud arrays."""
+    says so itself). ``stereo_baseline`` [m]: a stereo matcher made the depth, with this baseline (clusters
+    are then judged as on a stereo camera's cloud: by their outline where the depth relief is under a pixel
+    of disparity); it needs the sensor at the origin. Raises MalformedCloudError only for non-cloud arrays
+    (and for a baseline that is not positive, or given for a cloud not in its sensor's frame)."""
     cfg = config or PerceptionConfig()
     width = int(np.asarray(xyz).shape[1]) if np.ndim(xyz) == 3 else (organised[1] if organised else 0)
     a, c = _check_arrays(xyz, rgb)
     at_origin = cfg.range.enabled if sensor_frame is None else sensor_frame
+    if stereo_baseline is not None and not (stereo_baseline > 0 and at_origin):
+        raise MalformedCloudError(
+            f"a stereo baseline of {stereo_baseline} m: it must be positive, and the cloud in its camera's frame"
+            if at_origin else "a stereo baseline needs the cloud in its camera's frame (the sensor at the origin)"
+        )
     log = StageLog()
     idx, reason = _select(a, c, cfg, log)
     if not reason:
@@ -178,7 +186,8 @@ def segment(
         colour = _colour_stage(None if c is None else np.take(c, idx, axis=0), cfg, log)
         origins = np.zeros_like(pts) if at_origin else None
         thin = image_thinning(idx, width, idx.size) if width > 0 and a.shape[0] % width == 0 else None
-        sub, reason = detect(pts, origins, colour, cfg, log, thin)
+        baselines = None if stereo_baseline is None else np.full(pts.shape[0], stereo_baseline)
+        sub, reason = detect(pts, origins, colour, cfg, log, thin, baselines)
         idx = idx[sub]
     if reason:
         idx = idx[:0]

@@ -145,7 +145,10 @@ def run(args: argparse.Namespace) -> int:
             config = config.model_copy(update={"expect_radius": pcfg.prior.radius, "expect_length": pcfg.prior.length})
             from services.perception.pipeline import segment
 
-            seg = segment(xyz, rgb, pcfg, sensor_frame=scan.sensor_frame)
+            seg = segment(
+                xyz, rgb, pcfg, sensor_frame=scan.sensor_frame, organised=scan.organised,
+                stereo_baseline=args.stereo_baseline,
+            )  # fmt: skip
             segment_doc = {
                 "found": seg.found,
                 "reason": seg.reason,
@@ -171,7 +174,12 @@ def run(args: argparse.Namespace) -> int:
         if viewpoint is None and scan.sensor_frame and (args.segment or args.frame == "sensor"):
             viewpoint = np.zeros(3)
         origins = np.zeros(3) if scan.sensor_frame and (args.segment or args.frame == "sensor") else None
-        result = plan(xyz, config, method=args.method, frame_id=args.frame_id, viewpoint=viewpoint, origins=origins)
+        if args.stereo_baseline is not None and origins is None:
+            raise PerceptionError("--stereo-baseline needs the cloud in its camera's frame (--segment or --frame sensor)")
+        result = plan(
+            xyz, config, method=args.method, frame_id=args.frame_id, viewpoint=viewpoint, origins=origins,
+            baselines=args.stereo_baseline,
+        )  # fmt: skip
     except (PerceptionError, PlannerError) as exc:
         print(f"twingrasp plan: {exc}", file=sys.stderr)
         return 2
