@@ -175,7 +175,9 @@ def run(args: argparse.Namespace) -> int:
             viewpoint = np.zeros(3)
         origins = np.zeros(3) if scan.sensor_frame and (args.segment or args.frame == "sensor") else None
         if args.stereo_baseline is not None and origins is None:
-            raise PerceptionError("--stereo-baseline needs the cloud in its camera's frame (--segment or --frame sensor)")
+            raise PerceptionError(
+                "--stereo-baseline needs the cloud in its camera's frame (--segment or --frame sensor)"
+            )
         result = plan(
             xyz, config, method=args.method, frame_id=args.frame_id, viewpoint=viewpoint, origins=origins,
             baselines=args.stereo_baseline,
