@@ -593,3 +593,11 @@ def test_without_sensor_positions_a_planes_band_is_measured_where_it_lies():
     near, far = bg.band(np.array([[0.3, 0.7, 0.0]]), None)[0], bg.band(np.array([[2.7, 0.7, 0.0]]), None)[0]
     assert near < 0.012 < 0.06 < far  # 3 sigma of each end's own noise: 6 mm and 90 mm
     assert bg.width > near  # the whole plane's one figure, which the near end would have taken
+
+
+def test_a_stereo_baseline_is_refused_when_not_positive_or_without_the_sensor_at_the_origin():
+    xyz = np.random.default_rng(0).uniform(0.5, 1.5, (100, 3))
+    with pytest.raises(MalformedCloudError, match="must be positive"):
+        segment(xyz, None, sensor_frame=True, stereo_baseline=0.0)
+    with pytest.raises(MalformedCloudError, match="needs the cloud in its camera's frame"):
+        segment(xyz, None, sensor_frame=False, stereo_baseline=0.12)

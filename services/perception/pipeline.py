@@ -174,11 +174,10 @@ def segment(
     width = int(np.asarray(xyz).shape[1]) if np.ndim(xyz) == 3 else (organised[1] if organised else 0)
     a, c = _check_arrays(xyz, rgb)
     at_origin = cfg.range.enabled if sensor_frame is None else sensor_frame
-    if stereo_baseline is not None and not (stereo_baseline > 0 and at_origin):
-        raise MalformedCloudError(
-            f"a stereo baseline of {stereo_baseline} m: it must be positive, and the cloud in its camera's frame"
-            if at_origin else "a stereo baseline needs the cloud in its camera's frame (the sensor at the origin)"
-        )
+    if stereo_baseline is not None and not stereo_baseline > 0:
+        raise MalformedCloudError(f"a stereo baseline must be positive [m], got {stereo_baseline}")
+    if stereo_baseline is not None and not at_origin:
+        raise MalformedCloudError("a stereo baseline needs the cloud in its camera's frame (the sensor at the origin)")
     log = StageLog()
     idx, reason = _select(a, c, cfg, log)
     if not reason:
