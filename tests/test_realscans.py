@@ -150,6 +150,7 @@ def test_the_radius_doubt_covers_the_error_on_real_scans_seen_from_outside(name:
 def test_depth_image_failures_are_dropped_and_counted():
     scan = load_scan(REAL / "pyransac3d_1_depth.png", intrinsics=Intrinsics.parse(PRIMESENSE))
     assert scan.sensor_frame and scan.xyz.shape == (640 * 480, 3)
+    assert scan.organised == (480, 640)  # failed pixels stay as NaN holes: the rows are still the image
     note = scan.notes[0]
     assert "zero" in note and "beyond 8 m" in note  # the frame has failed pixels of both kinds
     assert np.isnan(scan.xyz[:, 2]).sum() > 0 and np.nanmax(scan.xyz[:, 2]) <= 8.0

@@ -146,7 +146,7 @@ def load_scan(
         failed = ", ".join(f"{n} {why}" for why, n in d.failed.items() if n)
         dropped = f"dropped {failed}" if failed else "no pixel failed"
         notes.append(f"depth image {d.shape[1]}x{d.shape[0]}: {dropped}")
-        return Scan(d.xyz, d.rgb, frame != "map", tuple(notes))
+        return Scan(d.xyz, d.rgb, frame != "map", tuple(notes), d.shape)
     if rgb_path is not None:
         raise CloudFileError("--rgb goes with a depth image (PNG); a cloud file carries its own colours")
     xyz, rgb = load_cloud_file(p, mesh_points)
