@@ -88,7 +88,8 @@ class Rig:
         pose = ",".join(str(v) for v in (1.0, 2.0, 3.0, 0.0, 0.0, 0.6, 0.8))
         self.bridge = Process(
             ["ros2-bridge", "--connect", self.endpoint, "--prefix", PREFIX, "--ros-connect", self.ros_endpoint,
-             "--camera", "gamma=/gamma/points", "--camera-pose", f"gamma={pose}", "--camera", "delta=/delta/points"],
+             "--camera", "gamma=/gamma/points", "--camera-pose", f"gamma={pose}", "--camera", "delta=/delta/points",
+             "--stereo-baseline", "gamma=0.12"],
             tmp, "bridge",
         )  # fmt: skip
         self.procs.append(self.bridge)
@@ -245,6 +246,7 @@ def test_a_ros_cloud_becomes_the_vehicles_camera_cloud(rig: Rig):
     assert c.stamp == 1_800_000_000_000_000_001 and c.frame_id == "gamma/camera"
     assert (c.intrinsics.width, c.intrinsics.height) == (8, 6)
     assert c.T_world_camera == GAMMA_POSE
+    assert c.stereo_baseline == 0.12  # --stereo-baseline gamma=0.12: perception judges it as a stereo camera's
     np.testing.assert_allclose(c.points.xyz(), xyz.astype(np.float32))
     np.testing.assert_array_equal(c.points.rgb(), rgb)
 
@@ -274,6 +276,7 @@ def test_a_camera_pose_comes_from_tf(rig: Rig):
     assert rig.clouds["delta"], [e.detail for e in rig.errors[n_err:]]
     p = rig.clouds["delta"][-1].T_world_camera.position
     assert (p.x, p.y, p.z) == pytest.approx((5.5, 0.0, 2.25))
+    assert rig.clouds["delta"][-1].stereo_baseline is None  # no baseline given for delta: not a matcher's
 
 
 BAD_HASH = "RIHS01_" + "ab" * 32
@@ -333,3 +336,13 @@ def test_rejections_are_counted_in_the_status(rig: Rig):
              "7 rejections in the status")  # fmt: skip
     assert rig.status is not None and rig.status.counters.get("imported", 0) >= 9
     assert rig.status.last_error.startswith("NoCameraPose")  # the last bad input of the test before
+
+
+@pytest.mark.parametrize("text", ["gamma=0", "gamma=-0.1", "gamma=wide", "gamma=nan", "=0.12"])
+def test_a_stereo_baseline_flag_that_is_not_a_positive_length_is_refused(text: str):
+    import argparse
+
+    from services.ros2.bridge_cli import _baseline
+
+    with pytest.raises(argparse.ArgumentTypeError, match="VEHICLE="):
+        _baseline(text)

@@ -51,6 +51,7 @@ class BridgeOptions:
     camera_poses: tuple[tuple[str, Pose], ...] = ()  # (vehicle, fixed T_world_camera, NED)
     tf_topic: str = TF_TOPIC  # where camera frames are looked up when a vehicle has no fixed pose
     hfov_deg: float = 60.0  # nominal horizontal field of view for the intrinsics of imported clouds
+    stereo_baselines: tuple[tuple[str, float], ...] = ()  # (vehicle, baseline [m]) of a stereo matcher's clouds
     export: bool = True
 
 
@@ -142,6 +143,7 @@ class CameraImport:
             intrinsics=nominal_intrinsics(int(msg.width), int(msg.height), self.bridge.options.hfov_deg),
             T_world_camera=pose,
             points=points,
+            stereo_baseline=dict(self.bridge.options.stereo_baselines).get(self.vehicle),
         )
 
     def close(self) -> None:

@@ -41,6 +41,17 @@ def _pose(text: str) -> tuple[str, Pose]:
         raise argparse.ArgumentTypeError(f"--camera-pose wants VEHICLE=x,y,z,qx,qy,qz,qw: {text!r}: {exc}") from None
 
 
+def _baseline(text: str) -> tuple[str, float]:
+    vehicle, value = _assignment(text)
+    try:
+        b = float(value)
+    except ValueError:
+        b = float("nan")
+    if not b > 0:
+        raise argparse.ArgumentTypeError(f"--stereo-baseline wants VEHICLE=METRES with a positive baseline: {text!r}")
+    return vehicle, b
+
+
 def add_ros_arguments(p: argparse.ArgumentParser, *, node: str, camera_flag: str = "--camera",
                       export: bool = True) -> None:  # fmt: skip
     """The ROS side's flags: the bridge's, and perception's when it takes ROS clouds itself."""
@@ -59,6 +70,9 @@ def add_ros_arguments(p: argparse.ArgumentParser, *, node: str, camera_flag: str
                    help="fixed T_world_camera (world NED) of VEHICLE's imported cloud; default: from TF")  # fmt: skip
     g.add_argument("--tf-topic", default="/tf", help="TF topic for camera poses (default %(default)s)")
     g.add_argument("--hfov", type=float, default=60.0, help="nominal horizontal FOV of imported clouds [deg]")
+    g.add_argument("--stereo-baseline", dest="stereo_baselines", action="append", type=_baseline, default=[],
+                   metavar="VEHICLE=B",
+                   help="that vehicle's imported clouds come from a stereo matcher with this baseline [m]")  # fmt: skip
     if export:
         g.add_argument("--no-export", action="store_true", help="only import; export nothing to ROS")
 
@@ -77,6 +91,7 @@ def ros_options(args: argparse.Namespace) -> BridgeOptions:
         camera_poses=tuple(args.camera_pose),
         tf_topic=args.tf_topic,
         hfov_deg=args.hfov,
+        stereo_baselines=tuple(args.stereo_baselines),
         export=not getattr(args, "no_export", True),
     )
 
