@@ -567,6 +567,35 @@ def test_an_organised_pcd_keeps_its_image_size_and_an_unorganised_one_has_none(t
     assert load_scan(tmp_path / "flat.pcd").organised is None
 
 
+@pytest.mark.slow
+def test_an_unorganised_camera_cloud_is_laid_out_as_its_image_again(tmp_path):
+    """A rendered frame written with its holes dropped (one row of valid points, as many exporters write a
+    camera's cloud) is read back as the image it came from, each point at its pixel (up to the first row and
+    column with a point); a cloud whose rays are on no pixel grid (random, or turned into a map frame) is not."""
+    from agents import simulate_cli
+    from agents.camera import render_scenario
+    from services.perception.cloud_io import camera_image, load_scan
+
+    sim = argparse.ArgumentParser()
+    simulate_cli.add_arguments(sim)
+    assert simulate_cli.run(sim.parse_args(["clean", "--out", str(tmp_path / "f.pcd"), "--drop-nan"])) == 0
+    scan = load_scan(tmp_path / "f.pcd")
+    f = render_scenario("clean", "640x480", seed=0)
+    valid = np.flatnonzero(f.valid.reshape(-1))
+    rows, cols = np.divmod(valid, 640)
+    h, w = int(rows.max() - rows.min()) + 1, int(cols.max() - cols.min()) + 1
+    assert scan.organised == (h, w), scan.notes
+    assert any("laid out as that" in n for n in scan.notes)
+    at = (rows - rows.min()) * w + (cols - cols.min())
+    np.testing.assert_array_equal(scan.xyz[at], f.xyz.reshape(-1, 3)[valid])
+    assert int(np.isfinite(scan.xyz[:, 2]).sum()) == valid.size
+
+    rng = np.random.default_rng(0)
+    assert camera_image(rng.uniform(0.5, 2.0, (5000, 3))) is None
+    turned = f.xyz.reshape(-1, 3)[valid] @ np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]]).T
+    assert camera_image(turned + np.array([0.0, 0.0, 3.0])) is None
+
+
 def test_a_colour_matched_planar_patch_is_refused_with_its_numbers():
     """A yellow board 4 cm above a beige table: the colour matches, the geometry says plane."""
     rng = np.random.default_rng(0)

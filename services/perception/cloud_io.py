@@ -107,6 +107,53 @@ class Scan:
     organised: tuple[int, int] | None = None  # (H, W): the rows are an image of that size, row-major (a PCD's)
 
 
+_ON_GRID = 0.05  # a ray is on the pixel lattice when within this share of a pixel of its node
+_ON_GRID_SHARE = 0.98  # ... and the cloud is a camera's image when this share of its rays are
+_MAX_PADDING = 16.0  # the rebuilt image may hold at most this many pixels per point ...
+_MAX_PIXELS = 20_000_000  # ... and at most this many
+
+
+def _lattice(t: np.ndarray) -> tuple[float, np.ndarray] | None:
+    """(pitch, node index of each value) when ``t`` (N,) lie on an evenly spaced lattice, else None: the pitch is
+    the median step between neighbouring distinct values, which in a camera's image are neighbouring pixels
+    (steps under 1e-4 of the values' span are the coordinates' rounding, not the lattice's: a camera of up to
+    several thousand pixels a side has a pitch above that)."""
+    distinct = np.unique(t.astype(np.float64))
+    if distinct.size < 3:
+        return None
+    steps = np.diff(distinct)
+    steps = steps[steps > 1e-4 * (distinct[-1] - distinct[0])]
+    pitch = float(np.median(steps)) if steps.size else 0.0
+    if not pitch > 0:
+        return None
+    node = np.rint((t - distinct[0]) / pitch)
+    on = np.abs(t - distinct[0] - node * pitch) <= _ON_GRID * pitch
+    return (pitch, node.astype(np.int64)) if on.mean() >= _ON_GRID_SHARE else None
+
+
+def camera_image(xyz: np.ndarray) -> tuple[tuple[int, int], np.ndarray] | None:
+    """An unorganised cloud in its camera's frame laid out as the image it came from: ((H, W), the flat pixel
+    index of each point), when its rays x/z and y/z fall on one pixel lattice (a depth image's or a matcher's
+    points whose holes were dropped). None for a cloud whose rays do not (a lidar, a fused or resampled
+    cloud), with points on both sides of z = 0 or not finite, two points on one pixel, or an image far larger
+    than the points (more than 16 pixels a point, or 20 million)."""
+    z = xyz[:, 2].astype(np.float64)
+    if xyz.shape[0] < 100 or not (np.isfinite(xyz).all() and ((z > 0).all() or (z < 0).all())):
+        return None  # a camera looks along +z (or -z, as some exporters write): every point on one side
+    u, v = xyz[:, 0] / z, xyz[:, 1] / z
+    cols, rows = _lattice(u), _lattice(v)
+    if cols is None or rows is None:
+        return None
+    c, r = cols[1], rows[1]
+    w, h = int(c.max()) + 1, int(r.max()) + 1
+    if w < 2 or h < 2 or w * h > min(_MAX_PADDING * xyz.shape[0], _MAX_PIXELS):
+        return None
+    pixel = r * w + c
+    if np.unique(pixel).size != pixel.size:
+        return None
+    return (h, w), pixel
+
+
 def pcd_image_size(path: str | Path) -> tuple[int, int] | None:
     """(HEIGHT, WIDTH) of an organised PCD (HEIGHT > 1), from its header; None for an unorganised one or a file
     whose header does not say."""
@@ -160,12 +207,32 @@ def load_scan(
     if is_mesh_file(p):
         return Scan(xyz, rgb, frame == "sensor", (*notes, "a mesh: no sensor at its origin"))
     if frame != "auto":
-        return Scan(xyz, rgb, frame == "sensor", (*notes, f"{frame} frame (as given)"), organised)
-    with np.errstate(invalid="ignore"):
-        r = np.sqrt((xyz.astype(np.float64) ** 2).sum(axis=1))
-    finite = np.isfinite(r)
-    share = float(((r >= 0.05) & (r <= max_range)).sum() / max(int(finite.sum()), 1))
-    sensor = share >= 0.5
-    why = f"{100 * share:.0f}% of the points lie within 0.05-{max_range:g} m of the origin"
-    notes.append(f"{'sensor' if sensor else 'map'} frame ({why}; --frame sets it)")
+        sensor = frame == "sensor"
+        notes.append(f"{frame} frame (as given)")
+    else:
+        with np.errstate(invalid="ignore"):
+            r = np.sqrt((xyz.astype(np.float64) ** 2).sum(axis=1))
+        finite = np.isfinite(r)
+        share = float(((r >= 0.05) & (r <= max_range)).sum() / max(int(finite.sum()), 1))
+        sensor = share >= 0.5
+        why = f"{100 * share:.0f}% of the points lie within 0.05-{max_range:g} m of the origin"
+        notes.append(f"{'sensor' if sensor else 'map'} frame ({why}; --frame sets it)")
+    if sensor and organised is None and (laid := camera_image(xyz)) is not None:
+        (h, w), pixel = laid
+        xyz, rgb = _as_image(xyz, rgb, pixel, h * w)
+        organised = (h, w)
+        notes.append(f"unorganised, its rays on one camera's pixel grid: laid out as that {w}x{h} image")
     return Scan(xyz, rgb, sensor, tuple(notes), organised)
+
+
+def _as_image(
+    xyz: np.ndarray, rgb: np.ndarray | None, pixel: np.ndarray, size: int
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """The points at their flat ``pixel`` indices of an image of ``size`` pixels, NaN (and black) elsewhere."""
+    out = np.full((size, 3), np.nan, dtype=xyz.dtype)
+    out[pixel] = xyz
+    if rgb is None:
+        return out, None
+    colours = np.zeros((size, 3), dtype=rgb.dtype)
+    colours[pixel] = rgb
+    return out, colours
