@@ -200,7 +200,14 @@ def perception_import(tmp: Path, clouds: dict[str, list[CameraCloud]], seconds: 
                 ros.put(f"/{v}/points", rostypes.POINTCLOUD2, with_stamp(c, time.time_ns()), seq=sent + 1)
             sent += 1
         elapsed = time.monotonic() - t0
-        time.sleep(3.0)  # the measurement window's tail: what is still in flight arrives (not synchronisation)
+        # what is still in flight arrives: each copy is counted as it comes (a loaded machine takes longer)
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline:
+            with lock:
+                if all(len(copies[v]) >= sent for v in ("alpha", "beta")):
+                    break
+            time.sleep(0.1)
+        time.sleep(1.5)  # the status after the last copy
         print(f"perception --ros-camera: {sent} clouds per camera in {elapsed:.1f} s ({sent / elapsed:.1f} Hz)")
         with lock:
             for v in ("alpha", "beta"):
@@ -210,6 +217,7 @@ def perception_import(tmp: Path, clouds: dict[str, list[CameraCloud]], seconds: 
         if status:
             c = status[-1].counters
             print(f"  perception status: frames {c.get('frames', 0)}, superseded {c.get('superseded', 0)}, "
+                  f"imported {c.get('imported', 0)}, superseded on import {c.get('import_superseded', 0)}, "
                   f"bus copies dropped {c.get('bus_copies_dropped', 0)}")  # fmt: skip
     finally:
         close_all(subs, ros, session, procs)
