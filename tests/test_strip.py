@@ -85,6 +85,14 @@ def test_the_outline_decides_only_where_the_depth_cannot_and_the_priors_agree():
     keep = np.abs(short[:, 0]) < 0.12
     cyl, why = _pipe_by_outline(short[keep], o[keep], noise, cfg, None)
     assert cyl is None, why
+    # a 0.45 m strip (measured in shorter cells) whose depth cannot tell is not promoted; one that curves is
+    unresolved = np.abs(short[:, 0]) <= 0.225
+    cyl, why = _pipe_by_outline(short[unresolved], o[unresolved], noise, cfg, None)
+    assert cyl is None and "strip whose depth does not show it curve" in why, why
+    pipe, o = _strip(3000, 1.0, 0.002)
+    curved = np.abs(pipe[:, 0]) <= 0.225
+    cyl, why = _pipe_by_outline(pipe[curved], o[curved], noise, cfg, None)
+    assert cyl is not None and abs(cyl.r - R) < 0.003 and "curve" in why, why
 
 
 def _pixel_strip(z: float, fx: float = 460.0, width: float = R, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -144,3 +152,18 @@ def test_a_stereo_frame_at_two_and_a_half_metres_is_judged_by_its_outline_not_by
     assert abs(p.radius - sc.pipe.outer_diameter / 2) <= p.radius_doubt, (1000 * p.radius, 1000 * p.radius_doubt)
     d = np.asarray(sc.pipe.axis) / np.linalg.norm(sc.pipe.axis)
     assert abs(float(p.axis_direction.to_numpy() @ d)) > np.cos(np.radians(0.5))
+
+
+def test_a_short_strip_is_measured_in_shorter_cells():
+    """A 0.45 m piece of the pipe (a stereo frame at 1 m in marine snow or turbid water leaves such pieces): in
+    cells of four radii it filled fewer than four and showed no evidence at all, so the outline rule never
+    judged it; in cells down to two radii it shows its curvature. Such a short strip is taken for a pipe only
+    when it is seen to curve (unrestricted, at 3-4 m strips of other things 0.8-1.8 m off were planned)."""
+    p, o = _strip(3000, 1.0, 0.002)
+    short = np.abs(p[:, 0]) <= 0.225
+    ev = strip_evidence(p[short], o[short])
+    assert ev is not None and ev.cells >= 4 and ev.profile == "curved", None if ev is None else ev.text()
+    assert ev.short and abs(ev.radius - R) < 0.003, ev.text()
+    assert not strip_evidence(p, o).short  # the whole 2 m strip: the usual cells
+    tiny = np.abs(p[:, 0]) <= 0.06  # shorter than four cells of two radii: still no evidence
+    assert strip_evidence(p[tiny], o[tiny]) is None

@@ -481,6 +481,8 @@ def _pipe_by_outline(
     why = []
     if ev.profile == "flat":
         why.append("its depth shows a flat strip")
+    elif ev.short and ev.profile != "curved":  # a short strip is taken for a pipe only when it is seen to curve
+        why.append(f"a {ev.length:.2f} m strip whose depth does not show it curve")
     if not r0 * (1 - tol) <= ev.radius <= r1 * (1 + tol):
         why.append(f"its silhouette radius is outside the expected {1000 * r0:.0f}-{1000 * r1:.0f} mm")
     shortest = max(config.expect_length[0], 2 * _ELONGATION * ev.radius)

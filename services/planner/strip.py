@@ -39,6 +39,7 @@ Profile = Literal["curved", "flat", "unresolved"]
 _QUADRATIC = 45.0 * np.pi / 192.0  # c x r of -sqrt(r^2 - s^2) fitted with a + c s^2 over uniform s in [-r, r]
 _CELL_POINTS = 8  # points a cell needs for its quadratic
 _MIN_CELLS = 4
+_SHORTEST_CELL = 2.0  # [radii] the shortest cell along the axis a short strip is measured in
 _SIGNIFICANT = 3.0  # standard errors
 
 
@@ -56,6 +57,7 @@ class StripEvidence:
     centre: np.ndarray  # (3,) the points' centroid
     relief_px: float | None = None  # a stereo matcher's points: the relief of such a cylinder [px of disparity]
     resolvable: float = 0.0  # the least relief [px of disparity] a matcher shows (0: any)
+    short: bool = False  # measured in cells shorter than the usual, the strip being too short for four of them
 
     @property
     def profile(self) -> Profile:
@@ -167,26 +169,36 @@ def strip_evidence(
     along = q @ d
     lo, hi = np.percentile(along, [1, 99])
     views, which = camera_views(o)
-    cell = np.floor((along - lo) / (cell_radii * r)).astype(np.int64)
-    coefficients = []
-    for k in range(views.shape[0]):
-        mine = which == k
-        # the reference: the plane through the axis that faces this camera; each ray's range beyond it
-        normal = u[mine].mean(axis=0)
-        normal -= (normal @ d) * d
-        normal /= max(float(np.linalg.norm(normal)), 1e-12)
-        cos = u @ normal
-        ok = mine & (np.abs(cos) > 0.25) & (cell >= 0)  # cell < 0: beyond the 1st percentile along the axis
-        e = (q[ok] @ normal) / cos[ok]
-        # a cell must span most of the strip's width (r of its 2 r)
-        coefficients.append(_quadratics(cell[ok], lateral[ok], e, r))
-    c = np.concatenate(coefficients) if coefficients else np.zeros(0)
+    def cells_of(step: float) -> np.ndarray:
+        """The quadratic coefficient of each cell ``step`` long along the axis, every camera's."""
+        cell = np.floor((along - lo) / step).astype(np.int64)
+        coefficients = []
+        for k in range(views.shape[0]):
+            mine = which == k
+            # the reference: the plane through the axis that faces this camera; each ray's range beyond it
+            normal = u[mine].mean(axis=0)
+            normal -= (normal @ d) * d
+            normal /= max(float(np.linalg.norm(normal)), 1e-12)
+            cos = u @ normal
+            ok = mine & (np.abs(cos) > 0.25) & (cell >= 0)  # cell < 0: beyond the 1st percentile along the axis
+            e = (q[ok] @ normal) / cos[ok]
+            # a cell must span most of the strip's width (r of its 2 r)
+            coefficients.append(_quadratics(cell[ok], lateral[ok], e, r))
+        return np.concatenate(coefficients) if coefficients else np.zeros(0)
+
+    # cells of cell_radii radii along the axis; a strip too short to fill _MIN_CELLS of them is measured again in
+    # shorter cells, down to _SHORTEST_CELL radii (each still spans the strip's width with points to spare)
+    c, short = cells_of(cell_radii * r), False
+    shorter = max(_SHORTEST_CELL * r, (hi - lo) / _MIN_CELLS)
+    if c.size < _MIN_CELLS and shorter < cell_radii * r:
+        c, short = cells_of(shorter), True
     if c.size < _MIN_CELLS:
         return None
     return StripEvidence(
         radius=r, length=float(hi - lo), curvature=float(c.mean()), error=float(c.std(ddof=1) / np.sqrt(c.size)),
         expected=_QUADRATIC / r, cells=int(c.size), direction=d, centre=centre,
         relief_px=None if relief_per_metre is None else relief_per_metre * r, resolvable=resolvable,
+        short=short,
     )  # fmt: skip
 
 
