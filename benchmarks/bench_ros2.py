@@ -200,12 +200,16 @@ def perception_import(tmp: Path, clouds: dict[str, list[CameraCloud]], seconds: 
                 ros.put(f"/{v}/points", rostypes.POINTCLOUD2, with_stamp(c, time.time_ns()), seq=sent + 1)
             sent += 1
         elapsed = time.monotonic() - t0
-        # what is still in flight arrives: each copy is counted as it comes (a loaded machine takes longer)
+        # what is still in flight arrives: each copy is counted as it comes (a loaded machine takes longer); a
+        # cloud superseded on import (the import keeps the newest) is never imported, so never copied
         deadline = time.monotonic() + 60.0
         while time.monotonic() < deadline:
             with lock:
-                if all(len(copies[v]) >= sent for v in ("alpha", "beta")):
-                    break
+                done = sum(len(copies[v]) for v in ("alpha", "beta"))
+                imported = status[-1].counters.get("imported", 0) if status else -1
+                superseded = status[-1].counters.get("import_superseded", 0) if status else 0
+            if done >= 2 * sent or (done == imported and imported + superseded >= 2 * sent):
+                break
             time.sleep(0.1)
         time.sleep(1.5)  # the status after the last copy
         print(f"perception --ros-camera: {sent} clouds per camera in {elapsed:.1f} s ({sent / elapsed:.1f} Hz)")

@@ -18,9 +18,15 @@ def test_bench_ros2_quick():
     for v in ("alpha", "beta", "gamma", "delta"):
         m = re.search(rf"(export|import) {v}\s.*?: (\d+)/(\d+) received", text)
         assert m and int(m.group(2)) > 0, text  # something crossed in each of the four streams
-    for v in ("alpha", "beta"):  # perception --ros-camera put every cloud it imported on the bus
+    copied = 0
+    for v in ("alpha", "beta"):
         m = re.search(rf"bus copy {v}\s*: (\d+)/(\d+) put on the bus", text)
-        assert m and int(m.group(1)) == int(m.group(2)) > 0, text
+        assert m and int(m.group(1)) > 0, text
+        copied += int(m.group(1))
+    # perception --ros-camera put every cloud it imported on the bus (one superseded on import, the import
+    # keeping the newest on a loaded machine, is counted there and never imported)
+    m = re.search(r"perception status: .*imported (\d+), superseded on import (\d+), bus copies dropped (\d+)", text)
+    assert m and copied == int(m.group(1)) and int(m.group(3)) == 0, text
     plans = text.split("  frame -> plan:")[1].split("  frame -> pipe cloud")[0]
     for mode in ("direct", "bridge", "perception"):  # a plan came out of each camera source
         assert re.search(rf"^    {mode}\s+[1-9]\d* frames, median \d+ ms", plans, re.M), text
