@@ -113,8 +113,8 @@ _MAX_PADDING = 16.0  # the rebuilt image may hold at most this many pixels per p
 _MAX_PIXELS = 20_000_000  # ... and at most this many
 
 
-def _lattice(t: np.ndarray) -> tuple[float, np.ndarray] | None:
-    """(pitch, node index of each value) when ``t`` (N,) lie on an evenly spaced lattice, else None: the pitch is
+def _lattice(t: np.ndarray) -> np.ndarray | None:
+    """The node index of each value when ``t`` (N,) lie on an evenly spaced lattice, else None: the pitch is
     the median step between neighbouring distinct values, which in a camera's image are neighbouring pixels
     (steps under 1e-4 of the values' span are the coordinates' rounding, not the lattice's: a camera of up to
     several thousand pixels a side has a pitch above that)."""
@@ -128,7 +128,7 @@ def _lattice(t: np.ndarray) -> tuple[float, np.ndarray] | None:
         return None
     node = np.rint((t - distinct[0]) / pitch)
     on = np.abs(t - distinct[0] - node * pitch) <= _ON_GRID * pitch
-    return (pitch, node.astype(np.int64)) if on.mean() >= _ON_GRID_SHARE else None
+    return node.astype(np.int64) if on.mean() >= _ON_GRID_SHARE else None
 
 
 def camera_image(xyz: np.ndarray) -> tuple[tuple[int, int], np.ndarray] | None:
@@ -141,10 +141,9 @@ def camera_image(xyz: np.ndarray) -> tuple[tuple[int, int], np.ndarray] | None:
     if xyz.shape[0] < 100 or not (np.isfinite(xyz).all() and ((z > 0).all() or (z < 0).all())):
         return None  # a camera looks along +z (or -z, as some exporters write): every point on one side
     u, v = xyz[:, 0] / z, xyz[:, 1] / z
-    cols, rows = _lattice(u), _lattice(v)
-    if cols is None or rows is None:
+    c, r = _lattice(u), _lattice(v)
+    if c is None or r is None:
         return None
-    c, r = cols[1], rows[1]
     w, h = int(c.max()) + 1, int(r.max()) + 1
     if w < 2 or h < 2 or w * h > min(_MAX_PADDING * xyz.shape[0], _MAX_PIXELS):
         return None

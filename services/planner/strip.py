@@ -169,6 +169,7 @@ def strip_evidence(
     along = q @ d
     lo, hi = np.percentile(along, [1, 99])
     views, which = camera_views(o)
+
     def cells_of(step: float) -> np.ndarray:
         """The quadratic coefficient of each cell ``step`` long along the axis, every camera's."""
         cell = np.floor((along - lo) / step).astype(np.int64)

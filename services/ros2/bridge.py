@@ -77,6 +77,7 @@ class CameraImport:
         self.bridge = bridge
         self.vehicle = vehicle
         self.topic = topic
+        self.stereo_baseline = dict(bridge.options.stereo_baselines).get(vehicle)  # None: not a matcher's clouds
         svc = bridge.svc
         # with a deliver (perception itself), the bus copy is for the others: not back to this process
         key = topics.CAMERA.key(svc.prefix, vehicle=vehicle)
@@ -143,7 +144,7 @@ class CameraImport:
             intrinsics=nominal_intrinsics(int(msg.width), int(msg.height), self.bridge.options.hfov_deg),
             T_world_camera=pose,
             points=points,
-            stereo_baseline=dict(self.bridge.options.stereo_baselines).get(self.vehicle),
+            stereo_baseline=self.stereo_baseline,
         )
 
     def close(self) -> None:
