@@ -225,6 +225,12 @@ class PerceptionConfig(BaseModel):
     cluster: ClusterConfig = ClusterConfig()
     shape: ShapeConfig = ShapeConfig()
     seed: int = Field(default=0, ge=0, description="seed of RANSAC sampling")
+    stereo_edges: bool = Field(
+        default=True,
+        description="a stereo camera's pipe edges are placed by its colours: pixels beside the pipe that look like "
+        "its surroundings are dropped, pipe-coloured ones next to it are given their neighbours' depth "
+        "(services.perception.edges); only with colours, only for clouds with a stereo baseline",
+    )
 
     @model_validator(mode="after")
     def _consistent(self) -> PerceptionConfig:

@@ -32,6 +32,7 @@ from schemas.messages import CameraCloud, PipeCloud, StageReport
 from services.perception import stages as st
 from services.perception.config import PerceptionConfig
 from services.perception.detect import StageLog, detect, image_thinning
+from services.perception.edges import stereo_edges
 from services.perception.errors import MalformedCloudError
 from services.perception.points import cloud_arrays, cloud_view, pack, part_index, stereo_baselines, to_world
 from services.perception.track import Selected, SelectionMemo, memo_key, perceive_tracked, same_cloud, tracking_due
@@ -320,7 +321,7 @@ def perceive_clouds(
             sel = sel[:0]
         points = np.take(fused, sel, axis=0)
         colours = np.take(rgb, sel, axis=0) if colour_used else None
-        source = part_of[sel]
+        points, colours, source = stereo_edges(points, colours, part_of[sel], used_clouds, cfg, log)
         viewpoints = [Vector3.of(o[0]) if o.shape[0] else Vector3.of(np.zeros(3)) for o in parts_origin]
     used_set = set(used)
     if not used:  # nothing fused: name the clouds that were given

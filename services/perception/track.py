@@ -16,6 +16,7 @@ from schemas.geometry import Vector3
 from schemas.messages import CameraCloud, PipeCloud, PipeModel, StageReport
 from services.perception.config import PerceptionConfig
 from services.perception.detect import StageLog, on_surface
+from services.perception.edges import stereo_edges
 from services.perception.points import cloud_view, in_box, pack, part_index, stereo_baselines, to_world
 from services.planner.cylinder import Cylinder
 
@@ -112,12 +113,13 @@ def perceive_tracked(
         return None
     source = part_index(xyz_parts)[sel]
     colours = np.take(np.concatenate(rgb_parts), sel, axis=0) if colour_used else None
+    points, colours, source = stereo_edges(np.take(fused, sel, axis=0), colours, source, clouds, cfg, log)
     return PipeCloud(
         stamp=max(c.stamp for c in clouds),
         sources=tuple(c.vehicle for c in clouds),
         source_stamps=tuple(c.stamp for c in clouds),
         found=True,
-        points=pack(np.take(fused, sel, axis=0), colours, source),
+        points=pack(points, colours, source),
         viewpoints=tuple(Vector3.of(c.T_world_camera.to_matrix()[:3, 3]) for c in clouds),
         baselines=stereo_baselines(clouds),
         stages=tuple(log.stages),
