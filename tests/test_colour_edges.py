@@ -1,8 +1,8 @@
 """A stereo camera's pipe edges placed by its colours (services.perception.edges).
 
 The defect: in turbid water the simulator's stereo frames at 1-2 m gave the 37.5 mm pipe a radius of 46-52 mm
-(the matcher carried the pipe's depth 10-20 px over the textureless wall below it), and the jaw refused it: 36 of
-the 48 stereo frames without a plan at 1-2.5 m were turbid. End to end here (render -> SGBM -> perception ->
+(the matcher carried the pipe's depth up to 20 px over the textureless wall below it), and the jaw refused it: 35
+of the 46 stereo frames without a plan at 1-2.5 m were turbid. End to end here (render -> SGBM -> perception ->
 planner), and the refinement's logic on images made by hand."""
 
 from __future__ import annotations
@@ -43,13 +43,18 @@ def _points(xyz: np.ndarray, selected: np.ndarray) -> np.ndarray:
     return xyz[selected].astype(np.float64)
 
 
+def _view(xyz: np.ndarray, rgb: np.ndarray, selected: np.ndarray, model=None):
+    rows, cols = np.nonzero(selected)
+    return refine_view(xyz, rgb, rows, cols, 0.05, model)
+
+
 def _rows(points: np.ndarray) -> np.ndarray:
     return np.unique(np.rint(points[:, 1] / points[:, 2] * _FX + _H / 2).astype(int))
 
 
 def test_the_band_the_matcher_moved_is_given_back_to_the_pipe_and_the_wall_s_band_dropped():
     xyz, rgb, selected = _scene(shift=4, fatten=2)
-    view = refine_view(xyz, rgb, (_FX, _FX, _W / 2, _H / 2), _points(xyz, selected), depth_tolerance=0.05)
+    view = _view(xyz, rgb, selected)
     kept = _rows(_points(xyz, selected)[view.keep])
     assert kept.min() == 44 and kept.max() == 59, kept  # the six wall rows at the pipe's depth are gone
     added = _rows(view.added_camera)
@@ -64,7 +69,7 @@ def test_a_pipe_model_places_the_given_band_where_its_rays_meet_the_cylinder():
     xyz, rgb, selected = _scene(shift=4)
     c = np.array([0.0, 0.0, 1.0 + 0.0375])  # a horizontal pipe, its near side 1 m away on the optical axis
     model = (c, np.array([1.0, 0.0, 0.0]), 0.0375)
-    view = refine_view(xyz, rgb, (_FX, _FX, _W / 2, _H / 2), _points(xyz, selected), 0.05, model)
+    view = _view(xyz, rgb, selected, model)
     p = view.added_camera
     assert p.shape[0] == 4 * _W
     radial = np.hypot(p[:, 1] - c[1], p[:, 2] - c[2])
@@ -74,7 +79,7 @@ def test_a_pipe_model_places_the_given_band_where_its_rays_meet_the_cylinder():
 
 def test_colours_that_do_not_stand_out_leave_the_view_as_it_is():
     xyz, rgb, selected = _scene(shift=4, fatten=6, background=_YELLOW)
-    view = refine_view(xyz, rgb, (_FX, _FX, _W / 2, _H / 2), _points(xyz, selected), 0.05)
+    view = _view(xyz, rgb, selected)
     assert view.keep.all() and view.added_camera.shape[0] == 0
     assert "do not stand out" in view.note
 
@@ -84,7 +89,7 @@ def test_a_bright_speck_beside_the_pipe_is_not_taken_for_it():
     it lies far off that line."""
     xyz, rgb, selected = _scene(shift=0)
     rgb[36:40, 70:74] = (240, 240, 240)  # a speck just above the pipe, at the wall's depth
-    view = refine_view(xyz, rgb, (_FX, _FX, _W / 2, _H / 2), _points(xyz, selected), 0.05)
+    view = _view(xyz, rgb, selected)
     assert view.added_camera.shape[0] == 0, view.note
 
 
@@ -134,3 +139,34 @@ def test_a_turbid_stereo_frame_at_one_metre_is_planned_within_three_millimetres_
     assert done.candidates, done.note
     assert abs(done.pipe.radius - radius) <= 0.003, f"{1000 * done.pipe.radius:.1f} mm"
     assert not results[False].candidates and results[False].pipe.radius - radius > 0.005
+
+
+def test_a_turbid_stereo_file_is_refined_as_the_service_refines_its_camera(tmp_path, capsys):
+    """The user's file flow (simulate, then plan --segment with the baseline) takes the same stage, and a
+    perception config turns it off. On this frame (turbid at 1 m, seed 5, the simulate command's pose) the stage
+    makes the radius worse, not better: 34.1 mm with it, 37.9 mm without (22 Dec 2026); both are planned."""
+    import argparse
+    import json
+
+    from agents import simulate_cli
+    from services.planner import cli as plan_cli
+
+    sim, planner = argparse.ArgumentParser(), argparse.ArgumentParser()
+    simulate_cli.add_arguments(sim)
+    plan_cli.add_arguments(planner)
+    out = tmp_path / "turbid.pcd"
+    argv = ["turbid", "--out", str(out), "--camera", "stereo", "--range", "1", "--seed", "5"]
+    assert simulate_cli.run(sim.parse_args(argv)) == 0
+    capsys.readouterr()
+    assert plan_cli.run(planner.parse_args([str(out), "--segment", "--stereo-baseline", "0.12", "--json"])) == 0
+    doc = json.loads(capsys.readouterr().out)
+    stages = {s["name"]: s for s in doc["segment"]["stages"]}
+    assert "pipe-coloured pixels added" in stages["stereo edges"]["note"]
+    assert doc["candidates"] and abs(doc["pipe"]["radius"] - 0.0375) <= 0.004, doc["pipe"]["radius"]
+
+    off = tmp_path / "off.toml"
+    off.write_text("stereo_edges = false\n")
+    argv = [str(out), "--segment", "--stereo-baseline", "0.12", "--perception-config", str(off), "--json"]
+    assert plan_cli.run(planner.parse_args(argv)) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert "stereo edges" not in {s["name"] for s in doc["segment"]["stages"]}

@@ -126,7 +126,8 @@ def run(args: argparse.Namespace) -> int:
             "input_notes": list(scan.notes),
             "found": result.found,
             "reason": result.reason,
-            "pipe_points": int(result.indices.size),
+            "pipe_points": int(result.points.shape[0]),
+            "placed_points": result.placed,
             "seconds": total,
             "stages": [s.model_dump() for s in result.stages],
             "warnings": result.warnings,
@@ -145,7 +146,9 @@ def run(args: argparse.Namespace) -> int:
         for w in result.warnings:
             print(f"  warning: {w}")
         if result.found:
-            print(f"pipe found: {result.indices.size} points" + (f", written to {args.out}" if args.out else ""))
+            placed = f" ({result.placed} of them placed on the pipe by colour)" if result.placed else ""
+            written = f", written to {args.out}" if args.out else ""
+            print(f"pipe found: {result.points.shape[0]} points{placed}{written}")
         else:
             print(f"no pipe: {result.reason}")
     return 0 if result.found else 1

@@ -10,13 +10,20 @@ ranges, so the radius came out 5-17 mm wide and the jaw refused the pipe.
 
 The colours are the left camera's own pixels, so they show the true outline. For each stereo view of the pipe
 that has colours: a colour model of the pipe (the mask's pixels well inside it) and one of what surrounds it
-(a ring of pixels beyond the mask); every pixel near the mask is given to the likelier one, and the pipe's
-pixels connected to its core are kept. Mask pixels that look like the surroundings are dropped (the fattened
-band); pipe-coloured pixels next to the mask without the pipe's depth (the band the matcher carried the other
-way, and holes) get the median depth of their nearest measured pipe pixels, along their own rays: a
-colour-guided depth completion of the edge, counted in the stage's note. A view whose two colour models do not
-separate clearly, or whose mask is too thin to hold a core, is left as it is, and so is every view without a
-stereo baseline or without colours (colour is then never needed to find the pipe, only to place its edges).
+(a ring of pixels 10-24 px beyond the mask). A pixel within 8 px of the mask is the pipe's when its colour lies
+past the midpoint from the surroundings' mean to the pipe's and near the line between them, and when it is
+connected to the core. Mask pixels that are not the pipe's are dropped (the fattened band). Pipe-coloured pixels
+outside the mask are added: with their own depth when it lies near their measured neighbours', and, when it is
+another surface's (over the largest expected radius away), moved along their own rays onto the cylinder that
+found the pipe, or to their neighbours' median depth where that cylinder is not near it. That is a
+colour-guided completion of the edge, and the stage's note counts each kind. Holes stay holes, and gaps that the
+mask encloses are left alone. A view whose colour models do not separate, or whose mask is too thin for a core,
+is left as it is. So is every view without a stereo baseline or without colours: colour never decides whether
+there is a pipe, only where its edges are.
+
+Measured (`benchmarks/bench_accuracy.py`, stereo 640x480, 1-2.5 m, 5 scenarios x seeds 0-9, single and fused):
+plans in 279 of 300 frames against 254 without, median |radius error| 1.6-2.1 mm against 1.2-3.8 mm
+(benchmarks/RESULTS.md).
 """
 
 from __future__ import annotations
@@ -28,7 +35,7 @@ import numpy as np
 from scipy.ndimage import binary_fill_holes
 from scipy.spatial import cKDTree
 
-from schemas.messages import CameraCloud, PipeModel
+from schemas.messages import CameraCloud, CameraIntrinsics, PipeModel
 from services.perception.config import PerceptionConfig
 from services.perception.detect import StageLog
 
@@ -93,6 +100,16 @@ def _model_depth(model: tuple[np.ndarray, np.ndarray, float], x: np.ndarray, y: 
     return np.where(disc > 0, (-ab - np.sqrt(np.maximum(disc, 0.0))) / aa, -ab / aa)  # rays of z = 1: t is the depth
 
 
+def _pixels(p: np.ndarray, intr: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
+    """(n,) rows and columns of the pixels of (n, 3) camera-frame points (-1 behind the camera)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        front = p[:, 2] > 0
+        z = np.where(front, p[:, 2], 1.0)
+        cols = np.where(front, np.rint(p[:, 0] / z * intr.fx + intr.cx), -1).astype(np.int64)
+        rows = np.where(front, np.rint(p[:, 1] / z * intr.fy + intr.cy), -1).astype(np.int64)
+    return rows, cols
+
+
 def _pipe_coloured(colour: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray | None, str, float]:
     """Which pixels of the crop belong to the pipe by their (H, W, 3) float ``colour``, given its uint8 ``mask``:
     the pixels near the mask nearer the pipe's colour than the surroundings', connected to the mask's core.
@@ -140,29 +157,23 @@ def _neighbour_agreement(depth: np.ndarray, mv: np.ndarray, mu: np.ndarray, k: i
     return min(tolerance, 3.0 * float(np.sqrt(np.mean(gap**2)))) if gap.size else 0.0
 
 
-def refine_view(xyz_cam: np.ndarray, rgb: np.ndarray, intrinsics: tuple[float, float, float, float],
-                pipe_cam: np.ndarray, depth_tolerance: float,
+def refine_view(xyz_cam: np.ndarray, rgb: np.ndarray, rows: np.ndarray, cols: np.ndarray, depth_tolerance: float,
                 model: tuple[np.ndarray, np.ndarray, float] | None = None) -> ViewEdges:  # fmt: skip
-    """Refine one view: ``xyz_cam`` (H, W, 3) and ``rgb`` (H, W, 3) uint8 its organised cloud, ``intrinsics``
-    (fx, fy, cx, cy), ``pipe_cam`` (n, 3) the pipe's points of this view in its camera frame, ``model`` the
-    cylinder that found them (axis point, direction, radius, camera frame) if known.
+    """Refine one view: ``xyz_cam`` (H, W, 3) and ``rgb`` (H, W, 3) uint8 its organised cloud in its camera's
+    frame, ``rows`` and ``cols`` (n,) the pixel of each of the pipe's n points of this view (-1: not in the
+    image), ``model`` the cylinder that found them (axis point, direction, radius, camera frame) if known.
 
     A pipe-coloured pixel outside the mask (not in a gap the mask encloses) is added with its own depth when
     that lies near its measured neighbours' (a point of the pipe the selection left out); when it lies more
-    than ``depth_tolerance`` [m] from theirs (the matcher carried another surface's depth onto it) it is given
-    the depth where its ray meets ``model``, or its neighbours' median where the model is further than
-    ``depth_tolerance`` from that or not known. Holes stay holes."""
+    than ``depth_tolerance`` [m] from theirs (the matcher carried another surface's depth onto it) it is moved
+    along its own ray to where that meets ``model``, or to its neighbours' median depth where the model is
+    further than ``depth_tolerance`` from that or not known. Holes stay holes."""
     h, w = xyz_cam.shape[:2]
-    n = pipe_cam.shape[0]
-    fx, fy, cx, cy = intrinsics
-    z = pipe_cam[:, 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        u = np.rint(pipe_cam[:, 0] / z * fx + cx)
-        v = np.rint(pipe_cam[:, 1] / z * fy + cy)
-    inside = (z > 0) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    n = rows.shape[0]
+    inside = (rows >= 0) & (rows < h) & (cols >= 0) & (cols < w)
     if inside.sum() < _MIN_CORE:
         return _unchanged(n, f"{int(inside.sum())} pixels: too few to judge")
-    ui, vi = u[inside].astype(np.int64), v[inside].astype(np.int64)
+    vi, ui = rows[inside].astype(np.int64), cols[inside].astype(np.int64)
     # everything happens in the mask's bounding box grown by the ring
     pad = _RING[1] + 1
     r0, r1 = max(0, int(vi.min()) - pad), min(h, int(vi.max()) + pad + 1)
@@ -182,7 +193,7 @@ def refine_view(xyz_cam: np.ndarray, rgb: np.ndarray, intrinsics: tuple[float, f
     keep = np.ones(n, dtype=bool)
     keep[np.flatnonzero(inside)] = kept[vi - r0, ui - c0]
     mv, mu = np.nonzero(kept & inmask & np.isfinite(depth))
-    added_cam, given, own = np.zeros((0, 3)), 0, 0
+    added_cam, given, with_own = np.zeros((0, 3)), 0, 0
     if fv.size and mv.size:
         k = min(_FILL_NEIGHBOURS, mv.size)
         _, nearest = cKDTree(np.c_[mv, mu]).query(np.c_[fv, fu], k=k)
@@ -192,19 +203,30 @@ def refine_view(xyz_cam: np.ndarray, rgb: np.ndarray, intrinsics: tuple[float, f
         moved = gap > depth_tolerance
         near = gap <= _neighbour_agreement(depth, mv, mu, k, depth_tolerance)
         zf = np.where(moved, around, measured)
+        own = xyz_cam[r0:r1, c0:c1][fv, fu].astype(np.float64)  # each pixel's ray: its own point, scaled
         if model is not None:
-            on_model = _model_depth(model, (fu + c0 - cx) / fx, (fv + r0 - cy) / fy)
+            on_model = _model_depth(model, own[:, 0] / measured, own[:, 1] / measured)
             zf = np.where(moved & (np.abs(on_model - around) <= depth_tolerance), on_model, zf)
         use = moved | near
-        fv, fu, zf = fv[use], fu[use], zf[use]
-        added_cam = np.c_[(fu + c0 - cx) / fx * zf, (fv + r0 - cy) / fy * zf, zf]
-        given, own = int(moved.sum()), int(near.sum())
+        fv, fu = fv[use], fu[use]
+        added_cam = own[use] * (zf[use] / measured[use])[:, None]
+        given, with_own = int(moved.sum()), int(near.sum())
     added_rgb = rgb[r0:r1, c0:c1][fv, fu] if added_cam.shape[0] else np.zeros((0, 3), np.uint8)
     note = (
         f"{removed} of {m} pixels dropped (the surroundings' colour); pipe-coloured pixels added: {given} whose "
-        f"depth was another surface's, placed on the pipe, and {own} with their own depth; colour separation {sep:.1f}"
+        f"depth was another surface's, placed on the pipe, and {with_own} with their own depth; colour separation "
+        f"{sep:.1f}"
     )
     return ViewEdges(keep, added_cam, added_rgb, note)
+
+
+def model_in_frame(model: PipeModel | None, T: np.ndarray) -> tuple[np.ndarray, np.ndarray, float] | None:
+    """The cylinder of ``model`` (axis point, direction, radius) in the frame of the camera at pose ``T`` (4, 4),
+    for :func:`refine_view`; None without a model."""
+    if model is None:
+        return None
+    R, t = T[:3, :3], T[:3, 3]
+    return (model.axis_point.to_numpy() - t) @ R, model.axis_direction.to_numpy() @ R, model.radius
 
 
 def refine_edges(
@@ -228,12 +250,9 @@ def refine_edges(
         R, t = T[:3, :3], T[:3, 3]
         pipe_cam = (points[mine] - t) @ R  # world -> camera: R^T (p - t), row-wise
         xyz = cloud.points.xyz32().reshape(intr.height, intr.width, 3)
-        K = (intr.fx, intr.fy, intr.cx, intr.cy)
-        cam_model = None
-        if model is not None:
-            c = (model.axis_point.to_numpy() - t) @ R
-            cam_model = (c, model.axis_direction.to_numpy() @ R, model.radius)
-        view = refine_view(xyz, rgb.reshape(intr.height, intr.width, 3), K, pipe_cam, depth_tolerance, cam_model)
+        rows, cols = _pixels(pipe_cam, intr)
+        cam_model = model_in_frame(model, T)
+        view = refine_view(xyz, rgb.reshape(intr.height, intr.width, 3), rows, cols, depth_tolerance, cam_model)
         keep[mine] = view.keep
         notes.append(f"{cloud.vehicle}: {view.note}")
         if view.added_camera.shape[0]:

@@ -32,7 +32,7 @@ from schemas.messages import CameraCloud, PipeCloud, StageReport
 from services.perception import stages as st
 from services.perception.config import PerceptionConfig
 from services.perception.detect import StageLog, detect, image_thinning
-from services.perception.edges import stereo_edges
+from services.perception.edges import model_in_frame, refine_view, stereo_edges
 from services.perception.errors import MalformedCloudError
 from services.perception.points import cloud_arrays, cloud_view, pack, part_index, stereo_baselines, to_world
 from services.perception.track import Selected, SelectionMemo, memo_key, perceive_tracked, same_cloud, tracking_due
@@ -45,12 +45,13 @@ class SegmentResult:
     """Outcome of :func:`segment`."""
 
     indices: np.ndarray  # (M,) int64, indices of the pipe points in the (flattened) input
-    points: np.ndarray  # (M, 3) float64, the pipe points, input frame
-    colors: np.ndarray | None  # (M, 3) uint8, or None without colours
+    points: np.ndarray  # (M + K, 3) float64, the pipe points, input frame: the M input points, then K placed
+    colors: np.ndarray | None  # (M + K, 3) uint8, or None without colours
     found: bool
     reason: str  # when not found: why, with numbers
     stages: list[StageReport] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
+    placed: int = 0  # K: pipe-coloured pixels of a stereo frame moved along their rays onto the pipe (edges.py)
 
 
 def _check_arrays(xyz: object, rgb: object | None) -> tuple[np.ndarray, np.ndarray | None]:
@@ -181,6 +182,7 @@ def segment(
         raise MalformedCloudError("a stereo baseline needs the cloud in its camera's frame (the sensor at the origin)")
     log = StageLog()
     idx, reason = _select(a, c, cfg, log)
+    colour, thin = None, None
     if not reason:
         pts = np.take(a, idx, axis=0).astype(np.float64, copy=False)  # np.take: 3-4x faster than a[idx]
         colour = _colour_stage(None if c is None else np.take(c, idx, axis=0), cfg, log)
@@ -191,14 +193,25 @@ def segment(
         idx = idx[sub]
     if reason:
         idx = idx[:0]
+    placed, placed_rgb = np.zeros((0, 3)), np.zeros((0, 3), np.uint8)
+    stereo_colours = stereo_baseline is not None and c is not None and colour is not None and cfg.stereo_edges
+    if not reason and stereo_colours and c is not None and thin is not None:
+        log.start()
+        view = refine_view(
+            a.reshape(-1, width, 3), c.reshape(-1, width, 3), idx // width, idx % width, cfg.prior.radius[1],
+            model_in_frame(log.model, np.eye(4)),
+        )  # fmt: skip
+        idx, placed, placed_rgb = idx[view.keep], view.added_camera, view.added_rgb
+        log.done("stereo edges", int(view.keep.size), idx.size + placed.shape[0], view.note)
     return SegmentResult(
         indices=idx.astype(np.int64),
-        points=a[idx].astype(np.float64),
-        colors=None if c is None else c[idx],
+        points=np.concatenate([a[idx].astype(np.float64), placed]),
+        colors=None if c is None else np.concatenate([c[idx], placed_rgb]),
         found=not reason,
         reason=reason,
         stages=log.stages,
         warnings=log.warnings,
+        placed=placed.shape[0],
     )
 
 
