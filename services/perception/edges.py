@@ -10,20 +10,18 @@ ranges, so the radius came out 5-17 mm wide and the jaw refused the pipe.
 
 The colours are the left camera's own pixels, so they show the true outline. For each stereo view of the pipe
 that has colours: a colour model of the pipe (the mask's pixels well inside it) and one of what surrounds it
-(a ring of pixels 10-24 px beyond the mask). A pixel within 8 px of the mask is the pipe's when its colour lies
-past the midpoint from the surroundings' mean to the pipe's and near the line between them, and when it is
-connected to the core. Mask pixels that are not the pipe's are dropped (the fattened band). Pipe-coloured pixels
-outside the mask are added: with their own depth when it lies near their measured neighbours', and, when it is
-another surface's (over the largest expected radius away), moved along their own rays onto the cylinder that
-found the pipe, or to their neighbours' median depth where that cylinder is not near it. That is a
-colour-guided completion of the edge, and the stage's note counts each kind. Holes stay holes, and gaps that the
-mask encloses are left alone. A view whose colour models do not separate, or whose mask is too thin for a core,
-is left as it is. So is every view without a stereo baseline or without colours: colour never decides whether
-there is a pipe, only where its edges are.
+(a ring of pixels 10-24 px beyond the mask). A pixel within 8 px of the mask is read as a blend of the pipe's
+colour, shaded, and the surroundings'. It is the pipe's when the pipe covers more than half of it, its shading
+is plausible, the blend explains its colour, and it is connected to the core. Mask pixels that are not the
+pipe's are dropped (the fattened band). Pipe-coloured pixels outside the mask are added: with their own depth
+when it lies near their measured neighbours', and, when it is another surface's (over the largest expected
+radius away), moved along their own rays onto the cylinder that found the pipe, or to their neighbours' median
+depth where that cylinder is not near it. That is a colour-guided completion of the edge, and the stage's note
+counts each kind. Holes stay holes, and gaps that the mask encloses are left alone. A view whose colour models
+do not separate, or whose mask is too thin for a core, is left as it is. So is every view without a stereo
+baseline or without colours: colour never decides whether there is a pipe, only where its edges are.
 
-Measured (`benchmarks/bench_accuracy.py`, stereo 640x480, 1-2.5 m, 5 scenarios x seeds 0-9, single and fused):
-plans in 279 of 300 frames against 254 without, median |radius error| 1.6-2.1 mm against 1.2-3.8 mm
-(benchmarks/RESULTS.md).
+Measured: `benchmarks/RESULTS.md`, "A stereo camera's pipe edges placed by its colours".
 """
 
 from __future__ import annotations
@@ -46,7 +44,8 @@ _RING = (10, 24)  # px: the surroundings are the pixels this far beyond the mask
 _ZONE = 8  # px: pixels this near the mask are judged by their colour
 _REGULARISE = 4.0  # added to each colour covariance's diagonal [(0-255)^2]: sensor noise of about 2 levels
 _MIN_SEPARATION = 2.5  # Mahalanobis distance between the two models' means, their covariances averaged
-_OFF_LINE = 0.5  # a pixel is the pipe's only within this share of the means' distance from the line between them
+_SHADE = (0.3, 1.5)  # a pipe pixel's colour is its mean's times a factor in this range (shading, highlights)
+_OFF_LINE = 0.5  # a pixel is the pipe's only within this share of the means' distance from the plane of blends
 _FILL_NEIGHBOURS = 5  # measured pipe pixels whose median depth fills a pixel
 _MAX_REMOVED = 0.5  # a refinement that drops more of the mask than this share is not trusted
 _MAX_ADDED = 1.0  # nor one that adds more pixels than this share of the mask
@@ -129,16 +128,22 @@ def _pipe_coloured(colour: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray | N
     if sep < _MIN_SEPARATION:
         return None, f"its colours do not stand out from what surrounds it (separation {sep:.1f})", sep
     zone = cv2.dilate(mask, _disk(_ZONE)).astype(bool)
-    # The edge sits at the midpoint between the two means: an edge pixel, a blend of both, goes to whichever
-    # covers more of it (a likelihood ratio would hand blends to the broader model and the outline would run
-    # short by a pixel a side). A colour far off the line between the means (a speck of marine snow, another
-    # object) is the pipe's in no case.
-    span = pipe[0] - around[0]
-    rel = colour[zone] - around[0]
-    along = rel @ span / float(span @ span)
-    off_line = np.linalg.norm(rel - np.outer(along, span), axis=1)
+    # Each pixel is read as a blend of the pipe's mean colour, shaded by some factor, and the surroundings':
+    # c - s = a f p - a s, solved for (a f, a) by least squares. It is the pipe's when the pipe covers more than
+    # half of it (a > 0.5: an edge pixel goes to whichever covers more of it; a likelihood ratio would hand the
+    # blends and the shaded limb to the broader model, and the outline would run short by a pixel a side), when
+    # its shading is plausible, and when the blend explains its colour (a speck of marine snow, another object:
+    # far off the plane of blends).
+    p_mean, s_mean = pipe[0], around[0]
+    basis = np.c_[p_mean, -s_mean]
+    rel = colour[zone] - s_mean
+    x, *_ = np.linalg.lstsq(basis, rel.T, rcond=None)
+    share = x[1]
+    shade = np.divide(x[0], share, out=np.zeros_like(share), where=np.abs(share) > 1e-9)
+    off = np.linalg.norm(rel - (basis @ x).T, axis=1)
     like = np.zeros_like(zone)
-    like[zone] = (along > 0.5) & (off_line < _OFF_LINE * float(np.sqrt(span @ span)))
+    plausible = (shade > _SHADE[0]) & (shade < _SHADE[1])
+    like[zone] = (share > 0.5) & plausible & (off < _OFF_LINE * float(np.linalg.norm(p_mean - s_mean)))
     _, labels = cv2.connectedComponents(like.astype(np.uint8), connectivity=4)
     touching = np.unique(labels[core & like])
     return np.isin(labels, touching[touching > 0]), "", sep
