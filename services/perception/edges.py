@@ -137,7 +137,7 @@ def _pipe_coloured(colour: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray | N
     p_mean, s_mean = pipe[0], around[0]
     basis = np.c_[p_mean, -s_mean]
     rel = colour[zone] - s_mean
-    x, *_ = np.linalg.lstsq(basis, rel.T, rcond=None)
+    x = np.linalg.pinv(basis) @ rel.T  # (2, n): a f, a
     share = x[1]
     shade = np.divide(x[0], share, out=np.zeros_like(share), where=np.abs(share) > 1e-9)
     off = np.linalg.norm(rel - (basis @ x).T, axis=1)
@@ -149,14 +149,14 @@ def _pipe_coloured(colour: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray | N
     return np.isin(labels, touching[touching > 0]), "", sep
 
 
-def _neighbour_agreement(depth: np.ndarray, mv: np.ndarray, mu: np.ndarray, k: int, tolerance: float) -> float:
+def _neighbour_agreement(z: np.ndarray, tree: cKDTree, k: int, tolerance: float) -> float:
     """How far a measured pipe pixel's depth may lie from the median of its k nearest measured neighbours' and
-    still be the pipe's: 3 x the RMS of that gap over up to 2000 of them (an RMS, since the depth is terraced)."""
-    probe = np.arange(0, mv.size, max(1, mv.size // 2000))
-    _, nn = cKDTree(np.c_[mv, mu]).query(np.c_[mv[probe], mu[probe]], k=min(k + 1, mv.size))
-    if np.ndim(nn) < 2 or nn.shape[1] < 2:
+    still be the pipe's: 3 x the RMS of that gap over up to 2000 of them (an RMS, since the depth is terraced).
+    ``z`` (M,) the measured pixels' depths, ``tree`` their pixel coordinates."""
+    if z.size < 2:
         return 0.0
-    z = depth[mv, mu].astype(np.float64)
+    probe = np.arange(0, z.size, max(1, z.size // 2000))
+    nn = tree.query(tree.data[probe], k=min(k + 1, z.size))[1]
     gap = np.abs(z[probe] - np.median(z[nn[:, 1:]], axis=1))
     gap = gap[gap <= tolerance]
     return min(tolerance, 3.0 * float(np.sqrt(np.mean(gap**2)))) if gap.size else 0.0
@@ -192,21 +192,22 @@ def refine_view(xyz_cam: np.ndarray, rgb: np.ndarray, rows: np.ndarray, cols: np
     m, removed = int(mask.sum()), int((inmask & ~kept).sum())
     depth = xyz_cam[r0:r1, c0:c1, 2]
     closed = binary_fill_holes(cv2.morphologyEx(mask, cv2.MORPH_CLOSE, _disk(_ZONE)).astype(bool))
-    fv, fu = np.nonzero(kept & ~closed & np.isfinite(depth))
+    fv, fu = np.nonzero(kept & ~closed & (depth > 0))  # NaN compares False: holes stay holes
     if removed > _MAX_REMOVED * m or fv.size > _MAX_ADDED * m:
         return _unchanged(n, f"not trusted: it would drop {removed} and add up to {fv.size} of {m} pixels")
     keep = np.ones(n, dtype=bool)
     keep[np.flatnonzero(inside)] = kept[vi - r0, ui - c0]
-    mv, mu = np.nonzero(kept & inmask & np.isfinite(depth))
+    mv, mu = np.nonzero(kept & inmask & (depth > 0))
     added_cam, given, with_own = np.zeros((0, 3)), 0, 0
     if fv.size and mv.size:
         k = min(_FILL_NEIGHBOURS, mv.size)
-        _, nearest = cKDTree(np.c_[mv, mu]).query(np.c_[fv, fu], k=k)
-        around = np.median(depth[mv[nearest.reshape(fv.size, k)], mu[nearest.reshape(fv.size, k)]], axis=1)
+        tree = cKDTree(np.c_[mv, mu])
+        zm = depth[mv, mu].astype(np.float64)
+        around = np.median(zm[tree.query(np.c_[fv, fu], k=k)[1].reshape(fv.size, k)], axis=1)
         measured = depth[fv, fu].astype(np.float64)
         gap = np.abs(measured - around)
         moved = gap > depth_tolerance
-        near = gap <= _neighbour_agreement(depth, mv, mu, k, depth_tolerance)
+        near = gap <= _neighbour_agreement(zm, tree, k, depth_tolerance)
         zf = np.where(moved, around, measured)
         own = xyz_cam[r0:r1, c0:c1][fv, fu].astype(np.float64)  # each pixel's ray: its own point, scaled
         if model is not None:
@@ -273,8 +274,8 @@ def stereo_edges(
     cfg: PerceptionConfig, log: StageLog,
 ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
     """:func:`refine_edges` as a stage of perception: only with colours, only when the config's ``stereo_edges``
-    is on and some cloud is a stereo matcher's; an added pixel keeps its own depth within the largest expected
-    radius of its neighbours'. Logged as the stage "stereo edges" with each view's note."""
+    is on and some cloud is a stereo matcher's. A pixel's depth counts as another surface's beyond the largest
+    expected radius from its neighbours'. Logged as the stage "stereo edges" with each view's note."""
     if not cfg.stereo_edges or colours is None or not points.shape[0] or not any(c.stereo_baseline for c in clouds):
         return points, colours, source
     log.start()
