@@ -228,8 +228,9 @@ class PerceptionConfig(BaseModel):
     stereo_edges: bool = Field(
         default=True,
         description="a stereo camera's pipe edges are placed by its colours: pixels beside the pipe that look like "
-        "its surroundings are dropped, pipe-coloured ones next to it are given their neighbours' depth "
-        "(services.perception.edges); only with colours, only for clouds with a stereo baseline",
+        "its surroundings are dropped, pipe-coloured ones next to it that carry another surface's depth are moved "
+        "along their rays onto the pipe (services.perception.edges); only with colours, only for clouds with a "
+        "stereo baseline",
     )
 
     @model_validator(mode="after")

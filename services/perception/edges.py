@@ -65,22 +65,15 @@ def _disk(radius: int) -> np.ndarray:
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
 
 
-def _colour_model(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-    """Mean, inverse covariance and log-determinant of (N, 3) float colours."""
-    cov = np.cov(x.T) + _REGULARISE * np.eye(3)
-    return x.mean(axis=0), np.linalg.inv(cov), float(np.linalg.slogdet(cov)[1])
+def _colour_model(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and covariance (regularised) of (N, 3) float colours."""
+    return x.mean(axis=0), np.cov(x.T) + _REGULARISE * np.eye(3)
 
 
-def _log_likelihood(x: np.ndarray, model: tuple[np.ndarray, np.ndarray, float]) -> np.ndarray:
-    mean, inv, logdet = model
-    d = x - mean
-    return -0.5 * (np.einsum("ij,jk,ik->i", d, inv, d) + logdet)
-
-
-def _separation(a: tuple[np.ndarray, np.ndarray, float], b: tuple[np.ndarray, np.ndarray, float]) -> float:
-    pooled = 0.5 * (np.linalg.inv(a[1]) + np.linalg.inv(b[1]))
+def _separation(a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray]) -> float:
+    """Mahalanobis distance between two colour models' means, their covariances averaged."""
     d = a[0] - b[0]
-    return float(np.sqrt(d @ np.linalg.solve(pooled, d)))
+    return float(np.sqrt(d @ np.linalg.solve(0.5 * (a[1] + b[1]), d)))
 
 
 def _unchanged(n: int, why: str) -> ViewEdges:

@@ -194,8 +194,11 @@ def segment(
     if reason:
         idx = idx[:0]
     placed, placed_rgb = np.zeros((0, 3)), np.zeros((0, 3), np.uint8)
-    stereo_colours = stereo_baseline is not None and c is not None and colour is not None and cfg.stereo_edges
-    if not reason and stereo_colours and c is not None and thin is not None:
+    # the stage needs the image (thin is made only for one) and colours that are used (colour: None otherwise)
+    if (
+        not reason and cfg.stereo_edges and stereo_baseline is not None
+        and c is not None and colour is not None and thin is not None
+    ):  # fmt: skip
         log.start()
         view = refine_view(
             a.reshape(-1, width, 3), c.reshape(-1, width, 3), idx // width, idx % width, cfg.prior.radius[1],
