@@ -39,7 +39,7 @@ from mcap.writer import CompressionType, Writer
 
 from schemas import codec, topics
 from schemas.messages import Message
-from services import bus
+from services import bus, mcapchunk
 from services.errors import TwingraspError
 from services.recordoptions import COMPRESSION_NAMES, RecordOptions
 from services.recordqueue import SampleQueue, ShedMarker
@@ -99,6 +99,7 @@ class McapSink:
         self._lock = threading.Lock()
         self._stream: WriteBehindFile | None = None
         self._writer: Writer | None = None
+        self._large_direct = False  # see _open_next
         self._dirty = False
         self._file_start = 0.0
         self._open_next()
@@ -130,6 +131,7 @@ class McapSink:
             compression=COMPRESSIONS[self.options.compression],
         )
         self._ch = _Channels()
+        self._large_direct = mcapchunk.supports(self._writer)  # a camera cloud as a chunk of its own, uncopied
         try:
             self._writer.start(profile=PROFILE, library=f"twingrasp {_version('twingrasp')}")
             self._writer.add_metadata("twingrasp.mission", self._metadata(len(self.files)))
@@ -196,6 +198,9 @@ class McapSink:
         if not (0 <= log_time < U64 and 0 <= channel_id < 2**16):
             raise RecorderError(f"cannot record log time {log_time} on channel {channel_id}")
         publish = publish_time if 0 <= publish_time < U64 else log_time
+        if self._large_direct and len(data) >= self.options.chunk_size:
+            mcapchunk.add_large(self._writer, channel_id, log_time, data, publish, seq % 2**32)
+            return
         self._writer.add_message(
             channel_id=channel_id, log_time=log_time, data=data, publish_time=publish, sequence=seq % 2**32
         )
