@@ -472,8 +472,16 @@ def _pipe_by_outline(
     expected radius and it is elongated, it is the pipe: the cylinder of the silhouette's radius fitted along
     the rays; ``axis``: the depth fit's axis direction (None: the strip's own); ``relief_per_metre``: a stereo
     matcher's disparity per metre of radius (:func:`~services.planner.strip.disparity_per_metre`), whose relief
-    under ``stereo_resolvable_relief`` it cannot show. Returns (that cylinder or None, what was found)."""
+    under ``stereo_resolvable_relief`` it cannot show. With ``axis`` given, the strip's own main axis is measured
+    as well and the narrower silhouette kept. Returns (that cylinder or None, what was found)."""
     ev = strip_evidence(p, o, axis, relief_per_metre=relief_per_metre, resolvable=config.stereo_resolvable_relief)
+    if axis is not None:
+        # the depth fit whose verdict sent the strip here may have tilted its axis too (a few points of a bar
+        # beside the pipe do): about a tilted axis the silhouette widens, so it is measured about the strip's own
+        # main axis as well and the narrower one kept, the one about the object's own axis
+        own = strip_evidence(p, o, None, relief_per_metre=relief_per_metre, resolvable=config.stereo_resolvable_relief)
+        if own is not None and (ev is None or own.radius < ev.radius):
+            ev = own
     if ev is None:
         return None, ""
     r0, r1 = config.expect_radius
