@@ -95,6 +95,23 @@ def test_the_outline_decides_only_where_the_depth_cannot_and_the_priors_agree():
     assert cyl is not None and abs(cyl.r - R) < 0.003 and "curve" in why, why
 
 
+def test_a_depth_axis_tilted_across_the_strip_does_not_widen_its_outline():
+    """A depth fit that found no cylinder may have tilted its axis too: a few points of a bar beside the pipe did,
+    and about that axis the silhouette of a 37.5 mm pipe at 2.5 m came out 53 mm, wider than the jaw. The strip's
+    own main axis gives the narrower silhouette, the object's: the pipe by its outline, along x."""
+    from services.planner.fit import _pipe_by_outline
+    from services.planner.noise import NoiseModel
+
+    cfg, noise = PlannerConfig(), NoiseModel(0.004, 2.0, "test")
+    p, o = _strip(3000, 0.0, 0.002, correlated=0.1)
+    tilt = np.radians(2.0)
+    tilted = np.array([np.cos(tilt), np.sin(tilt), 0.0])  # 2 deg across the line of sight: +-35 mm over the 2 m
+    assert strip_evidence(p, o, tilted).radius > 1.3 * R  # about the tilted axis alone, the outline is too wide
+    cyl, why = _pipe_by_outline(p, o, noise, cfg, tilted)
+    assert cyl is not None and abs(cyl.r - R) < 0.003, why
+    assert abs(cyl.d[0]) > np.cos(np.radians(1.0)), cyl.d  # along the strip, not the tilted axis
+
+
 def _pixel_strip(z: float, fx: float = 460.0, width: float = R, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """(points, origins) of a flat strip 1.2 m long along x and ``width`` (half) across, ``z`` in front of a
     camera at the origin, one point per pixel of a pinhole of focal length ``fx`` [px], 1 mm range noise."""
@@ -152,6 +169,22 @@ def test_a_stereo_frame_at_two_and_a_half_metres_is_judged_by_its_outline_not_by
     assert abs(p.radius - sc.pipe.outer_diameter / 2) <= p.radius_doubt, (1000 * p.radius, 1000 * p.radius_doubt)
     d = np.asarray(sc.pipe.axis) / np.linalg.norm(sc.pipe.axis)
     assert abs(float(p.axis_direction.to_numpy() @ d)) > np.cos(np.radians(0.5))
+
+
+@pytest.mark.parametrize("seed", [6, 9])
+def test_a_stereo_frame_at_two_and_a_half_metres_beside_a_bar_plans_within_two_millimetres(seed: int):
+    """Refused before (seeds 6 and 9: 46.9 and 53.2 mm, 'pipe diameter exceeds the jaw's maximum opening'): 64 points
+    of a bar beside the pipe tilted the depth fit's axis, and the outline was measured about it. Taking the
+    raycast's bar points out planned seed 9 at 36.6 mm; now the strip's own axis does the same."""
+    from stereo_frames import perceive_clean_stereo_frame
+
+    from services.planner.planning import plan
+
+    sc, pc = perceive_clean_stereo_frame(2.5, seed=seed)
+    assert pc.found, pc.reason
+    res = plan(pc.points.xyz(), PlannerConfig(), origins=pc.ray_origins(), baselines=pc.ray_baselines())
+    assert res.candidates, res.note
+    assert abs(res.pipe.radius - sc.pipe.outer_diameter / 2) < 0.002, 1000 * res.pipe.radius
 
 
 def test_a_short_strip_is_measured_in_shorter_cells():
