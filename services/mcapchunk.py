@@ -31,7 +31,7 @@ _PRIVATE = (
     "_Writer__enable_crcs", "_Writer__enable_data_crcs",
 )  # fmt: skip
 _MESSAGE_HEAD = struct.Struct("<BQHIQQ")  # opcode, record length, channel id, sequence, log time, publish time
-_CHUNK_HEAD = struct.Struct("<BQQQQIIQ")  # opcode, record length, start, end, uncompressed size, CRC, "" , size
+_CHUNK_HEAD = struct.Struct("<BQQQQIIQ")  # opcode, length, start, end, uncompressed size, CRC, 0 (no compression), size
 _CHUNK_FIELDS = _CHUNK_HEAD.size - 9  # a chunk record's fields before its records (the compression name empty)
 
 
@@ -52,6 +52,8 @@ def add_large(writer: Writer, channel_id: int, log_time: int, data: bytes, publi
     """``writer.add_message`` for a payload large enough to fill a chunk: the same records, with no copy of the
     payload on the way (the stream takes ``data`` itself). Only where :func:`supports` holds."""
     w: Any = writer
+    # packed first: a field the record cannot hold raises here, before anything is written or counted
+    message = _MESSAGE_HEAD.pack(Opcode.MESSAGE, 22 + len(data), channel_id, sequence, log_time, publish_time)
     builder = w._Writer__chunk_builder
     if builder.num_messages:
         w._Writer__finalize_chunk()
@@ -64,7 +66,7 @@ def add_large(writer: Writer, channel_id: int, log_time: int, data: bytes, publi
     stats.channel_message_counts[channel_id] += 1
     stats.message_count += 1
     stats.chunk_count += 1
-    head = lead + _MESSAGE_HEAD.pack(Opcode.MESSAGE, 22 + len(data), channel_id, sequence, log_time, publish_time)
+    head = lead + message
     size = len(head) + len(data)
     crc = zlib.crc32(data, zlib.crc32(head)) if w._Writer__enable_crcs else 0
     stream = w._Writer__stream

@@ -6,6 +6,7 @@ from __future__ import annotations
 import io
 import os
 import random
+import struct
 from pathlib import Path
 
 import pytest
@@ -111,3 +112,16 @@ def test_the_recorder_writes_camera_sized_samples_as_their_own_chunks(tmp_path: 
     assert [r.data for r in got] == sent
     s = make_reader(out.open("rb")).get_summary()
     assert s is not None and len(s.chunk_indexes) == 3
+
+
+def test_a_field_the_record_cannot_hold_raises_before_anything_is_written():
+    out = io.BytesIO()
+    w, _, a = _writer(out)
+    before = out.tell()
+    with pytest.raises(struct.error):
+        mcapchunk.add_large(w, 2**16, 1, bytes(CHUNK), 1, 0)  # a channel id beyond its 16 bits
+    assert out.tell() == before
+    mcapchunk.add_large(w, a, 1, bytes(CHUNK), 1, 0)
+    w.finish()
+    got = _messages(out.getvalue())
+    assert len(got) == 1 and make_reader(io.BytesIO(out.getvalue())).get_summary().statistics.message_count == 1
