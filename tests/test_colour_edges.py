@@ -114,18 +114,10 @@ def test_only_stereo_clouds_with_colours_are_refined():
     assert none == [] and same.shape == p.shape
 
 
-_SEED_6_LOST = (
-    "lost to the outline measured about the strip's own axis (22 Dec): perception's cluster fit moves by a "
-    "millimetre, the stage then adds 202 pixels with their own depth (75 before), and the planner's depth fit "
-    "(52.1 mm) sits 11.8 mm off the silhouette's centre, beyond the 9.2 mm it may, so the 36.8 mm silhouette is "
-    "not taken; 17 other stereo frames up to 2.5 m gained a plan (benchmarks/RESULTS.md)"
-)
-
-
-@pytest.mark.parametrize("seed", [5, pytest.param(6, marks=pytest.mark.xfail(reason=_SEED_6_LOST, strict=True))])
+@pytest.mark.parametrize("seed", [5, 6])
 def test_a_turbid_stereo_frame_at_one_metre_is_planned_within_three_millimetres_of_its_radius(seed: int):
     """Failed before (seeds 5 and 6: 50.3 and 51.2 mm, 'pipe diameter exceeds the jaw's maximum opening'); the
-    same frames with the refinement off still fail, so the test can tell. Seed 6 fails again (see _SEED_6_LOST)."""
+    same frames with the refinement off still fail, so the test can tell."""
     from agents import camera as cam
     from agents.scene import SCENARIOS, build_tank, camera_pose
     from services.perception.pipeline import perceive_clouds

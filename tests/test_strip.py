@@ -97,19 +97,24 @@ def test_the_outline_decides_only_where_the_depth_cannot_and_the_priors_agree():
 
 def test_a_depth_axis_tilted_across_the_strip_does_not_widen_its_outline():
     """A depth fit that found no cylinder may have tilted its axis too: a few points of a bar beside the pipe did,
-    and about that axis the silhouette of a 37.5 mm pipe at 2.5 m came out 53 mm, wider than the jaw. The strip's
-    own main axis gives the narrower silhouette, the object's: the pipe by its outline, along x."""
+    and about that axis the silhouette of a 37.5 mm pipe came out wider than the priors allow. The strip's own
+    main axis gives the narrower silhouette, the object's: the pipe by its outline, along x."""
     from services.planner.fit import _pipe_by_outline
     from services.planner.noise import NoiseModel
 
     cfg, noise = PlannerConfig(), NoiseModel(0.004, 2.0, "test")
     p, o = _strip(3000, 0.0, 0.002, correlated=0.1)
-    tilt = np.radians(2.0)
-    tilted = np.array([np.cos(tilt), np.sin(tilt), 0.0])  # 2 deg across the line of sight: +-35 mm over the 2 m
-    assert strip_evidence(p, o, tilted).radius > 1.3 * R  # about the tilted axis alone, the outline is too wide
+    tilt = np.radians(3.0)
+    tilted = np.array([np.cos(tilt), np.sin(tilt), 0.0])  # 3 deg across the line of sight: +-52 mm over the 2 m
+    ev = strip_evidence(p, o, tilted)
+    assert ev is not None and ev.radius > cfg.expect_radius[1] * (1 + cfg.radius_tolerance)  # about it: too wide
     cyl, why = _pipe_by_outline(p, o, noise, cfg, tilted)
     assert cyl is not None and abs(cyl.r - R) < 0.003, why
     assert abs(cyl.d[0]) > np.cos(np.radians(1.0)), cyl.d  # along the strip, not the tilted axis
+    # an axis whose outline the priors take is kept: 1 deg off widens it by 2 mm, and the strip's own is not asked
+    one = np.array([np.cos(np.radians(1.0)), np.sin(np.radians(1.0)), 0.0])
+    cyl, why = _pipe_by_outline(p, o, noise, cfg, one)
+    assert cyl is not None and abs(float(cyl.d @ one)) > np.cos(np.radians(0.5)), cyl.d
 
 
 def _pixel_strip(z: float, fx: float = 460.0, width: float = R, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -171,16 +176,21 @@ def test_a_stereo_frame_at_two_and_a_half_metres_is_judged_by_its_outline_not_by
     assert abs(float(p.axis_direction.to_numpy() @ d)) > np.cos(np.radians(0.5))
 
 
-@pytest.mark.parametrize("seed", [6, 9])
-def test_a_stereo_frame_at_two_and_a_half_metres_beside_a_bar_plans_within_two_millimetres(seed: int):
-    """Refused before (seeds 6 and 9: 46.9 and 53.2 mm, 'pipe diameter exceeds the jaw's maximum opening'): 64 points
-    of a bar beside the pipe tilted the depth fit's axis, and the outline was measured about it. Taking the
-    raycast's bar points out planned seed 9 at 36.6 mm; now the strip's own axis does the same."""
-    from stereo_frames import perceive_clean_stereo_frame
-
+@pytest.mark.parametrize(("scenario", "distance", "seed"), [("occluded", 2.5, 8), ("turbid", 2.0, 1)])
+def test_a_stereo_frame_whose_depth_axis_widened_its_outline_plans_within_two_millimetres(scenario, distance, seed):
+    """Refused before (the simulator's stereo camera, 640x480, single): about the depth fit's axis the outline came
+    out wider than the priors; about the strip's own main axis it is the pipe's, planned within 2 mm."""
+    from agents import camera as cam
+    from agents.scene import SCENARIOS, build_tank, camera_pose
+    from services.perception.pipeline import perceive_clouds
     from services.planner.planning import plan
 
-    sc, pc = perceive_clean_stereo_frame(2.5, seed=seed)
+    sc = SCENARIOS[scenario]
+    assert sc.pipe is not None
+    forward = sc.T_world_camera()[:3, 2]
+    T = camera_pose(tuple(np.asarray(sc.pipe.center) - distance * forward), sc.camera_yaw, sc.camera_pitch)
+    f = cam.render(build_tank(sc), T, cam.intrinsics_for("640x480"), sc.water, seed, camera="stereo")
+    pc = perceive_clouds([cam.camera_cloud_message(f, "alpha", T, f.intrinsics, stamp=1, seq=0)])
     assert pc.found, pc.reason
     res = plan(pc.points.xyz(), PlannerConfig(), origins=pc.ray_origins(), baselines=pc.ray_baselines())
     assert res.candidates, res.note

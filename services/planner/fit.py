@@ -472,20 +472,22 @@ def _pipe_by_outline(
     expected radius and it is elongated, it is the pipe: the cylinder of the silhouette's radius fitted along
     the rays; ``axis``: the depth fit's axis direction (None: the strip's own); ``relief_per_metre``: a stereo
     matcher's disparity per metre of radius (:func:`~services.planner.strip.disparity_per_metre`), whose relief
-    under ``stereo_resolvable_relief`` it cannot show. With ``axis`` given, the strip's own main axis is measured
-    as well and the narrower silhouette kept. Returns (that cylinder or None, what was found)."""
+    under ``stereo_resolvable_relief`` it cannot show. Where the silhouette about ``axis`` is outside the priors,
+    the strip's own main axis is measured too and the narrower kept. Returns (that cylinder or None, what was
+    found)."""
     ev = strip_evidence(p, o, axis, relief_per_metre=relief_per_metre, resolvable=config.stereo_resolvable_relief)
-    if axis is not None:
-        # the depth fit whose verdict sent the strip here may have tilted its axis too (a few points of a bar
-        # beside the pipe do): about a tilted axis the silhouette widens, so it is measured about the strip's own
-        # main axis as well and the narrower one kept, the one about the object's own axis
+    r0, r1 = config.expect_radius
+    tol = config.radius_tolerance
+    if axis is not None and (ev is None or not r0 * (1 - tol) <= ev.radius <= r1 * (1 + tol)):
+        # the depth fit that sent the strip here may have tilted its axis too (a few points of a bar beside the pipe
+        # do), and about a tilted axis the silhouette widens past the priors: then the strip's own main axis is
+        # asked, and kept where its silhouette is narrower. Only then: the main axis minimises the spread across
+        # it, so the narrower of the two every time ran radii 5-6 mm short in marine snow at 2.5 m
         own = strip_evidence(p, o, None, relief_per_metre=relief_per_metre, resolvable=config.stereo_resolvable_relief)
         if own is not None and (ev is None or own.radius < ev.radius):
             ev = own
     if ev is None:
         return None, ""
-    r0, r1 = config.expect_radius
-    tol = config.radius_tolerance
     why = []
     if ev.profile == "flat":
         why.append("its depth shows a flat strip")
