@@ -36,6 +36,7 @@ from scipy.spatial import cKDTree
 from schemas.messages import CameraCloud, CameraIntrinsics, PipeModel
 from services.perception.config import PerceptionConfig
 from services.perception.detect import StageLog
+from services.planner.noise import ray_ranges
 
 _CORE_ERODE = (6, 4, 2)  # px: the core is the mask eroded by the first of these that leaves MIN_CORE pixels
 _MIN_CORE = 200  # pixels of the pipe's colour model
@@ -82,14 +83,12 @@ def _unchanged(n: int, why: str) -> ViewEdges:
 
 def _model_depth(model: tuple[np.ndarray, np.ndarray, float], x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """(n,) depth where the rays (x, y, 1) of the camera frame first meet the cylinder (c, d, r) given in that frame,
-    or where they pass nearest its axis when they miss it."""
+    or where they pass nearest its axis when they miss it (:func:`~services.planner.noise.ray_ranges`)."""
     c, d, r = model
     u = np.c_[x, y, np.ones_like(x)]
-    a = u - np.outer(u @ d, d)
-    b = (c @ d) * d - c
-    aa, ab = np.einsum("ij,ij->i", a, a), a @ b
-    disc = ab * ab - aa * (float(b @ b) - r * r)
-    return np.where(disc > 0, (-ab - np.sqrt(np.maximum(disc, 0.0))) / aa, -ab / aa)  # rays of z = 1: t is the depth
+    norm = np.linalg.norm(u, axis=1)
+    t, _ = ray_ranges(c, d, r, np.zeros_like(u), u / norm[:, None])
+    return t / norm  # a ray's range over its length per unit of depth
 
 
 def _pixels(p: np.ndarray, intr: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:

@@ -477,8 +477,8 @@ def _pipe_by_outline(
     found)."""
     ev = strip_evidence(p, o, axis, relief_per_metre=relief_per_metre, resolvable=config.stereo_resolvable_relief)
     r0, r1 = config.expect_radius
-    tol = config.radius_tolerance
-    if axis is not None and (ev is None or not r0 * (1 - tol) <= ev.radius <= r1 * (1 + tol)):
+    lo, hi = r0 * (1 - config.radius_tolerance), r1 * (1 + config.radius_tolerance)
+    if axis is not None and (ev is None or not lo <= ev.radius <= hi):
         # the depth fit that sent the strip here may have tilted its axis too (a few points of a bar beside the pipe
         # do), and about a tilted axis the silhouette widens past the priors: then the strip's own main axis is
         # asked, and kept where its silhouette is narrower. Only then: the main axis minimises the spread across
@@ -493,7 +493,7 @@ def _pipe_by_outline(
         why.append("its depth shows a flat strip")
     elif ev.short and ev.profile != "curved":  # a short strip is taken for a pipe only when it is seen to curve
         why.append(f"a {ev.length:.2f} m strip whose depth does not show it curve")
-    if not r0 * (1 - tol) <= ev.radius <= r1 * (1 + tol):
+    if not lo <= ev.radius <= hi:
         why.append(f"its silhouette radius is outside the expected {1000 * r0:.0f}-{1000 * r1:.0f} mm")
     shortest = max(config.expect_length[0], 2 * _ELONGATION * ev.radius)
     if ev.length < shortest:
